@@ -1,0 +1,282 @@
+//! The samples: plain `#[repr(C)]` data, no pointers, no heap, so iceoryx2
+//! can hand them between processes without copying or serializing.
+//!
+//! Units are in the field names. Frames follow the thesis (NED earth frame,
+//! FRD body frame, quaternions scalar first and rotating body vectors into the
+//! earth frame, `v_I = R(Q) v_B`, (2.12)).
+//!
+//! Every sample starts with `layout_version` (checked on receipt) and every
+//! sample downstream of the IMU carries the [`Trace`] of the IMU sample it
+//! descends from, with each stage's publish time filled in, so latency is
+//! computed from the data at any stage.
+
+use iceoryx2::prelude::*;
+
+/// Bumped on every change of any sample's layout. Part of every type name, so
+/// processes built from different layouts refuse to share a topic.
+pub const LAYOUT_VERSION: u32 = 1;
+
+/// Index of each pipeline stage in [`Trace::hop_ns`].
+pub mod hop {
+    pub const INGEST: usize = 0;
+    pub const ESTIMATOR: usize = 1;
+    pub const CONTROLLER: usize = 2;
+    pub const ACTUATOR: usize = 3;
+    pub const COUNT: usize = 4;
+}
+
+/// Provenance of a sample: which IMU sample it descends from, and when each
+/// stage published its part. Copied downstream, never re-stamped; each stage
+/// fills only its own `hop_ns` slot. Times are `CLOCK_MONOTONIC` ns.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.Trace.v1")]
+pub struct Trace {
+    /// Sequence number of the originating IMU sample (gapless from the source).
+    pub imu_seq: u64,
+    /// The autopilot's timestamp of the IMU sample (`HIGHRES_IMU.time_usec`).
+    pub sensor_time_us: u64,
+    /// When the companion received the IMU sample's bytes (link → ingest).
+    pub rx_ns: u64,
+    /// Publish time of each stage, indexed by [`hop`]; 0 = not reached.
+    pub hop_ns: [u64; hop::COUNT],
+}
+
+impl Trace {
+    /// Latency from reception at ingest to the publish of stage `stage`, ns.
+    pub fn latency_ns(&self, stage: usize) -> Option<u64> {
+        let t = *self.hop_ns.get(stage)?;
+        (t != 0 && self.rx_ns != 0 && t >= self.rx_ns).then(|| t - self.rx_ns)
+    }
+}
+
+/// Validity bits of [`ImuSample::valid`].
+pub mod imu_valid {
+    pub const GYRO: u32 = 1 << 0;
+    pub const ACCEL: u32 = 1 << 1;
+    pub const MAG: u32 = 1 << 2;
+    /// The magnetometer field is a fresh measurement (not repeated).
+    pub const MAG_FRESH: u32 = 1 << 3;
+    /// Ingest applied the calibration (gyro/accel bias, (4.17)).
+    pub const CALIBRATED: u32 = 1 << 4;
+}
+
+/// One IMU measurement as published by ingest (calibrated, validated).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.ImuSample.v1")]
+pub struct ImuSample {
+    pub layout_version: u32,
+    /// [`imu_valid`] bits; a sensor without its bit must not be used.
+    pub valid: u32,
+    pub trace: Trace,
+    /// ω_B of (4.9): body rate, gyro bias not removed by the estimator yet.
+    pub gyro_rad_s: [f64; 3],
+    /// a_B of (4.10): specific force, ≈ [0, 0, −9.81] at rest, level.
+    pub accel_m_s2: [f64; 3],
+    /// m_B corrected with (4.17), gauss.
+    pub mag_gauss: [f64; 3],
+}
+
+/// Flag bits of [`RcSample::flags`].
+pub mod rc_flags {
+    /// At least the four stick channels are present and inside their range.
+    pub const VALID: u32 = 1 << 0;
+    /// The autopilot or ingest declared RC lost (no frame within the timeout).
+    pub const FAILSAFE: u32 = 1 << 1;
+}
+
+/// Switch position of [`RcSample::arm_switch`] / [`RcSample::mode_switch`]
+/// when the channel is not configured or not received.
+pub const SWITCH_UNKNOWN: u8 = 255;
+
+/// Raw transmitter channels (PPM/PWM µs) as the autopilot received them.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.RcSample.v1")]
+pub struct RcSample {
+    pub layout_version: u32,
+    pub flags: u32,
+    /// Counts RC frames published (gapless).
+    pub seq: u64,
+    /// Autopilot time of the frame (`RC_CHANNELS.time_boot_ms` × 1000).
+    pub sensor_time_us: u64,
+    pub rx_ns: u64,
+    pub publish_ns: u64,
+    /// Channel 1.. in µs; 0 = not received.
+    pub channels_us: [u16; 18],
+    pub channel_count: u8,
+    /// 0..=254, 255 = unknown (MAVLink convention).
+    pub rssi: u8,
+    /// 0 = off, 1 = on, [`SWITCH_UNKNOWN`].
+    pub arm_switch: u8,
+    /// Position 0, 1, 2, or [`SWITCH_UNKNOWN`].
+    pub mode_switch: u8,
+}
+
+/// Status bits of [`AttitudeSample::status`].
+pub mod attitude_status {
+    /// The estimate may be used to fly.
+    pub const VALID: u32 = 1 << 0;
+    /// This cycle had no IMU sample in time: propagated on the last gyro.
+    pub const DEGRADED: u32 = 1 << 1;
+    /// The last IMU sample was rejected (NaN, out of range, time going back).
+    pub const INPUT_REJECTED: u32 = 1 << 2;
+    /// ‖b̂‖ reached Δ of sat_Δ (4.4).
+    pub const BIAS_SATURATED: u32 = 1 << 3;
+    /// The magnetometer correction was not applied this cycle.
+    pub const MAG_UNUSED: u32 = 1 << 4;
+    /// The accelerometer correction was not applied this cycle.
+    pub const ACCEL_UNUSED: u32 = 1 << 5;
+    /// The observer (re)started recently; transients are expected.
+    pub const CONVERGING: u32 = 1 << 6;
+}
+
+/// The observer's output (4.7)/(4.8), one per IMU sample (or watchdog tick).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.AttitudeSample.v1")]
+pub struct AttitudeSample {
+    pub layout_version: u32,
+    pub status: u32,
+    pub trace: Trace,
+    /// Q̂ = [η, q], body → NED.
+    pub q: [f64; 4],
+    /// b̂ of (4.8).
+    pub gyro_bias_rad_s: [f64; 3],
+    /// ω_B − b̂: the rate the controllers use.
+    pub rate_rad_s: [f64; 3],
+    /// Roll, pitch, yaw of Q̂ by (2.10).
+    pub euler_rad: [f64; 3],
+    /// The integration step used this cycle.
+    pub dt_s: f64,
+    /// IMU rate seen by the estimator (moving average).
+    pub imu_rate_hz: f64,
+    /// Cumulative count of watchdog deadlines that fired without a sample.
+    pub missed_deadlines: u64,
+    /// Cumulative count of rejected IMU samples.
+    pub rejected_samples: u64,
+}
+
+/// Controller ids of [`ControlSample::controller_id`].
+pub mod controller_id {
+    pub const PD_LIKE: u32 = 0;
+    pub const PID_LIKE: u32 = 1;
+    pub const NESTED: u32 = 2;
+}
+
+/// Flag bits of [`ControlSample::flags`].
+pub mod control_flags {
+    pub const ARMED: u32 = 1 << 0;
+    /// Integrators are running this cycle (airborne, armed, input valid).
+    pub const INTEGRATING: u32 = 1 << 1;
+    /// An integrator sits at its anti-windup limit.
+    pub const INTEGRATOR_LIMITED: u32 = 1 << 2;
+    /// The mixer could not realise the command exactly.
+    pub const OUTPUT_SATURATED: u32 = 1 << 3;
+    /// The attitude input was flagged degraded.
+    pub const INPUT_DEGRADED: u32 = 1 << 4;
+    /// The attitude input was invalid: the command is the safe zero-torque one.
+    pub const INPUT_INVALID: u32 = 1 << 5;
+    /// No valid RC: thrust and references come from the RC-loss policy.
+    pub const RC_LOST: u32 = 1 << 6;
+}
+
+/// The controller's command: body torque and collective thrust.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.ControlSample.v1")]
+pub struct ControlSample {
+    pub layout_version: u32,
+    pub flags: u32,
+    pub trace: Trace,
+    /// τ = [τ_φ, τ_θ, τ_ψ], N·m.
+    pub torque_nm: [f64; 3],
+    /// 𝒯, N.
+    pub thrust_n: f64,
+    /// Q_d, body → NED.
+    pub q_desired: [f64; 4],
+    /// φ_d, θ_d, ψ_d of (5.2)–(5.4).
+    pub euler_desired_rad: [f64; 3],
+    /// The integral terms' torque contribution (PID-like, nested outer loop).
+    pub integral: [f64; 3],
+    pub controller_id: u32,
+    pub _reserved: u32,
+}
+
+/// Flag bits of [`ActuatorSample::flags`].
+pub mod actuator_flags {
+    pub const ARMED: u32 = 1 << 0;
+    /// A motor was limited to [ϖ_min, ϖ_max] by the mixer.
+    pub const SATURATED: u32 = 1 << 1;
+    /// The yaw torque was reduced to keep roll/pitch authority.
+    pub const YAW_REDUCED: u32 = 1 << 2;
+    /// The command was not sent (link error); counted.
+    pub const SEND_FAILED: u32 = 1 << 3;
+    /// The input was stale or invalid: a safe-state command was sent.
+    pub const FAILSAFE: u32 = 1 << 4;
+}
+
+/// The actuator's safe-state policy stage, [`ActuatorSample::safe_state`].
+pub mod safe_state {
+    /// Normal operation: the controller's command is applied.
+    pub const NOMINAL: u32 = 0;
+    /// Input stale or invalid: holding the last good command briefly.
+    pub const HOLD: u32 = 1;
+    /// Ramping the collective down to idle, zero torque.
+    pub const RAMP_DOWN: u32 = 2;
+    /// Motors at PWM minimum, disarmed until re-armed from the ground.
+    pub const DISARMED: u32 = 3;
+}
+
+/// What the actuator commanded, after mixer and PWM mapping.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.ActuatorSample.v1")]
+pub struct ActuatorSample {
+    pub layout_version: u32,
+    pub flags: u32,
+    pub trace: Trace,
+    /// ϖ_i, motor order of the mixer (PX4 Quad X).
+    pub motor_rad_s: [f64; 4],
+    /// P_i of (5.5), always inside [PWM_min, PWM_max].
+    pub pwm_us: [u16; 4],
+    pub safe_state: u32,
+    pub _reserved: u32,
+    /// Motor commands sent to the autopilot so far.
+    pub commands_sent: u64,
+    /// Commands the link refused so far.
+    pub send_failures: u64,
+}
+
+/// Flag bits of [`TruthSample::flags`].
+pub mod truth_flags {
+    pub const ON_GROUND: u32 = 1 << 0;
+    pub const ARMED: u32 = 1 << 1;
+    /// Offboard-loss failsafe active in the autopilot.
+    pub const OFFBOARD_LOST: u32 = 1 << 2;
+}
+
+/// The simulated Pixhawk's ground truth, one per IMU sample it sent.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.TruthSample.v1")]
+pub struct TruthSample {
+    pub layout_version: u32,
+    pub flags: u32,
+    /// `HIGHRES_IMU` sequence this truth belongs to (matches [`Trace::imu_seq`]).
+    pub imu_seq: u64,
+    /// Simulation time, equal to the IMU sample's `time_usec`.
+    pub sim_time_us: u64,
+    pub publish_ns: u64,
+    /// True Q, body → NED.
+    pub q: [f64; 4],
+    pub rate_rad_s: [f64; 3],
+    pub euler_rad: [f64; 3],
+    /// Position of the body origin in NED, m (z < 0 is above the ground).
+    pub position_m: [f64; 3],
+    pub velocity_m_s: [f64; 3],
+    pub motor_rad_s: [f64; 4],
+    /// The gyro bias the simulated sensor applied (to score b̂).
+    pub gyro_bias_rad_s: [f64; 3],
+}

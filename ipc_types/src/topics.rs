@@ -1,0 +1,562 @@
+//! Topic names and the one place that builds each iceoryx2 service.
+//!
+//! Every process opens a topic through [`TopicPublisher::open`] or
+//! [`TopicSubscriber::open`], so all of them request exactly the same service
+//! settings (iceoryx2 treats the settings passed on open as minimum
+//! requirements). A topic is a publish-subscribe service plus an event service
+//! of the same name: the publisher notifies after each send, so subscribers
+//! sleep in the kernel until data arrives instead of polling.
+//!
+//! Service names are `<instance>/<topic>`: two pipelines with different
+//! instance names never share a topic (tests run many in parallel).
+
+use core::fmt::Debug;
+use core::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+
+use crate::samples::*;
+
+/// Event id a publisher sends after each sample.
+pub const EVENT_SAMPLE: EventId = EventId::new(0);
+/// Event id iceoryx2 emits when it finds a notifier (publisher) of the topic dead.
+pub const EVENT_PUBLISHER_DEAD: EventId = EventId::new(1);
+/// Largest event id in use (the event service is sized by it).
+const EVENT_ID_MAX: usize = 1;
+
+/// The topics of the pipeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    Imu,
+    Rc,
+    Attitude,
+    Control,
+    Actuator,
+    Truth,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 6] = [
+        Topic::Imu,
+        Topic::Rc,
+        Topic::Attitude,
+        Topic::Control,
+        Topic::Actuator,
+        Topic::Truth,
+    ];
+
+    /// The last segment of the service name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Topic::Imu => "imu",
+            Topic::Rc => "rc",
+            Topic::Attitude => "attitude",
+            Topic::Control => "control",
+            Topic::Actuator => "actuator",
+            Topic::Truth => "truth",
+        }
+    }
+
+    /// The shared settings of this topic's services.
+    pub const fn settings(self) -> TopicSettings {
+        match self {
+            // The estimator must see every IMU sample (each contributes its dt):
+            // room for a stall of 32 ms before the oldest is overwritten.
+            Topic::Imu => TopicSettings::new(0, 32),
+            // A late controller gets the current sticks.
+            Topic::Rc => TopicSettings::new(1, 4),
+            Topic::Attitude => TopicSettings::new(1, 32),
+            // Never history: an old command must not be applied late.
+            Topic::Control => TopicSettings::new(0, 4),
+            Topic::Actuator => TopicSettings::new(1, 32),
+            // Test and bench readers may fall behind a lockstep run.
+            Topic::Truth => TopicSettings::new(0, 4096),
+        }
+    }
+}
+
+/// The settings every process passes when it opens a topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicSettings {
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+    /// Largest queue a subscriber may ask for.
+    pub max_subscriber_buffer: usize,
+    /// A restarted process connects while its dead predecessor is being removed.
+    pub max_publishers: usize,
+    /// Pipeline stage, telemetry, logger, bench and test readers.
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+}
+
+impl TopicSettings {
+    const fn new(history: usize, max_subscriber_buffer: usize) -> Self {
+        Self {
+            history,
+            max_subscriber_buffer,
+            max_publishers: 2,
+            max_subscribers: 8,
+            max_nodes: 32,
+        }
+    }
+}
+
+/// A sample type bound to its topic.
+pub trait TopicSample: Copy + Debug + ZeroCopySend + 'static {
+    const TOPIC: Topic;
+    /// Field offsets and sizes, hashed: stored as a service attribute so a
+    /// binary built from a different layout is refused even if the size and
+    /// type name happen to match.
+    fn layout_fingerprint() -> u64;
+    fn layout_version(&self) -> u32;
+}
+
+/// FNV-1a over (offset, size) pairs: a stable, dependency-free hash.
+#[doc(hidden)]
+pub const fn fnv1a(words: &[u64]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut i = 0;
+    while i < words.len() {
+        let mut b = 0;
+        while b < 8 {
+            h ^= (words[i] >> (8 * b)) & 0xff;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+            b += 1;
+        }
+        i += 1;
+    }
+    h
+}
+
+macro_rules! topic_sample {
+    ($ty:ty, $topic:expr, [$($field:ident),+ $(,)?]) => {
+        impl TopicSample for $ty {
+            const TOPIC: Topic = $topic;
+            fn layout_fingerprint() -> u64 {
+                fn size_of_field<T, F>(_: fn(&T) -> &F) -> usize {
+                    core::mem::size_of::<F>()
+                }
+                fnv1a(&[
+                    LAYOUT_VERSION as u64,
+                    core::mem::size_of::<$ty>() as u64,
+                    core::mem::align_of::<$ty>() as u64,
+                    $(
+                        core::mem::offset_of!($ty, $field) as u64,
+                        size_of_field::<$ty, _>(|s| &s.$field) as u64,
+                    )+
+                ])
+            }
+            fn layout_version(&self) -> u32 {
+                self.layout_version
+            }
+        }
+    };
+}
+
+topic_sample!(
+    ImuSample,
+    Topic::Imu,
+    [layout_version, valid, trace, gyro_rad_s, accel_m_s2, mag_gauss]
+);
+topic_sample!(
+    RcSample,
+    Topic::Rc,
+    [
+        layout_version,
+        flags,
+        seq,
+        sensor_time_us,
+        rx_ns,
+        publish_ns,
+        channels_us,
+        channel_count,
+        rssi,
+        arm_switch,
+        mode_switch
+    ]
+);
+topic_sample!(
+    AttitudeSample,
+    Topic::Attitude,
+    [
+        layout_version,
+        status,
+        trace,
+        q,
+        gyro_bias_rad_s,
+        rate_rad_s,
+        euler_rad,
+        dt_s,
+        imu_rate_hz,
+        missed_deadlines,
+        rejected_samples
+    ]
+);
+topic_sample!(
+    ControlSample,
+    Topic::Control,
+    [
+        layout_version,
+        flags,
+        trace,
+        torque_nm,
+        thrust_n,
+        q_desired,
+        euler_desired_rad,
+        integral,
+        controller_id
+    ]
+);
+topic_sample!(
+    ActuatorSample,
+    Topic::Actuator,
+    [
+        layout_version,
+        flags,
+        trace,
+        motor_rad_s,
+        pwm_us,
+        safe_state,
+        commands_sent,
+        send_failures
+    ]
+);
+topic_sample!(
+    TruthSample,
+    Topic::Truth,
+    [
+        layout_version,
+        flags,
+        imu_seq,
+        sim_time_us,
+        publish_ns,
+        q,
+        rate_rad_s,
+        euler_rad,
+        position_m,
+        velocity_m_s,
+        motor_rad_s,
+        gyro_bias_rad_s
+    ]
+);
+
+/// What went wrong on a topic, naming the topic.
+#[derive(Debug, thiserror::Error)]
+pub enum TopicError {
+    #[error("instance name {0:?} is not usable: use 1–64 characters of [A-Za-z0-9_-]")]
+    BadInstance(String),
+    #[error(
+        "topic {service}: sample layout mismatch: this build has {type_name} \
+         (layout v{version}, {size} bytes, fingerprint {fingerprint:016x}) but the running \
+         service was created with another layout; rebuild every process from the same source"
+    )]
+    LayoutMismatch {
+        service: String,
+        type_name: &'static str,
+        version: u32,
+        size: usize,
+        fingerprint: u64,
+    },
+    #[error("topic {service}: a sample carries layout version {got}, expected {expected}")]
+    SampleVersion {
+        service: String,
+        got: u32,
+        expected: u32,
+    },
+    #[error("topic {service}: {what}: {detail}")]
+    Ipc {
+        service: String,
+        what: &'static str,
+        detail: String,
+    },
+}
+
+fn ipc_err(service: &str, what: &'static str, e: impl Debug) -> TopicError {
+    TopicError::Ipc {
+        service: service.to_string(),
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// Checks an instance name (the service-name prefix).
+pub fn validate_instance(instance: &str) -> Result<(), TopicError> {
+    let ok = !instance.is_empty()
+        && instance.len() <= 64
+        && instance
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if ok {
+        Ok(())
+    } else {
+        Err(TopicError::BadInstance(instance.to_string()))
+    }
+}
+
+/// `<instance>/<topic>`.
+pub fn service_name(instance: &str, topic: Topic) -> String {
+    format!("{instance}/{}", topic.name())
+}
+
+type PubSubFactory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// Opens (or creates) both services of `T`'s topic with the shared settings.
+fn open_services<T: TopicSample>(
+    node: &Node<ipc::Service>,
+    instance: &str,
+) -> Result<(String, PubSubFactory<T>, EventFactory), TopicError> {
+    validate_instance(instance)?;
+    let service = service_name(instance, T::TOPIC);
+    let name: ServiceName = service
+        .as_str()
+        .try_into()
+        .map_err(|e| ipc_err(&service, "invalid service name", e))?;
+    let s = T::TOPIC.settings();
+
+    let key = AttributeKey::try_from("layout").map_err(|e| ipc_err(&service, "attribute", e))?;
+    let fingerprint = T::layout_fingerprint();
+    let value = AttributeValue::try_from(format!("{fingerprint:016x}").as_str())
+        .map_err(|e| ipc_err(&service, "attribute", e))?;
+    let verifier = AttributeVerifier::new()
+        .require(&key, &value)
+        .map_err(|e| ipc_err(&service, "attribute", e))?;
+
+    let mismatch = || TopicError::LayoutMismatch {
+        service: service.clone(),
+        type_name: unsafe { <T as ZeroCopySend>::type_name() },
+        version: LAYOUT_VERSION,
+        size: core::mem::size_of::<T>(),
+        fingerprint,
+    };
+
+    let pubsub = node
+        .service_builder(&name)
+        .publish_subscribe::<T>()
+        .history_size(s.history)
+        .subscriber_max_buffer_size(s.max_subscriber_buffer)
+        .max_publishers(s.max_publishers)
+        .max_subscribers(s.max_subscribers)
+        .max_nodes(s.max_nodes)
+        .enable_safe_overflow(true)
+        .open_or_create_with_attributes(&verifier)
+        .map_err(|e| {
+            use iceoryx2::service::builder::publish_subscribe::{
+                PublishSubscribeOpenError as O, PublishSubscribeOpenOrCreateError as E,
+            };
+            match e {
+                E::PublishSubscribeOpenError(O::IncompatibleTypes)
+                | E::PublishSubscribeOpenError(O::IncompatibleAttributes) => mismatch(),
+                other => ipc_err(&service, "cannot open the publish-subscribe service", other),
+            }
+        })?;
+
+    let event = node
+        .service_builder(&name)
+        .event()
+        .max_notifiers(2 * s.max_publishers)
+        .max_listeners(s.max_subscribers)
+        .max_nodes(s.max_nodes)
+        .event_id_max_value(EVENT_ID_MAX)
+        .notifier_dead_event(EVENT_PUBLISHER_DEAD)
+        .disable_notifier_created_event()
+        .disable_notifier_dropped_event()
+        .open_or_create()
+        .map_err(|e| ipc_err(&service, "cannot open the event service", e))?;
+
+    Ok((service, pubsub, event))
+}
+
+/// Publishes `T` on its topic and wakes the subscribers.
+pub struct TopicPublisher<T: TopicSample> {
+    service: String,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl<T: TopicSample> TopicPublisher<T> {
+    pub fn open(node: &Node<ipc::Service>, instance: &str) -> Result<Self, TopicError> {
+        let (service, pubsub, event) = open_services::<T>(node, instance)?;
+        let publisher = pubsub
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc_err(&service, "cannot create the publisher", e))?;
+        let notifier = event
+            .notifier_builder()
+            .default_event_id(EVENT_SAMPLE)
+            .create()
+            .map_err(|e| ipc_err(&service, "cannot create the notifier", e))?;
+        Ok(Self {
+            service,
+            publisher,
+            notifier,
+        })
+    }
+
+    /// Writes `value` straight into a loaned shared-memory slot, sends it and
+    /// notifies the listeners. Returns the number of subscribers reached.
+    pub fn publish(&self, value: &T) -> Result<usize, TopicError> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err(&self.service, "loan failed", e))?;
+        let sample = sample.write_payload(*value);
+        let delivered = sample
+            .send()
+            .map_err(|e| ipc_err(&self.service, "send failed", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| ipc_err(&self.service, "notify failed", e))?;
+        Ok(delivered)
+    }
+
+    /// Sends without waking anyone (for busy-polling readers).
+    pub fn publish_silent(&self, value: &T) -> Result<usize, TopicError> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err(&self.service, "loan failed", e))?;
+        sample
+            .write_payload(*value)
+            .send()
+            .map_err(|e| ipc_err(&self.service, "send failed", e))
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+/// What a wake-up of [`TopicSubscriber::wait`] brought.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Wake {
+    /// At least one sample notification arrived.
+    pub samples: bool,
+    /// iceoryx2 reported a publisher of this topic dead.
+    pub publisher_dead: bool,
+}
+
+/// Receives `T` from its topic; sleeps on the topic's event until data arrives.
+pub struct TopicSubscriber<T: TopicSample> {
+    service: String,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+}
+
+impl<T: TopicSample> TopicSubscriber<T> {
+    /// Opens with the topic's default queue length.
+    pub fn open(node: &Node<ipc::Service>, instance: &str) -> Result<Self, TopicError> {
+        Self::open_with_buffer(node, instance, T::TOPIC.settings().max_subscriber_buffer)
+    }
+
+    /// Opens with a queue of `buffer` samples (at most the topic's maximum).
+    pub fn open_with_buffer(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        buffer: usize,
+    ) -> Result<Self, TopicError> {
+        let (service, pubsub, event) = open_services::<T>(node, instance)?;
+        let buffer = buffer.clamp(1, T::TOPIC.settings().max_subscriber_buffer);
+        let subscriber = pubsub
+            .subscriber_builder()
+            .buffer_size(buffer)
+            .create()
+            .map_err(|e| ipc_err(&service, "cannot create the subscriber", e))?;
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err(&service, "cannot create the listener", e))?;
+        Ok(Self {
+            service,
+            subscriber,
+            listener,
+        })
+    }
+
+    /// Sleeps until a notification arrives or `timeout` passes; consumes all
+    /// pending notifications (a listener left with pending events would make
+    /// every later wait return at once).
+    pub fn wait(&self, timeout: Duration) -> Result<Wake, TopicError> {
+        let mut wake = Wake::default();
+        self.listener
+            .timed_wait(|e| Self::note(&mut wake, e.id), timeout)
+            .map_err(|e| ipc_err(&self.service, "wait failed", e))?;
+        Ok(wake)
+    }
+
+    /// Consumes pending notifications without sleeping.
+    pub fn drain_events(&self) -> Result<Wake, TopicError> {
+        let mut wake = Wake::default();
+        self.listener
+            .try_wait(|e| Self::note(&mut wake, e.id))
+            .map_err(|e| ipc_err(&self.service, "wait failed", e))?;
+        Ok(wake)
+    }
+
+    fn note(wake: &mut Wake, id: EventId) {
+        if id == EVENT_PUBLISHER_DEAD {
+            wake.publisher_dead = true;
+        } else {
+            wake.samples = true;
+        }
+    }
+
+    /// The oldest queued sample, copied out; `Ok(None)` when the queue is empty.
+    /// A sample with another layout version is an error (and is consumed).
+    pub fn receive(&self) -> Result<Option<T>, TopicError> {
+        match self
+            .subscriber
+            .receive()
+            .map_err(|e| ipc_err(&self.service, "receive failed", e))?
+        {
+            None => Ok(None),
+            Some(sample) => {
+                let value = *sample.payload();
+                if value.layout_version() != LAYOUT_VERSION {
+                    return Err(TopicError::SampleVersion {
+                        service: self.service.clone(),
+                        got: value.layout_version(),
+                        expected: LAYOUT_VERSION,
+                    });
+                }
+                Ok(Some(value))
+            }
+        }
+    }
+
+    /// Drains the queue and returns the newest sample and how many older ones
+    /// were skipped.
+    pub fn latest(&self) -> Result<Option<(T, usize)>, TopicError> {
+        let mut newest = None;
+        let mut skipped = 0;
+        while let Some(v) = self.receive()? {
+            if newest.is_some() {
+                skipped += 1;
+            }
+            newest = Some(v);
+        }
+        Ok(newest.map(|v| (v, skipped)))
+    }
+
+    /// Whether a sample is queued (no syscall: a shared-memory read).
+    pub fn has_samples(&self) -> Result<bool, TopicError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| ipc_err(&self.service, "has_samples failed", e))
+    }
+
+    /// The listener, to attach to a WaitSet together with other sources.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}

@@ -1,0 +1,89 @@
+//! Pins the byte layout of every sample: a change here is a change of the
+//! inter-process contract and must bump `LAYOUT_VERSION`.
+
+use core::mem::{align_of, offset_of, size_of};
+use ipc_types::*;
+
+macro_rules! pin {
+    ($t:ty, size $size:expr, fp $fp:expr, [$($f:ident @ $off:expr),* $(,)?]) => {{
+        assert_eq!(size_of::<$t>(), $size, "size of {}", stringify!($t));
+        assert_eq!(align_of::<$t>(), 8, "alignment of {}", stringify!($t));
+        $( assert_eq!(offset_of!($t, $f), $off, "offset of {}::{}", stringify!($t), stringify!($f)); )*
+        assert_eq!(<$t as TopicSample>::layout_fingerprint(), $fp, "fingerprint of {}", stringify!($t));
+    }};
+}
+
+#[test]
+fn layout_version_is_pinned() {
+    // Bump together with the offsets below.
+    assert_eq!(LAYOUT_VERSION, 1);
+}
+
+#[test]
+fn trace_layout() {
+    assert_eq!(size_of::<Trace>(), 56);
+    assert_eq!(offset_of!(Trace, imu_seq), 0);
+    assert_eq!(offset_of!(Trace, sensor_time_us), 8);
+    assert_eq!(offset_of!(Trace, rx_ns), 16);
+    assert_eq!(offset_of!(Trace, hop_ns), 24);
+}
+
+#[test]
+fn imu_sample_layout() {
+    pin!(ImuSample, size 136, fp 0x73f96e55ea58e260, [
+        layout_version @ 0, valid @ 4, trace @ 8, gyro_rad_s @ 64, accel_m_s2 @ 88, mag_gauss @ 112,
+    ]);
+}
+
+#[test]
+fn rc_sample_layout() {
+    pin!(RcSample, size 80, fp 0xde539597f53efa54, [
+        layout_version @ 0, flags @ 4, seq @ 8, sensor_time_us @ 16, rx_ns @ 24, publish_ns @ 32,
+        channels_us @ 40, channel_count @ 76, rssi @ 77, arm_switch @ 78, mode_switch @ 79,
+    ]);
+}
+
+#[test]
+fn attitude_sample_layout() {
+    pin!(AttitudeSample, size 200, fp 0xc16dbd1d80eb22c0, [
+        layout_version @ 0, status @ 4, trace @ 8, q @ 64, gyro_bias_rad_s @ 96, rate_rad_s @ 120,
+        euler_rad @ 144, dt_s @ 168, imu_rate_hz @ 176, missed_deadlines @ 184, rejected_samples @ 192,
+    ]);
+}
+
+#[test]
+fn control_sample_layout() {
+    pin!(ControlSample, size 184, fp 0x118fe54eadb67e44, [
+        layout_version @ 0, flags @ 4, trace @ 8, torque_nm @ 64, thrust_n @ 88, q_desired @ 96,
+        euler_desired_rad @ 128, integral @ 152, controller_id @ 176, _reserved @ 180,
+    ]);
+}
+
+#[test]
+fn actuator_sample_layout() {
+    pin!(ActuatorSample, size 128, fp 0xab22841fbabddaf4, [
+        layout_version @ 0, flags @ 4, trace @ 8, motor_rad_s @ 64, pwm_us @ 96, safe_state @ 104,
+        _reserved @ 108, commands_sent @ 112, send_failures @ 120,
+    ]);
+}
+
+#[test]
+fn truth_sample_layout() {
+    pin!(TruthSample, size 216, fp 0xde746a179b43fcc0, [
+        layout_version @ 0, flags @ 4, imu_seq @ 8, sim_time_us @ 16, publish_ns @ 24, q @ 32,
+        rate_rad_s @ 64, euler_rad @ 88, position_m @ 112, velocity_m_s @ 136, motor_rad_s @ 160,
+        gyro_bias_rad_s @ 192,
+    ]);
+}
+
+#[test]
+fn trace_latency_uses_reception_as_origin() {
+    let mut t = Trace {
+        rx_ns: 1_000,
+        ..Trace::default()
+    };
+    assert_eq!(t.latency_ns(hop::ACTUATOR), None);
+    t.hop_ns[hop::ACTUATOR] = 21_000;
+    assert_eq!(t.latency_ns(hop::ACTUATOR), Some(20_000));
+    assert_eq!(t.latency_ns(99), None);
+}
