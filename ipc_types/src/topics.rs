@@ -161,7 +161,14 @@ macro_rules! topic_sample {
 topic_sample!(
     ImuSample,
     Topic::Imu,
-    [layout_version, valid, trace, gyro_rad_s, accel_m_s2, mag_gauss]
+    [
+        layout_version,
+        valid,
+        trace,
+        gyro_rad_s,
+        accel_m_s2,
+        mag_gauss
+    ]
 );
 topic_sample!(
     RcSample,

@@ -110,7 +110,10 @@ fn a_topic_with_another_layout_is_refused_with_a_clear_error() {
     };
     assert!(matches!(err, TopicError::LayoutMismatch { .. }), "{err}");
     let msg = err.to_string();
-    assert!(msg.contains("layout mismatch") && msg.contains("/imu"), "{msg}");
+    assert!(
+        msg.contains("layout mismatch") && msg.contains("/imu"),
+        "{msg}"
+    );
 }
 
 #[test]

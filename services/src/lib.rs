@@ -1,1 +1,23 @@
-pub fn placeholder() {}
+//! The flight library: the thesis algorithms as pure code (no I/O, no
+//! allocation inside a step), and around them what the processes need.
+//!
+//! By thesis chapter:
+//! - [`math`]: attitude representations, Chapter 2;
+//! - [`model`]: the quadrotor model and rotor allocation, Chapter 3;
+//! - [`identification`]: thrust/torque coefficients and bifilar-pendulum inertia, Section 3.2;
+//! - [`estimation`]: the nonlinear observer, prefilters and sensor calibration, Chapter 4;
+//! - [`control`]: RC mapping, the three attitude controllers, mixer and PWM, Chapters 5–6;
+//!
+//! and for the processes:
+//! - [`config`]: the strict TOML configuration;
+//! - [`sim`]: the simulated Pixhawk's plant and sensors (pure, stepped by its process).
+
+pub mod cli;
+pub mod config;
+pub mod control;
+pub mod estimation;
+pub mod identification;
+pub mod io;
+pub mod math;
+pub mod model;
+pub mod sim;

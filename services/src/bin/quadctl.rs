@@ -1,1 +1,4 @@
-fn main() {}
+//! `quadctl`: fly, replay, calibrate, identify (see `quadctl --help`).
+fn main() -> std::process::ExitCode {
+    services::cli::main()
+}

@@ -1,0 +1,200 @@
+//! `quadctl`: the command line of the stack. Each subcommand lives in its own
+//! module; this one only parses and dispatches.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::config::ConfigError;
+use crate::io::InputError;
+
+mod calibrate_mag;
+mod estimate;
+mod identify;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "quadctl",
+    version,
+    about = "Quadrotor attitude estimation and control: fly, replay, calibrate, identify"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the nonlinear observer (4.7)/(4.8) over an IMU recording.
+    Estimate(EstimateArgs),
+    /// Fit the magnetometer model (4.11) to a recording, (4.13)–(4.16).
+    CalibrateMag(CalibrateMagArgs),
+    /// Moment of inertia from a bifilar-pendulum oscillation record, (3.18).
+    Inertia(InertiaArgs),
+    /// Thrust and torque coefficients from propeller data, (3.16)/(3.17).
+    IdentifyProp(IdentifyPropArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct EstimateArgs {
+    /// CSV with header t_s,gx,gy,gz,ax,ay,az,mx,my,mz (rad/s, m/s², any mag unit); .csv.gz read directly
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Output CSV: t_s,qw,qx,qy,qz,roll_deg,pitch_deg,yaw_deg,bx,by,bz
+    #[arg(long)]
+    pub output: PathBuf,
+    /// m_I in the earth (NED) frame, any unit [default: the value of Section 4.3]
+    #[arg(long, value_name = "N,E,D", value_parser = parse_vec3)]
+    pub mag_ref: Option<[f64; 3]>,
+    /// Initial roll,pitch,yaw in degrees [default: from the first accelerometer + magnetometer sample]
+    #[arg(long, value_name = "R,P,Y", value_parser = parse_vec3, allow_hyphen_values = true)]
+    pub initial_euler_deg: Option<[f64; 3]>,
+    /// Observer gains k1,k2,k3,k4 [default: (4.18)]
+    #[arg(long, value_name = "K1,K2,K3,K4", value_parser = parse_vec4)]
+    pub gains: Option<[f64; 4]>,
+    /// k_b of (4.8)
+    #[arg(long)]
+    pub kb: Option<f64>,
+    /// Δ of sat_Δ (4.4), rad/s
+    #[arg(long)]
+    pub delta: Option<f64>,
+    /// Accelerometer prefilter cutoff, Hz [default 40]
+    #[arg(long)]
+    pub accel_cutoff_hz: Option<f64>,
+    /// Magnetometer prefilter cutoff, Hz [default 10]
+    #[arg(long)]
+    pub mag_cutoff_hz: Option<f64>,
+    /// Configuration file whose [observer] section gives the defaults
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct CalibrateMagArgs {
+    /// CSV with columns mx,my,mz (≥ 1000 samples rotated through all axes)
+    #[arg(long)]
+    pub input: PathBuf,
+    /// ‖m_I‖, in the recording's unit [default: ‖m_I‖ of Section 4.3]
+    #[arg(long)]
+    pub field_norm: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Axis {
+    Roll,
+    Pitch,
+    Yaw,
+}
+
+#[derive(Debug, Args)]
+pub struct InertiaArgs {
+    /// CSV with columns t_s and angle (any unit: only its frequency matters)
+    #[arg(long)]
+    pub input: PathBuf,
+    #[arg(long, value_enum)]
+    pub axis: Axis,
+    /// Distance between the strings, m
+    #[arg(long)]
+    pub d: f64,
+    /// Length of the strings, m
+    #[arg(long)]
+    pub l: f64,
+    /// Mass of the suspended body, kg
+    #[arg(long)]
+    pub m: f64,
+    /// Gravity, m/s²
+    #[arg(long, default_value_t = 9.81)]
+    pub g: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct IdentifyPropArgs {
+    /// Steady-state thrust in kilogram-force (Table 3.1: 0.527)
+    #[arg(long)]
+    pub thrust_kg: f64,
+    /// Reactive torque, N·m (Table 3.1: 0.08)
+    #[arg(long)]
+    pub torque_nm: f64,
+    /// Propeller speed, rpm (Table 3.1: 6620)
+    #[arg(long)]
+    pub rpm: f64,
+    /// Gravity used to turn kgf into N
+    #[arg(long, default_value_t = 9.81)]
+    pub g: f64,
+}
+
+/// Why a command failed. Bad input exits with 2, a runtime failure with 1.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("{0}")]
+    Usage(String),
+    #[error(transparent)]
+    Input(#[from] InputError),
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{0}")]
+    Runtime(String),
+}
+
+impl CliError {
+    pub fn exit_code(&self) -> ExitCode {
+        match self {
+            CliError::Runtime(_) => ExitCode::from(1),
+            _ => ExitCode::from(2),
+        }
+    }
+}
+
+fn parse_list<const N: usize>(s: &str) -> Result<[f64; N], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(format!(
+            "expected {N} comma-separated numbers, got {}",
+            parts.len()
+        ));
+    }
+    let mut out = [0.0; N];
+    for (o, p) in out.iter_mut().zip(parts) {
+        *o = p
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{p:?} is not a finite number"))?;
+    }
+    Ok(out)
+}
+
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    parse_list::<3>(s)
+}
+
+fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
+    parse_list::<4>(s)
+}
+
+/// Entry point of the `quadctl` binary.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // clap prints help/version to stdout (exit 0) and errors to stderr (exit 2).
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match &cli.command {
+        Command::Estimate(a) => estimate::run(a),
+        Command::CalibrateMag(a) => calibrate_mag::run(a),
+        Command::Inertia(a) => identify::inertia(a),
+        Command::IdentifyProp(a) => identify::identify_prop(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("quadctl: error: {e}");
+            e.exit_code()
+        }
+    }
+}

@@ -1,0 +1,915 @@
+//! The configuration: every parameter of the stack, in TOML, with the thesis
+//! values in `config/default.toml`.
+//!
+//! Loading is strict: an unknown key, a missing key or a value out of its
+//! range is an error that names the key (`observer.k3: must be > k4 …`).
+//! A file may start with `base = "default.toml"` (relative to itself): it is
+//! then laid over that base, key by key, and the result must be complete.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// The configuration shipped in the repository, compiled in so the binaries
+/// run from anywhere.
+pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{origin}: TOML syntax error: {message}")]
+    Syntax { origin: String, message: String },
+    #[error("{origin}: {key}: {message}")]
+    Key {
+        origin: String,
+        key: String,
+        message: String,
+    },
+    #[error("{origin}: invalid values:\n  {}", .problems.join("\n  "))]
+    Invalid {
+        origin: String,
+        problems: Vec<String>,
+    },
+}
+
+/// All sections. Field names are the TOML keys.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub pipeline: PipelineConfig,
+    pub vehicle: VehicleConfig,
+    pub observer: ObserverConfig,
+    pub estimator: EstimatorConfig,
+    pub calibration: CalibrationConfig,
+    pub rc: RcConfig,
+    pub controller: ControllerConfig,
+    pub mixer: MixerConfig,
+    pub pwm: PwmConfig,
+    pub actuator: ActuatorConfig,
+    pub link: LinkConfig,
+    pub processes: ProcessesConfig,
+}
+
+/// `[pipeline]`: what ties the processes together.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    /// Prefix of every iceoryx2 service name (`<instance>/imu`, …); the
+    /// environment variable `QUAD_INSTANCE` overrides it.
+    pub instance: String,
+    /// Nominal IMU rate: the estimator's 1 kHz clock and watchdog period.
+    pub imu_rate_hz: f64,
+}
+
+/// `[vehicle]`: Table 3.3 and the motor limits of Fig. 3.2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleConfig {
+    pub mass_kg: f64,
+    pub gravity_m_s2: f64,
+    /// diag(I_φ, I_θ, I_ψ), (3.20).
+    pub inertia_kg_m2: [f64; 3],
+    /// b of (3.16), N·s²/rad².
+    pub thrust_coeff: f64,
+    /// κ of (3.17), N·m·s²/rad².
+    pub torque_coeff: f64,
+    /// d of Section 3.2.4: rotor to centre of mass, m.
+    pub arm_length_m: f64,
+    /// ϖ_max: 10464 rpm at 100 % throttle (Fig. 3.2).
+    pub motor_max_rad_s: f64,
+    /// Lowest speed of an armed motor (ESC idle).
+    pub motor_idle_rad_s: f64,
+}
+
+/// `[observer]`: the nonlinear observer (4.3)–(4.8) with the gains (4.18).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObserverConfig {
+    pub k1: f64,
+    pub k2: f64,
+    pub k3: f64,
+    pub k4: f64,
+    pub kb: f64,
+    /// Δ of sat_Δ (4.4), rad/s.
+    pub delta: f64,
+    /// m_I of Section 4.3 (NED, any unit: only its direction is used).
+    pub mag_ref: [f64; 3],
+    /// Initial b̂(0), rad/s.
+    pub initial_bias_rad_s: [f64; 3],
+    /// Low-pass prefilter cutoffs of Section 4.3.
+    pub accel_cutoff_hz: f64,
+    pub mag_cutoff_hz: f64,
+}
+
+/// `[estimator]`: the estimator process around the observer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// Propagate on the last gyro when a sample misses its deadline.
+    pub watchdog: bool,
+    /// A sample is late when it has not arrived `1 + deadline_slack` periods
+    /// after the previous one.
+    pub deadline_slack: f64,
+    /// After this many consecutive misses the estimate is marked invalid.
+    pub max_missed_in_row: u32,
+    /// Largest dt integrated at once (a longer gap is integrated in pieces
+    /// only up to this, then the estimate is marked invalid).
+    pub max_dt_s: f64,
+    /// Input validation (a sample outside is rejected and counted).
+    pub gyro_limit_rad_s: f64,
+    pub accel_limit_m_s2: f64,
+    pub mag_limit_gauss: f64,
+}
+
+/// `[calibration]`: Section 4.2, applied by ingest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalibrationConfig {
+    /// b̂_g removed from every gyro sample (0 when the observer's b̂ is trusted).
+    pub gyro_bias_rad_s: [f64; 3],
+    /// b̂_a removed from every accelerometer sample.
+    pub accel_bias_m_s2: [f64; 3],
+    /// ε, δ, ϱ of D and b_m in (4.11), values (4.16); corrected with (4.17).
+    pub mag_scale: [f64; 3],
+    pub mag_misalignment_rad: [f64; 3],
+    pub mag_offset: [f64; 3],
+}
+
+/// One stick channel of Table 5.1.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RcChannel {
+    /// 1-based channel number.
+    pub channel: u8,
+    pub min_us: u16,
+    pub trim_us: u16,
+    pub max_us: u16,
+    /// Mirror the stick (for transmitters wired the other way).
+    pub reversed: bool,
+}
+
+/// `[rc]`: Section 5.1.2.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RcConfig {
+    pub roll: RcChannel,
+    pub pitch: RcChannel,
+    pub throttle: RcChannel,
+    pub yaw: RcChannel,
+    /// Degrees of roll/pitch per µs from trim: 1/S_f with S_f = 20 (5.2)/(5.3).
+    pub angle_deg_per_us: f64,
+    /// Yaw rate at full stick for the integration (5.4), deg/s.
+    pub yaw_rate_max_deg_s: f64,
+    /// Sticks within this many µs of trim count as centred.
+    pub deadband_us: u16,
+    /// Channel of the arm switch (0: arming gesture only).
+    pub arm_channel: u8,
+    /// Channel of the mode switch (0: none).
+    pub mode_channel: u8,
+    /// Seconds the arming / disarming gesture must be held.
+    pub gesture_hold_s: f64,
+    /// No RC frame for this long: RC lost.
+    pub timeout_ms: u32,
+}
+
+/// Which control law of Chapter 6 flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// (6.10)
+    Pd,
+    /// (6.13)
+    Pid,
+    /// (6.19)/(6.20)
+    Nested,
+}
+
+/// `[controller]`: the three laws and what they share.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    /// Integrators run only above this thrust, as a fraction of m·g (a
+    /// vehicle on the ground would wind up).
+    pub airborne_thrust_ratio: f64,
+    /// Largest torque command per axis, N·m.
+    pub torque_limit_nm: [f64; 3],
+    pub pd: PdConfig,
+    pub pid: PidConfig,
+    pub nested: NestedConfig,
+}
+
+/// (6.11)
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PdConfig {
+    pub alpha: f64,
+    pub gamma1: [f64; 3],
+}
+
+/// (6.14) plus anti-windup limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidConfig {
+    pub alpha: f64,
+    pub gamma1: [f64; 3],
+    pub k1: f64,
+    pub k2: f64,
+    /// Largest torque each integral term may contribute, N·m.
+    pub integral_limit_nm: f64,
+}
+
+/// (6.21) plus the derivative filter and anti-windup limit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NestedConfig {
+    pub k: f64,
+    pub gamma: f64,
+    pub kp: f64,
+    pub kd: f64,
+    /// First-order low-pass on the derivative term of (6.20).
+    pub derivative_cutoff_hz: f64,
+    /// Largest rate the integral of (6.19) may command, rad/s.
+    pub integral_limit_rad_s: f64,
+    /// Largest rate the outer loop may command, rad/s.
+    pub rate_limit_rad_s: f64,
+}
+
+/// `[mixer]`: inverse of (3.4)–(3.7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MixerConfig {
+    /// Keep roll/pitch torque when the motors saturate by moving the
+    /// collective (PX4's "airmode" for roll/pitch); yaw is given up first.
+    pub prioritize_attitude: bool,
+}
+
+/// `[pwm]`: (5.5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PwmConfig {
+    /// P_𝒯,min and P_𝒯,max: the ESC range calibrated from the throttle channel.
+    pub min_us: u16,
+    pub max_us: u16,
+    /// Sent while disarmed (motors stopped).
+    pub disarmed_us: u16,
+}
+
+/// Output backend of the actuator (and what the simulated Pixhawk accepts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutputBackend {
+    /// SET_ACTUATOR_CONTROL_TARGET, PX4 ≤ v1.13 offboard.
+    Px4ActuatorTarget,
+    /// RC_CHANNELS_OVERRIDE with SERVOn_FUNCTION = RCINn, ArduPilot.
+    ArdupilotRcOverride,
+}
+
+/// `[actuator]`: the last line of defence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorConfig {
+    pub backend: OutputBackend,
+    /// A control input older than this is stale.
+    pub input_deadline_ms: f64,
+    /// Stale: keep the last good command this long…
+    pub hold_ms: f64,
+    /// …then ramp the collective from its last value to idle over this time,
+    /// zero torque, then disarm.
+    pub ramp_down_s: f64,
+}
+
+/// `[link]`: the MAVLink connection to the autopilot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    /// `serial:<device>:<baud>`, `udpin:<ip>:<port>` or `udpout:<ip>:<port>`;
+    /// `sim` = the simulated Pixhawk started by the launcher.
+    pub url: String,
+    /// Our MAVLink system/component id (companion computer: 1/191 on PX4;
+    /// for ArduPilot's RC override the system id must equal SYSID_MYGCS).
+    pub system_id: u8,
+    pub component_id: u8,
+    /// The autopilot's ids (0 = accept any).
+    pub target_system: u8,
+    pub target_component: u8,
+    /// HIGHRES_IMU and RC_CHANNELS rates requested with SET_MESSAGE_INTERVAL.
+    pub imu_stream_hz: f64,
+    pub rc_stream_hz: f64,
+    /// No autopilot HEARTBEAT for this long: link lost, reconnect.
+    pub heartbeat_timeout_ms: u32,
+}
+
+/// Where and how one process runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessPlacement {
+    /// CPU core to pin to (-1: not pinned).
+    pub core: i32,
+    /// SCHED_FIFO priority 1–99 (0: normal scheduling).
+    pub priority: u8,
+}
+
+/// `[processes.*]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessesConfig {
+    pub ingest: ProcessPlacement,
+    pub estimator: ProcessPlacement,
+    pub controller: ProcessPlacement,
+    pub actuator: ProcessPlacement,
+    pub sim: ProcessPlacement,
+}
+
+impl Config {
+    /// The shipped default (thesis values).
+    pub fn default_config() -> Config {
+        // The shipped file is tested; failing here is a build defect.
+        Self::from_toml_str(DEFAULT_TOML, "config/default.toml")
+            .unwrap_or_else(|e| panic!("the built-in config/default.toml is invalid: {e}"))
+    }
+
+    /// Loads `path`, laying it over its `base` file if it names one.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let value = load_value(path, 0)?;
+        Self::from_value(value, &path.display().to_string())
+    }
+
+    /// Parses a complete configuration (or one with `base = "default"`,
+    /// meaning the built-in default).
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let mut value = parse(text, origin)?;
+        if let Some(base) = take_base(&mut value, origin)? {
+            if base != "default" {
+                return Err(ConfigError::Key {
+                    origin: origin.into(),
+                    key: "base".into(),
+                    message: "only \"default\" can be used without a file path".into(),
+                });
+            }
+            let mut merged = parse(DEFAULT_TOML, "config/default.toml")?;
+            overlay(&mut merged, value);
+            value = merged;
+        }
+        Self::from_value(value, origin)
+    }
+
+    /// Applies `key=value` overrides (TOML values, dotted keys) on top.
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Config, ConfigError> {
+        let mut value = toml::Value::try_from(self).map_err(|e| ConfigError::Syntax {
+            origin: "configuration".into(),
+            message: e.to_string(),
+        })?;
+        for o in overrides {
+            let (key, raw) = o.split_once('=').ok_or_else(|| ConfigError::Key {
+                origin: "--set".into(),
+                key: o.clone(),
+                message: "expected key=value".into(),
+            })?;
+            let key = key.trim();
+            let parsed: toml::Value = parse(&format!("v = {}", raw.trim()), "--set")
+                .ok()
+                .and_then(|t| t.get("v").cloned())
+                .unwrap_or_else(|| toml::Value::String(raw.trim().to_string()));
+            set_dotted(&mut value, key, parsed).map_err(|message| ConfigError::Key {
+                origin: "--set".into(),
+                key: key.into(),
+                message,
+            })?;
+        }
+        Self::from_value(value, "--set")
+    }
+
+    fn from_value(value: toml::Value, origin: &str) -> Result<Config, ConfigError> {
+        let config: Config = serde_path_to_error::deserialize(value).map_err(|e| {
+            let key = e.path().to_string();
+            ConfigError::Key {
+                origin: origin.into(),
+                key: if key == "." {
+                    "(top level)".into()
+                } else {
+                    key
+                },
+                message: e.into_inner().to_string(),
+            }
+        })?;
+        let problems = config.validate();
+        if problems.is_empty() {
+            Ok(config)
+        } else {
+            Err(ConfigError::Invalid {
+                origin: origin.into(),
+                problems,
+            })
+        }
+    }
+
+    /// The service-name prefix: `QUAD_INSTANCE` if set, else `pipeline.instance`.
+    pub fn instance(&self) -> String {
+        std::env::var("QUAD_INSTANCE").unwrap_or_else(|_| self.pipeline.instance.clone())
+    }
+
+    /// Every range check, each problem naming its key.
+    pub fn validate(&self) -> Vec<String> {
+        let mut v = Checks::default();
+        let c = self;
+        if ipc_types::validate_instance(&c.pipeline.instance).is_err() {
+            v.fail("pipeline.instance", "use 1–64 characters of [A-Za-z0-9_-]");
+        }
+        v.range("pipeline.imu_rate_hz", c.pipeline.imu_rate_hz, 50.0, 8000.0);
+
+        let ve = &c.vehicle;
+        v.range("vehicle.mass_kg", ve.mass_kg, 0.05, 100.0);
+        v.range("vehicle.gravity_m_s2", ve.gravity_m_s2, 9.7, 9.9);
+        for (i, x) in ve.inertia_kg_m2.iter().enumerate() {
+            v.range(&format!("vehicle.inertia_kg_m2[{i}]"), *x, 1e-5, 10.0);
+        }
+        v.range("vehicle.thrust_coeff", ve.thrust_coeff, 1e-9, 1e-2);
+        v.range("vehicle.torque_coeff", ve.torque_coeff, 1e-11, 1e-3);
+        v.range("vehicle.arm_length_m", ve.arm_length_m, 0.02, 2.0);
+        v.range("vehicle.motor_max_rad_s", ve.motor_max_rad_s, 50.0, 1e5);
+        v.range(
+            "vehicle.motor_idle_rad_s",
+            ve.motor_idle_rad_s,
+            0.0,
+            ve.motor_max_rad_s * 0.5,
+        );
+        let hover = (ve.mass_kg * ve.gravity_m_s2 / (4.0 * ve.thrust_coeff)).sqrt();
+        if hover >= 0.95 * ve.motor_max_rad_s {
+            v.fail(
+                "vehicle.motor_max_rad_s",
+                &format!("hover needs {hover:.0} rad/s per motor: no margin left to control"),
+            );
+        }
+
+        let o = &c.observer;
+        for (k, x) in [
+            ("k1", o.k1),
+            ("k2", o.k2),
+            ("k3", o.k3),
+            ("k4", o.k4),
+            ("kb", o.kb),
+        ] {
+            v.range(&format!("observer.{k}"), x, 0.0, 1000.0);
+        }
+        if o.k3 <= o.k4 {
+            v.fail(
+                "observer.k3",
+                "must be greater than observer.k4 (Section 4.1)",
+            );
+        }
+        v.range("observer.delta", o.delta, 1e-6, 10.0);
+        let m = o.mag_ref;
+        if !m.iter().all(|x| x.is_finite()) || (m[0] * m[0] + m[1] * m[1]).sqrt() < 1e-9 {
+            v.fail("observer.mag_ref", "needs a finite, non-vertical field");
+        }
+        let b = o.initial_bias_rad_s;
+        if !b.iter().all(|x| x.is_finite())
+            || b.iter().map(|x| x * x).sum::<f64>().sqrt() >= o.delta
+        {
+            v.fail(
+                "observer.initial_bias_rad_s",
+                "needs ‖b̂(0)‖ < Δ (Section 4.1)",
+            );
+        }
+        let nyquist = 0.5 * c.pipeline.imu_rate_hz;
+        v.range("observer.accel_cutoff_hz", o.accel_cutoff_hz, 0.1, nyquist);
+        v.range("observer.mag_cutoff_hz", o.mag_cutoff_hz, 0.1, nyquist);
+
+        let e = &c.estimator;
+        v.range("estimator.deadline_slack", e.deadline_slack, 0.05, 20.0);
+        if e.max_missed_in_row == 0 {
+            v.fail("estimator.max_missed_in_row", "must be at least 1");
+        }
+        v.range("estimator.max_dt_s", e.max_dt_s, 1e-4, 1.0);
+        v.range("estimator.gyro_limit_rad_s", e.gyro_limit_rad_s, 1.0, 100.0);
+        v.range(
+            "estimator.accel_limit_m_s2",
+            e.accel_limit_m_s2,
+            10.0,
+            2000.0,
+        );
+        v.range("estimator.mag_limit_gauss", e.mag_limit_gauss, 0.1, 100.0);
+
+        let ca = &c.calibration;
+        for (i, x) in ca.gyro_bias_rad_s.iter().enumerate() {
+            v.range(&format!("calibration.gyro_bias_rad_s[{i}]"), *x, -0.5, 0.5);
+        }
+        for (i, x) in ca.accel_bias_m_s2.iter().enumerate() {
+            v.range(&format!("calibration.accel_bias_m_s2[{i}]"), *x, -3.0, 3.0);
+        }
+        for (i, x) in ca.mag_scale.iter().enumerate() {
+            v.range(&format!("calibration.mag_scale[{i}]"), *x, 0.05, 20.0);
+        }
+        for (i, x) in ca.mag_misalignment_rad.iter().enumerate() {
+            v.range(
+                &format!("calibration.mag_misalignment_rad[{i}]"),
+                *x,
+                -0.5,
+                0.5,
+            );
+        }
+        for (i, x) in ca.mag_offset.iter().enumerate() {
+            v.range(&format!("calibration.mag_offset[{i}]"), *x, -10.0, 10.0);
+        }
+
+        let r = &c.rc;
+        let mut channels = vec![];
+        for (name, ch) in [
+            ("roll", &r.roll),
+            ("pitch", &r.pitch),
+            ("throttle", &r.throttle),
+            ("yaw", &r.yaw),
+        ] {
+            let key = format!("rc.{name}");
+            if !(1..=18).contains(&ch.channel) {
+                v.fail(&format!("{key}.channel"), "must be 1–18");
+            }
+            channels.push(ch.channel);
+            if !(800..=2200).contains(&ch.min_us) || !(800..=2200).contains(&ch.max_us) {
+                v.fail(&key, "min_us and max_us must be within 800–2200 µs");
+            }
+            if !(ch.min_us <= ch.trim_us && ch.trim_us <= ch.max_us && ch.min_us + 100 < ch.max_us)
+            {
+                v.fail(
+                    &key,
+                    "needs min_us ≤ trim_us ≤ max_us with at least 100 µs of travel",
+                );
+            }
+        }
+        for (key, ch) in [
+            ("rc.arm_channel", r.arm_channel),
+            ("rc.mode_channel", r.mode_channel),
+        ] {
+            if ch > 18 {
+                v.fail(key, "must be 0 (none) or 1–18");
+            }
+            if ch != 0 {
+                channels.push(ch);
+            }
+        }
+        let mut sorted = channels.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != channels.len() {
+            v.fail("rc", "two functions share one channel");
+        }
+        v.range("rc.angle_deg_per_us", r.angle_deg_per_us, 1e-3, 1.0);
+        v.range("rc.yaw_rate_max_deg_s", r.yaw_rate_max_deg_s, 1.0, 720.0);
+        if r.deadband_us > 100 {
+            v.fail("rc.deadband_us", "must be at most 100 µs");
+        }
+        v.range("rc.gesture_hold_s", r.gesture_hold_s, 0.0, 10.0);
+        if !(20..=10_000).contains(&r.timeout_ms) {
+            v.fail("rc.timeout_ms", "must be 20–10000 ms");
+        }
+
+        let co = &c.controller;
+        v.range(
+            "controller.airborne_thrust_ratio",
+            co.airborne_thrust_ratio,
+            0.0,
+            1.5,
+        );
+        for (i, x) in co.torque_limit_nm.iter().enumerate() {
+            v.range(&format!("controller.torque_limit_nm[{i}]"), *x, 1e-3, 100.0);
+        }
+        v.range("controller.pd.alpha", co.pd.alpha, 0.0, 1000.0);
+        for (i, x) in co.pd.gamma1.iter().enumerate() {
+            v.range(&format!("controller.pd.gamma1[{i}]"), *x, 0.0, 100.0);
+        }
+        v.range("controller.pid.alpha", co.pid.alpha, 0.0, 1000.0);
+        for (i, x) in co.pid.gamma1.iter().enumerate() {
+            v.range(&format!("controller.pid.gamma1[{i}]"), *x, 0.0, 100.0);
+        }
+        v.range("controller.pid.k1", co.pid.k1, 0.0, 1000.0);
+        v.range("controller.pid.k2", co.pid.k2, 0.0, 1000.0);
+        v.range(
+            "controller.pid.integral_limit_nm",
+            co.pid.integral_limit_nm,
+            0.0,
+            100.0,
+        );
+        let n = &co.nested;
+        v.range("controller.nested.k", n.k, 0.0, 1000.0);
+        v.range("controller.nested.gamma", n.gamma, 0.0, 1000.0);
+        v.range("controller.nested.kp", n.kp, 0.0, 100.0);
+        v.range("controller.nested.kd", n.kd, 0.0, 10.0);
+        v.range(
+            "controller.nested.derivative_cutoff_hz",
+            n.derivative_cutoff_hz,
+            0.1,
+            nyquist,
+        );
+        v.range(
+            "controller.nested.integral_limit_rad_s",
+            n.integral_limit_rad_s,
+            0.0,
+            50.0,
+        );
+        v.range(
+            "controller.nested.rate_limit_rad_s",
+            n.rate_limit_rad_s,
+            0.1,
+            50.0,
+        );
+
+        let p = &c.pwm;
+        if !(800 <= p.min_us && p.min_us + 100 <= p.max_us && p.max_us <= 2200) {
+            v.fail("pwm", "needs 800 ≤ min_us, min_us + 100 ≤ max_us ≤ 2200");
+        }
+        if !(800..=p.min_us).contains(&p.disarmed_us) {
+            v.fail("pwm.disarmed_us", "must be within 800 µs … pwm.min_us");
+        }
+
+        let a = &c.actuator;
+        v.range(
+            "actuator.input_deadline_ms",
+            a.input_deadline_ms,
+            1.0,
+            1000.0,
+        );
+        v.range("actuator.hold_ms", a.hold_ms, 0.0, 5000.0);
+        v.range("actuator.ramp_down_s", a.ramp_down_s, 0.0, 60.0);
+
+        let l = &c.link;
+        if l.url.trim().is_empty() {
+            v.fail("link.url", "must not be empty");
+        }
+        if l.system_id == 0 {
+            v.fail("link.system_id", "must be 1–255");
+        }
+        v.range("link.imu_stream_hz", l.imu_stream_hz, 1.0, 8000.0);
+        v.range("link.rc_stream_hz", l.rc_stream_hz, 1.0, 500.0);
+        if !(100..=60_000).contains(&l.heartbeat_timeout_ms) {
+            v.fail("link.heartbeat_timeout_ms", "must be 100–60000 ms");
+        }
+
+        for (name, pl) in [
+            ("ingest", &c.processes.ingest),
+            ("estimator", &c.processes.estimator),
+            ("controller", &c.processes.controller),
+            ("actuator", &c.processes.actuator),
+            ("sim", &c.processes.sim),
+        ] {
+            if pl.core < -1 || pl.core > 1023 {
+                v.fail(
+                    &format!("processes.{name}.core"),
+                    "must be -1 (unpinned) or 0–1023",
+                );
+            }
+            if pl.priority > 99 {
+                v.fail(&format!("processes.{name}.priority"), "must be 0–99");
+            }
+        }
+        v.problems
+    }
+}
+
+/// Collects range problems with their key.
+#[derive(Default)]
+pub(crate) struct Checks {
+    pub problems: Vec<String>,
+}
+
+impl Checks {
+    pub fn fail(&mut self, key: &str, msg: &str) {
+        self.problems.push(format!("{key}: {msg}"));
+    }
+    pub fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
+        if !(x.is_finite() && x >= lo && x <= hi) {
+            self.problems.push(format!(
+                "{key}: {x} is outside the allowed range [{lo}, {hi}]"
+            ));
+        }
+    }
+}
+
+fn parse(text: &str, origin: &str) -> Result<toml::Value, ConfigError> {
+    text.parse::<toml::Table>()
+        .map(toml::Value::Table)
+        .map_err(|e| ConfigError::Syntax {
+            origin: origin.into(),
+            message: e.to_string(),
+        })
+}
+
+fn take_base(value: &mut toml::Value, origin: &str) -> Result<Option<String>, ConfigError> {
+    let Some(table) = value.as_table_mut() else {
+        return Ok(None);
+    };
+    match table.remove("base") {
+        None => Ok(None),
+        Some(toml::Value::String(s)) => Ok(Some(s)),
+        Some(_) => Err(ConfigError::Key {
+            origin: origin.into(),
+            key: "base".into(),
+            message: "must be a string (a path relative to this file, or \"default\")".into(),
+        }),
+    }
+}
+
+fn load_value(path: &Path, depth: usize) -> Result<toml::Value, ConfigError> {
+    let origin = path.display().to_string();
+    if depth > 8 {
+        return Err(ConfigError::Key {
+            origin,
+            key: "base".into(),
+            message: "base files nest deeper than 8 (a cycle?)".into(),
+        });
+    }
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut value = parse(&text, &origin)?;
+    match take_base(&mut value, &origin)? {
+        None => Ok(value),
+        Some(base) => {
+            let mut merged = if base == "default" {
+                parse(DEFAULT_TOML, "config/default.toml")?
+            } else {
+                let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
+                load_value(&base_path, depth + 1)?
+            };
+            overlay(&mut merged, value);
+            Ok(merged)
+        }
+    }
+}
+
+/// Lays `top` over `base`: tables merge key by key, anything else replaces.
+fn overlay(base: &mut toml::Value, top: toml::Value) {
+    match (base, top) {
+        (toml::Value::Table(b), toml::Value::Table(t)) => {
+            for (k, v) in t {
+                match b.get_mut(&k) {
+                    Some(existing) if existing.is_table() && v.is_table() => overlay(existing, v),
+                    _ => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, t) => *b = t,
+    }
+}
+
+fn set_dotted(root: &mut toml::Value, key: &str, value: toml::Value) -> Result<(), String> {
+    let mut node = root;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let table = node
+            .as_table_mut()
+            .ok_or_else(|| format!("`{}` is not a table", parts[..i].join(".")))?;
+        if i + 1 == parts.len() {
+            if !table.contains_key(*part) {
+                return Err("unknown key".into());
+            }
+            table.insert(part.to_string(), value);
+            return Ok(());
+        }
+        node = table
+            .get_mut(*part)
+            .ok_or_else(|| "unknown key".to_string())?;
+    }
+    Err("empty key".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_default_loads_and_has_the_thesis_values() {
+        let c = Config::default_config();
+        assert_eq!(c.vehicle.mass_kg, 1.3913);
+        assert_eq!(c.vehicle.inertia_kg_m2, [0.0114, 0.0129, 0.0178]);
+        assert_eq!(c.vehicle.thrust_coeff, 1.0757e-5);
+        assert_eq!(c.vehicle.torque_coeff, 1.6646e-7);
+        assert_eq!(c.vehicle.arm_length_m, 0.200);
+        assert_eq!(
+            [
+                c.observer.k1,
+                c.observer.k2,
+                c.observer.k3,
+                c.observer.k4,
+                c.observer.kb,
+                c.observer.delta
+            ],
+            [0.8, 0.3, 0.025, 0.01, 30.0, 0.1]
+        );
+        assert_eq!(c.observer.mag_ref, [0.158177, -0.010346, 0.537342]);
+        assert_eq!(
+            (c.observer.accel_cutoff_hz, c.observer.mag_cutoff_hz),
+            (40.0, 10.0)
+        );
+        assert_eq!(
+            (c.controller.pd.alpha, c.controller.pd.gamma1),
+            (4.5, [0.375; 3])
+        );
+        assert_eq!((c.controller.pid.k1, c.controller.pid.k2), (0.6, 1.5));
+        let n = &c.controller.nested;
+        assert_eq!((n.k, n.gamma, n.kp, n.kd), (18.0, 2.5, 0.2, 0.001));
+        let r = &c.rc;
+        assert_eq!(
+            (r.pitch.min_us, r.pitch.trim_us, r.pitch.max_us),
+            (955, 1500, 2045)
+        );
+        assert_eq!(
+            (r.roll.min_us, r.roll.trim_us, r.roll.max_us),
+            (968, 1513, 2062)
+        );
+        assert_eq!(
+            (r.throttle.min_us, r.throttle.trim_us, r.throttle.max_us),
+            (971, 971, 2062)
+        );
+        assert_eq!(
+            (r.yaw.min_us, r.yaw.trim_us, r.yaw.max_us),
+            (968, 1516, 2062)
+        );
+        assert_eq!(c.calibration.mag_scale, [0.7215, 0.6998, 0.8479]);
+        assert_eq!(
+            c.calibration.mag_misalignment_rad,
+            [-0.0438, -0.0106, 0.0065]
+        );
+        assert_eq!(c.calibration.mag_offset, [-0.0033, -0.0350, 0.0393]);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let text = DEFAULT_TOML.replace("[observer]\n", "[observer]\nk9 = 1.0\n");
+        let err = Config::from_toml_str(&text, "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("observer") && err.contains("k9"), "{err}");
+    }
+
+    #[test]
+    fn missing_key_is_named() {
+        let text: String = DEFAULT_TOML
+            .lines()
+            .filter(|l| !l.starts_with("kb "))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let err = Config::from_toml_str(&text, "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("observer") && err.contains("kb"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_value_is_named() {
+        let err = Config::from_toml_str("base = \"default\"\n[observer]\nk3 = 0.001\n", "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("observer.k3"), "{err}");
+        let err = Config::from_toml_str(
+            "base = \"default\"\n[controller.pd]\nalpha = -1.0\n",
+            "t.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("controller.pd.alpha"), "{err}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let err = Config::from_toml_str(
+            "base = \"default\"\n[vehicle]\nmass_kg = \"heavy\"\n",
+            "t.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("vehicle.mass_kg"), "{err}");
+    }
+
+    #[test]
+    fn overlay_replaces_only_given_keys() {
+        let c = Config::from_toml_str(
+            "base = \"default\"\n[controller]\nkind = \"nested\"\n",
+            "t.toml",
+        )
+        .unwrap();
+        assert_eq!(c.controller.kind, ControllerKind::Nested);
+        assert_eq!(c.controller.pd.alpha, 4.5);
+    }
+
+    #[test]
+    fn overrides_by_dotted_key() {
+        let c = Config::default_config()
+            .with_overrides(&["controller.kind=\"pid\"".into(), "observer.k1=1.5".into()])
+            .unwrap();
+        assert_eq!(c.controller.kind, ControllerKind::Pid);
+        assert_eq!(c.observer.k1, 1.5);
+        let err = Config::default_config()
+            .with_overrides(&["observer.nope=1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("observer.nope"), "{err}");
+    }
+}
