@@ -125,7 +125,8 @@ pub fn read_columns(
                 name: name.clone(),
                 message: format!("{cell:?} is not a number"),
             })?;
-            if !value.is_finite() && !(value.is_nan() && nan_ok.contains(&name.as_str())) {
+            let allowed_nan = value.is_nan() && nan_ok.contains(&name.as_str());
+            if !(value.is_finite() || allowed_nan) {
                 return Err(InputError::Cell {
                     path: path.to_path_buf(),
                     line,
