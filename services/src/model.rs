@@ -62,6 +62,28 @@ impl Vehicle {
         );
         (tau, self.b * (w1 + w2 + w3 + w4))
     }
+
+    /// (3.11): `I_f ω̇ = −ω × I_f ω + τ`, solved for ω̇.
+    pub fn angular_acceleration(&self, omega: &Vec3, torque: &Vec3) -> Vec3 {
+        let i_omega = self.inertia * omega;
+        // I_f is diagonal (Table 3.3); the division is exact for it.
+        let rhs = torque - omega.cross(&i_omega);
+        Vec3::new(
+            rhs.x / self.inertia[(0, 0)],
+            rhs.y / self.inertia[(1, 1)],
+            rhs.z / self.inertia[(2, 2)],
+        )
+    }
+}
+
+/// (3.2)/(3.10) in quaternion form: `Q̇ = ½ Q ⊙ [0, ω]` (ω in the body frame).
+pub fn attitude_rate(q: &crate::math::Quat, omega: &Vec3) -> crate::math::Quat {
+    let w = crate::math::Quat { eta: 0.0, q: *omega };
+    let d = q.mul(&w);
+    crate::math::Quat {
+        eta: 0.5 * d.eta,
+        q: d.q * 0.5,
+    }
 }
 
 #[cfg(test)]
