@@ -18,6 +18,8 @@ pub mod control;
 pub mod estimation;
 pub mod identification;
 pub mod io;
+pub mod link;
 pub mod math;
 pub mod model;
+pub mod runtime;
 pub mod sim;

@@ -1,0 +1,379 @@
+//! The MAVLink link to the autopilot: connection URLs, the serial /
+//! pseudo-terminal and UDP transports, framing ([`frame`]), message
+//! builders ([`messages`]) and the simulated UART ([`pacing`]).
+//!
+//! One `send` is one `write()` (one frame or one datagram), so two processes
+//! writing to the same tty (ingest's heartbeats, actuator's motor commands)
+//! never interleave the bytes of their frames: the tty layer serialises
+//! whole writes.
+
+pub mod frame;
+pub mod messages;
+pub mod pacing;
+pub mod pty;
+
+use std::io;
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::os::fd::{AsRawFd, RawFd};
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Where the autopilot is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LinkUrl {
+    /// `serial:<device>:<baud>`: a UART, USB CDC device or pseudo-terminal.
+    Serial { device: PathBuf, baud: u32 },
+    /// `udpin:<ip>:<port>`: bind and reply to whoever sends to us.
+    UdpIn { bind: SocketAddr },
+    /// `udpout:<ip>:<port>`: send to that address from an ephemeral port.
+    UdpOut { remote: SocketAddr },
+    /// `udp:<bind ip>:<port>:<remote ip>:<port>`: fixed both ends (the sim).
+    Udp {
+        bind: SocketAddr,
+        remote: SocketAddr,
+    },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("link URL {url:?}: {why} (expected serial:<device>:<baud>, udpin:<ip>:<port>, udpout:<ip>:<port> or udp:<ip>:<port>:<ip>:<port>)")]
+    BadUrl { url: String, why: String },
+    #[error("cannot open {what}: {source}")]
+    Open { what: String, source: io::Error },
+    #[error("link {what}: {source}")]
+    Io { what: String, source: io::Error },
+}
+
+fn resolve(url: &str, s: &str) -> Result<SocketAddr, LinkError> {
+    s.to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.next())
+        .ok_or_else(|| LinkError::BadUrl {
+            url: url.into(),
+            why: format!("{s:?} is not an ip:port address"),
+        })
+}
+
+impl std::str::FromStr for LinkUrl {
+    type Err = LinkError;
+    fn from_str(url: &str) -> Result<Self, Self::Err> {
+        let bad = |why: &str| LinkError::BadUrl {
+            url: url.into(),
+            why: why.into(),
+        };
+        let (scheme, rest) = url.split_once(':').ok_or_else(|| bad("no scheme"))?;
+        match scheme {
+            "serial" => {
+                let (device, baud) = rest.rsplit_once(':').ok_or_else(|| bad("no baud rate"))?;
+                let baud: u32 = baud
+                    .parse()
+                    .ok()
+                    .filter(|b| (1200..=12_000_000).contains(b))
+                    .ok_or_else(|| bad("the baud rate must be a number 1200–12000000"))?;
+                if device.is_empty() {
+                    return Err(bad("no device path"));
+                }
+                Ok(LinkUrl::Serial {
+                    device: device.into(),
+                    baud,
+                })
+            }
+            "udpin" => Ok(LinkUrl::UdpIn {
+                bind: resolve(url, rest)?,
+            }),
+            "udpout" => Ok(LinkUrl::UdpOut {
+                remote: resolve(url, rest)?,
+            }),
+            "udp" => {
+                let parts: Vec<&str> = rest.split(':').collect();
+                if parts.len() != 4 {
+                    return Err(bad("udp: needs <bind ip>:<port>:<remote ip>:<port>"));
+                }
+                Ok(LinkUrl::Udp {
+                    bind: resolve(url, &format!("{}:{}", parts[0], parts[1]))?,
+                    remote: resolve(url, &format!("{}:{}", parts[2], parts[3]))?,
+                })
+            }
+            other => Err(bad(&format!("unknown scheme {other:?}"))),
+        }
+    }
+}
+
+impl std::fmt::Display for LinkUrl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LinkUrl::Serial { device, baud } => write!(f, "serial:{}:{baud}", device.display()),
+            LinkUrl::UdpIn { bind } => write!(f, "udpin:{bind}"),
+            LinkUrl::UdpOut { remote } => write!(f, "udpout:{remote}"),
+            LinkUrl::Udp { bind, remote } => write!(f, "udp:{bind}:{remote}"),
+        }
+    }
+}
+
+/// An open connection. Reads and writes never block longer than asked.
+pub struct Link {
+    transport: Transport,
+    url: LinkUrl,
+}
+
+enum Transport {
+    Tty(serialport::TTYPort),
+    Udp {
+        socket: UdpSocket,
+        peer: Option<SocketAddr>,
+        learn_peer: bool,
+    },
+}
+
+impl Link {
+    pub fn open(url: &LinkUrl) -> Result<Link, LinkError> {
+        let transport = match url {
+            LinkUrl::Serial { device, baud } => {
+                let mut port = serialport::new(device.to_string_lossy(), *baud)
+                    .timeout(Duration::from_millis(100))
+                    .open_native()
+                    .map_err(|e| LinkError::Open {
+                        what: device.display().to_string(),
+                        source: io::Error::other(e.to_string()),
+                    })?;
+                // Ingest and actuator share the device: no TIOCEXCL.
+                let _ = port.set_exclusive(false);
+                set_nonblocking(port.as_raw_fd()).map_err(|source| LinkError::Open {
+                    what: device.display().to_string(),
+                    source,
+                })?;
+                Transport::Tty(port)
+            }
+            LinkUrl::UdpIn { bind } => Transport::Udp {
+                socket: udp(bind)?,
+                peer: None,
+                learn_peer: true,
+            },
+            LinkUrl::UdpOut { remote } => {
+                let any: SocketAddr = if remote.is_ipv4() {
+                    "0.0.0.0:0".parse().expect("literal")
+                } else {
+                    "[::]:0".parse().expect("literal")
+                };
+                Transport::Udp {
+                    socket: udp(&any)?,
+                    peer: Some(*remote),
+                    learn_peer: false,
+                }
+            }
+            LinkUrl::Udp { bind, remote } => Transport::Udp {
+                socket: udp(bind)?,
+                peer: Some(*remote),
+                learn_peer: false,
+            },
+        };
+        Ok(Link {
+            transport,
+            url: url.clone(),
+        })
+    }
+
+    pub fn url(&self) -> &LinkUrl {
+        &self.url
+    }
+
+    pub fn fd(&self) -> RawFd {
+        match &self.transport {
+            Transport::Tty(p) => p.as_raw_fd(),
+            Transport::Udp { socket, .. } => socket.as_raw_fd(),
+        }
+    }
+
+    /// Whether a datagram peer is known (a `udpin` link learns it from the
+    /// first packet and cannot send before).
+    pub fn can_send(&self) -> bool {
+        match &self.transport {
+            Transport::Tty(_) => true,
+            Transport::Udp { peer, .. } => peer.is_some(),
+        }
+    }
+
+    /// Writes one frame with a single `write()`/`send_to()`. A full kernel
+    /// buffer is `WouldBlock` (the frame is dropped, like a UART overrun).
+    pub fn send(&mut self, frame: &[u8]) -> io::Result<()> {
+        match &mut self.transport {
+            Transport::Tty(p) => {
+                let n = write_fd(p.as_raw_fd(), frame)?;
+                if n != frame.len() {
+                    return Err(io::Error::new(
+                        io::ErrorKind::WriteZero,
+                        "short write to tty",
+                    ));
+                }
+                Ok(())
+            }
+            Transport::Udp { socket, peer, .. } => match peer {
+                Some(p) => socket.send_to(frame, *p).map(|_| ()),
+                None => Err(io::Error::new(
+                    io::ErrorKind::NotConnected,
+                    "udpin link has not heard from its peer yet",
+                )),
+            },
+        }
+    }
+
+    /// Reads what is available, waiting at most `timeout` for the first byte.
+    /// Returns 0 on timeout.
+    pub fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+        if !wait_readable(self.fd(), timeout)? {
+            return Ok(0);
+        }
+        self.recv_now(buf)
+    }
+
+    /// Reads what is available without waiting (0 if nothing).
+    pub fn recv_now(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        match &mut self.transport {
+            Transport::Tty(p) => match read_fd(p.as_raw_fd(), buf) {
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(0),
+                r => r,
+            },
+            Transport::Udp {
+                socket,
+                peer,
+                learn_peer,
+            } => match socket.recv_from(buf) {
+                Ok((n, from)) => {
+                    if *learn_peer {
+                        *peer = Some(from);
+                    }
+                    Ok(n)
+                }
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(0),
+                Err(e) => Err(e),
+            },
+        }
+    }
+}
+
+fn udp(bind: &SocketAddr) -> Result<UdpSocket, LinkError> {
+    let s = UdpSocket::bind(bind).map_err(|source| LinkError::Open {
+        what: format!("udp {bind}"),
+        source,
+    })?;
+    s.set_nonblocking(true).map_err(|source| LinkError::Open {
+        what: format!("udp {bind}"),
+        source,
+    })?;
+    Ok(s)
+}
+
+pub(crate) fn set_nonblocking(fd: RawFd) -> io::Result<()> {
+    // SAFETY: fcntl on a descriptor we own; no memory is passed.
+    unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        if flags < 0 || libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) < 0 {
+            return Err(io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn write_fd(fd: RawFd, bytes: &[u8]) -> io::Result<usize> {
+    // SAFETY: the pointer and length describe `bytes`.
+    let n = unsafe { libc::write(fd, bytes.as_ptr().cast(), bytes.len()) };
+    if n < 0 {
+        Err(io::Error::last_os_error())
+    } else {
+        Ok(n as usize)
+    }
+}
+
+pub(crate) fn read_fd(fd: RawFd, buf: &mut [u8]) -> io::Result<usize> {
+    // SAFETY: the pointer and length describe `buf`.
+    let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+    if n < 0 {
+        Err(io::Error::last_os_error())
+    } else {
+        Ok(n as usize)
+    }
+}
+
+/// `ppoll` for readability with a nanosecond timeout (plain `poll` rounds to
+/// milliseconds, too coarse for a 1 kHz loop). EINTR counts as "not ready".
+pub fn wait_readable(fd: RawFd, timeout: Duration) -> io::Result<bool> {
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one pollfd, a valid timespec, no signal mask change.
+    let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+    if r < 0 {
+        let e = io::Error::last_os_error();
+        if e.kind() == io::ErrorKind::Interrupted {
+            return Ok(false);
+        }
+        return Err(e);
+    }
+    if r > 0 && pfd.revents & (libc::POLLERR | libc::POLLNVAL) != 0 {
+        return Err(io::Error::new(
+            io::ErrorKind::BrokenPipe,
+            "descriptor error",
+        ));
+    }
+    // POLLHUP with nothing to read: the other side is gone; report readable
+    // so the read returns 0/EIO and the caller sees it.
+    Ok(r > 0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_parse_and_print() {
+        let u: LinkUrl = "serial:/dev/ttyS2:921600".parse().unwrap();
+        assert_eq!(
+            u,
+            LinkUrl::Serial {
+                device: "/dev/ttyS2".into(),
+                baud: 921600
+            }
+        );
+        assert_eq!(u.to_string(), "serial:/dev/ttyS2:921600");
+        let u: LinkUrl = "udpin:127.0.0.1:14540".parse().unwrap();
+        assert!(matches!(u, LinkUrl::UdpIn { .. }));
+        let u: LinkUrl = "udp:127.0.0.1:14560:127.0.0.1:14540".parse().unwrap();
+        assert!(matches!(u, LinkUrl::Udp { .. }));
+        for bad in [
+            "",
+            "serial:/dev/x",
+            "serial:/dev/x:abc",
+            "tcp:1.2.3.4:5",
+            "udpin:nohost",
+        ] {
+            let e = bad.parse::<LinkUrl>().unwrap_err().to_string();
+            assert!(e.contains("link URL"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn udp_links_exchange_frames() {
+        let mut a = Link::open(&"udpin:127.0.0.1:0".parse().unwrap()).unwrap();
+        let port = match &a.transport {
+            Transport::Udp { socket, .. } => socket.local_addr().unwrap().port(),
+            _ => unreachable!(),
+        };
+        let mut b = Link::open(&format!("udpout:127.0.0.1:{port}").parse().unwrap()).unwrap();
+        assert!(!a.can_send());
+        b.send(b"hello").unwrap();
+        let mut buf = [0u8; 64];
+        let n = a.recv(&mut buf, Duration::from_secs(1)).unwrap();
+        assert_eq!(&buf[..n], b"hello");
+        assert!(a.can_send());
+        a.send(b"back").unwrap();
+        let n = b.recv(&mut buf, Duration::from_secs(1)).unwrap();
+        assert_eq!(&buf[..n], b"back");
+        assert_eq!(a.recv(&mut buf, Duration::from_millis(5)).unwrap(), 0);
+    }
+}

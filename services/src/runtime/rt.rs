@@ -1,0 +1,91 @@
+//! CPU pinning and SCHED_FIFO, taken from `[processes.<name>]`. Where the OS
+//! refuses (no CAP_SYS_NICE, a core that does not exist) the process runs
+//! without and says so: a warning, never a failure.
+
+use crate::config::ProcessPlacement;
+
+/// What [`apply`] achieved.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Applied {
+    pub pinned_core: Option<usize>,
+    pub fifo_priority: Option<u8>,
+    pub memory_locked: bool,
+    pub warnings: Vec<String>,
+}
+
+/// Pins the calling thread, raises it to SCHED_FIFO, locks memory and
+/// tightens the timer slack.
+pub fn apply(placement: &ProcessPlacement) -> Applied {
+    let mut a = Applied::default();
+    if placement.core >= 0 {
+        let core = placement.core as usize;
+        let online = num_cpus_online();
+        if core >= online {
+            a.warnings.push(format!(
+                "core {core} does not exist (this machine has {online}); running unpinned"
+            ));
+        } else if core_affinity::set_for_current(core_affinity::CoreId { id: core }) {
+            // Built from the configured number, not get_core_ids(): a child of a
+            // pinned parent only "sees" the inherited mask (PLATFORM-NOTES).
+            a.pinned_core = Some(core);
+        } else {
+            a.warnings.push(format!(
+                "pinning to core {core} was refused; running unpinned"
+            ));
+        }
+    }
+    if placement.priority > 0 {
+        use thread_priority::*;
+        let prio = ThreadPriorityValue::try_from(placement.priority.min(99))
+            .map(ThreadPriority::Crossplatform);
+        let result = prio.map_err(|e| format!("{e:?}")).and_then(|p| {
+            set_thread_priority_and_policy(
+                thread_native_id(),
+                p,
+                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+            )
+            .map_err(|e| format!("{e:?}"))
+        });
+        match result {
+            Ok(()) => a.fifo_priority = Some(placement.priority),
+            Err(e) => a.warnings.push(format!(
+                "SCHED_FIFO priority {} was refused ({e}); running with normal scheduling \
+                 (needs root, CAP_SYS_NICE or LimitRTPRIO)",
+                placement.priority
+            )),
+        }
+        // SAFETY: plain syscalls without pointers.
+        unsafe {
+            a.memory_locked = libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0;
+            // 1 ns slack: wake-ups as close to the deadline as the kernel can.
+            libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+        }
+        if !a.memory_locked {
+            a.warnings
+                .push("mlockall refused: page faults may add latency (LimitMEMLOCK)".into());
+        }
+    }
+    a
+}
+
+pub fn num_cpus_online() -> usize {
+    // SAFETY: sysconf takes no pointers.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n > 0 {
+        n as usize
+    } else {
+        1
+    }
+}
+
+/// Whether this process may use SCHED_FIFO at `priority` (preflight check).
+pub fn realtime_permitted(priority: u8) -> bool {
+    // SAFETY: getrlimit writes the struct it is given; geteuid takes nothing.
+    unsafe {
+        if libc::geteuid() == 0 {
+            return true;
+        }
+        let mut r: libc::rlimit = core::mem::zeroed();
+        libc::getrlimit(libc::RLIMIT_RTPRIO, &mut r) == 0 && r.rlim_cur >= priority as libc::rlim_t
+    }
+}
