@@ -9,8 +9,8 @@ pub mod topics;
 
 pub use samples::*;
 pub use topics::{
-    service_name, validate_instance, Topic, TopicError, TopicPublisher, TopicSample, TopicSettings,
-    TopicSubscriber, Wake,
+    connections, service_name, validate_instance, Topic, TopicError, TopicPublisher, TopicSample,
+    TopicSettings, TopicSubscriber, Wake,
 };
 
 /// Nanoseconds of `CLOCK_MONOTONIC`: the clock every trace field uses. All

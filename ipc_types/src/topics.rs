@@ -490,11 +490,13 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// pending notifications (a listener left with pending events would make
     /// every later wait return at once).
     pub fn wait(&self, timeout: Duration) -> Result<Wake, TopicError> {
+        use iceoryx2::port::listener::ListenerWaitError;
         let mut wake = Wake::default();
-        self.listener
-            .timed_wait(|e| Self::note(&mut wake, e.id), timeout)
-            .map_err(|e| ipc_err(&self.service, "wait failed", e))?;
-        Ok(wake)
+        match self.listener.timed_wait(|e| Self::note(&mut wake, e.id), timeout) {
+            // A signal (SIGTERM on shutdown) ends the wait early: not an error.
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(wake),
+            Err(e) => Err(ipc_err(&self.service, "wait failed", e)),
+        }
     }
 
     /// Consumes pending notifications without sleeping.
@@ -566,4 +568,16 @@ impl<T: TopicSample> TopicSubscriber<T> {
     pub fn service(&self) -> &str {
         &self.service
     }
+}
+
+/// Publishers and subscribers connected to `T`'s topic right now (the
+/// launcher waits for the pipeline to be wired before the flight starts).
+pub fn connections<T: TopicSample>(
+    node: &Node<ipc::Service>,
+    instance: &str,
+) -> Result<(usize, usize), TopicError> {
+    use iceoryx2::service::port_factory::PortFactory as _;
+    let (_, pubsub, _) = open_services::<T>(node, instance)?;
+    let d = pubsub.dynamic_config();
+    Ok((d.number_of_publishers(), d.number_of_subscribers()))
 }

@@ -34,6 +34,7 @@ fn publish_wakes_subscriber_and_preserves_the_sample() {
     s.trace.imu_seq = 7;
     assert_eq!(publ.publish(&s).unwrap(), 1);
 
+    assert_eq!(connections::<ImuSample>(&node, &inst).unwrap(), (1, 1));
     let wake = sub.wait(Duration::from_secs(1)).unwrap();
     assert!(wake.samples);
     assert_eq!(sub.receive().unwrap(), Some(s));

@@ -21,5 +21,8 @@ pub mod io;
 pub mod link;
 pub mod math;
 pub mod model;
+pub mod process;
+pub mod report;
 pub mod runtime;
 pub mod sim;
+pub mod stages;

@@ -11,6 +11,7 @@ use crate::io::InputError;
 
 mod calibrate_mag;
 mod estimate;
+pub mod fly;
 mod identify;
 
 #[derive(Debug, Parser)]
@@ -20,12 +21,20 @@ mod identify;
     about = "Quadrotor attitude estimation and control: fly, replay, calibrate, identify"
 )]
 pub struct Cli {
+    /// Without a command: `fly` with the default scenario.
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Fly the scripted scenario on the simulated Pixhawk (the default command).
+    Fly(fly::FlyArgs),
+    /// Fly the scenario with each controller and compare them (Table 6.1).
+    Compare(fly::FlyArgs),
+    /// Run one process of the stack (the launcher starts these).
+    #[command(subcommand, hide = true)]
+    Process(crate::process::ProcessCommand),
     /// Run the nonlinear observer (4.7)/(4.8) over an IMU recording.
     Estimate(EstimateArgs),
     /// Fit the magnetometer model (4.11) to a recording, (4.13)–(4.16).
@@ -184,7 +193,18 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
-    let result = match &cli.command {
+    // No command: fly the default scenario.
+    let cli = match cli.command {
+        Some(_) => cli,
+        None => Cli::parse_from(["quadctl", "fly"]),
+    };
+    let Some(command) = &cli.command else {
+        return ExitCode::from(2);
+    };
+    let result = match command {
+        Command::Fly(a) => fly::run(a),
+        Command::Compare(a) => fly::compare(a),
+        Command::Process(p) => crate::process::run(p),
         Command::Estimate(a) => estimate::run(a),
         Command::CalibrateMag(a) => calibrate_mag::run(a),
         Command::Inertia(a) => identify::inertia(a),

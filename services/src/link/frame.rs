@@ -28,7 +28,7 @@ pub struct FrameHeader {
 }
 
 /// What the parser saw, cumulatively.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ParserStats {
     pub bytes: u64,
     pub frames: u64,

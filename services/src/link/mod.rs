@@ -129,15 +129,15 @@ impl Link {
     pub fn open(url: &LinkUrl) -> Result<Link, LinkError> {
         let transport = match url {
             LinkUrl::Serial { device, baud } => {
-                let mut port = serialport::new(device.to_string_lossy(), *baud)
+                // Ingest and actuator share the device: a shared lock, no TIOCEXCL.
+                let port = serialport::new(device.to_string_lossy(), *baud)
                     .timeout(Duration::from_millis(100))
+                    .exclusive(false)
                     .open_native()
                     .map_err(|e| LinkError::Open {
                         what: device.display().to_string(),
                         source: io::Error::other(e.to_string()),
                     })?;
-                // Ingest and actuator share the device: no TIOCEXCL.
-                let _ = port.set_exclusive(false);
                 set_nonblocking(port.as_raw_fd()).map_err(|source| LinkError::Open {
                     what: device.display().to_string(),
                     source,

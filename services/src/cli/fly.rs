@@ -1,0 +1,473 @@
+//! `quadctl fly`: the main job. Starts the simulated Pixhawk and the four
+//! pipeline processes under the supervisor, flies the scripted scenario
+//! (arm, take-off, hover, the steps of Fig. 6.3, land, disarm) while
+//! showing a live status line, then prints the summary and writes the log,
+//! the summary JSON and PNG plots under `runs/<timestamp>/`.
+//!
+//! `quadctl compare` flies all three controllers and prints Table 6.1 made
+//! quantitative.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use clap::Args;
+use ipc_types::{
+    ActuatorSample, AttitudeSample, ControlSample, ImuSample, TopicSubscriber, TruthSample,
+};
+
+use super::CliError;
+use crate::config::{Config, ControllerKind, SimTransport};
+use crate::process::common::read_status;
+use crate::process::supervisor::{wait_for_file, ChildSpec, Role, Supervisor};
+use crate::report::plots;
+use crate::report::summary::{self, FlightRecord, LatencyHistograms, Summary};
+use crate::runtime::{self, monotonic_ns};
+use crate::sim::Simulator;
+
+#[derive(Debug, Clone, Args)]
+pub struct FlyArgs {
+    /// Configuration file [default: the built-in config/default.toml]
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. --set observer.k1=1.0 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// The control law [default: controller.kind of the configuration]
+    #[arg(long, value_enum)]
+    pub controller: Option<ControllerArg>,
+    /// Run the simulated Pixhawk in lockstep: deterministic, faster than real time
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Link to the simulated Pixhawk [default: autopilot.transport]
+    #[arg(long, value_enum)]
+    pub transport: Option<TransportArg>,
+    /// Print the summary as one JSON object on stdout (progress goes to stderr)
+    #[arg(long)]
+    pub json: bool,
+    /// Where the run folders go
+    #[arg(long, default_value = "runs")]
+    pub runs_dir: PathBuf,
+    /// Skip the PNG plots
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Stop after this much simulated time, s [default: the whole script]
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// No live status line
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ControllerArg {
+    Pd,
+    Pid,
+    Nested,
+}
+
+impl From<ControllerArg> for ControllerKind {
+    fn from(c: ControllerArg) -> Self {
+        match c {
+            ControllerArg::Pd => ControllerKind::Pd,
+            ControllerArg::Pid => ControllerKind::Pid,
+            ControllerArg::Nested => ControllerKind::Nested,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TransportArg {
+    Pty,
+    Udp,
+}
+
+/// What a flight produced.
+pub struct FlightResult {
+    pub summary: Summary,
+    pub run_dir: PathBuf,
+}
+
+fn timestamp() -> String {
+    let now = std::time::SystemTime::now();
+    // 2026-12-12T07:20:16Z → 20261212-072016
+    humantime::format_rfc3339_seconds(now)
+        .to_string()
+        .replace(['-', ':'], "")
+        .replace('T', "-")
+        .trim_end_matches('Z')
+        .to_string()
+}
+
+fn runtime_err(e: impl std::fmt::Display) -> CliError {
+    CliError::Runtime(e.to_string())
+}
+
+fn toml_string(s: &str) -> String {
+    format!("{:?}", s)
+}
+
+/// The effective configuration of a flight.
+pub fn flight_config(args: &FlyArgs) -> Result<Config, CliError> {
+    let mut config = match &args.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default_config(),
+    };
+    if !args.overrides.is_empty() {
+        config = config.with_overrides(&args.overrides)?;
+    }
+    if let Some(c) = args.controller {
+        config.controller.kind = c.into();
+    }
+    if let Some(t) = args.transport {
+        config.autopilot.transport = match t {
+            TransportArg::Pty => SimTransport::Pty,
+            TransportArg::Udp => SimTransport::Udp,
+        };
+    }
+    if args.lockstep {
+        // The simulated Pixhawk waits for every command, so wall-clock
+        // deadlines say nothing about the flight: the watchdog and the
+        // actuator's staleness check would only add nondeterminism.
+        config.estimator.watchdog = false;
+        config.actuator.input_deadline_ms = 1000.0;
+    }
+    // A unique instance: flights (and tests) never share a topic.
+    config.pipeline.instance = format!("{}-{}-{}", config.pipeline.instance, std::process::id(), monotonic_ns() % 1_000_000);
+    Ok(config)
+}
+
+/// Flies one scenario and returns its summary.
+pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
+    let config = flight_config(args)?;
+    let problems = config.sim.validate(&config.rc);
+    if !problems.is_empty() {
+        return Err(CliError::Usage(problems.join("\n")));
+    }
+    // The script's phases (for the summary) come from the same pure code the sim runs.
+    let script = Simulator::new(&config).map_err(runtime_err)?.script().clone();
+    let run_dir = unique_dir(&args.runs_dir.join(timestamp()))?;
+    let cfg_path = run_dir.join("config.toml");
+    std::fs::write(&cfg_path, toml::to_string(&config).map_err(runtime_err)?).map_err(runtime_err)?;
+    let cfg = cfg_path.display().to_string();
+    let instance = config.pipeline.instance.clone();
+
+    runtime::signals::install();
+    let mut sup = Supervisor::new().map_err(runtime_err)?;
+    let link_file = run_dir.join("link.url");
+    let mut sim_args = vec![
+        "--config".to_string(),
+        cfg.clone(),
+        "--link-file".into(),
+        link_file.display().to_string(),
+        "--truth-log".into(),
+        run_dir.join("truth.csv").display().to_string(),
+        "--control-socket".into(),
+        run_dir.join("sim.sock").display().to_string(),
+        "--status-file".into(),
+        run_dir.join("sim.status.json").display().to_string(),
+        "--start-on-signal".into(),
+    ];
+    if args.lockstep {
+        sim_args.push("--lockstep".into());
+    }
+    if let Some(d) = args.duration_s {
+        sim_args.push("--duration-s".into());
+        sim_args.push(d.to_string());
+    }
+    sup.spawn(ChildSpec {
+        role: Role::Sim,
+        args: sim_args,
+        log: run_dir.join("sim.log"),
+        restart: false,
+    })
+    .map_err(runtime_err)?;
+    let urls = wait_for_file(&link_file, Duration::from_secs(10)).ok_or_else(|| {
+        CliError::Runtime(format!(
+            "the simulated Pixhawk did not start (see {})",
+            run_dir.join("sim.log").display()
+        ))
+    })?;
+    let mut lines = urls.lines();
+    let url = lines.next().unwrap_or_default().to_string();
+    let command_url = lines.next().unwrap_or_default().to_string();
+
+    // Collect everything from the start.
+    let (node, _) = runtime::node::create(&format!("fly-{}", std::process::id())).map_err(runtime_err)?;
+    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+    let truth_sub = TopicSubscriber::<TruthSample>::open(&node, &instance).map_err(rt)?;
+    let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
+    let ctl_sub = TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
+    let act_sub = TopicSubscriber::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
+
+    for role in Role::PIPELINE {
+        sup.spawn(ChildSpec {
+            role,
+            args: vec![
+                "--config".into(),
+                cfg.clone(),
+                "--set".into(),
+                format!("link.url={}", toml_string(&url)),
+                "--set".into(),
+                format!("link.command_url={}", toml_string(&command_url)),
+                "--status-file".into(),
+                run_dir.join(format!("{}.status.json", role.name())).display().to_string(),
+            ],
+            log: run_dir.join(format!("{}.log", role.name())),
+            restart: true,
+        })
+        .map_err(runtime_err)?;
+    }
+    wait_until_wired(&node, &instance, &mut sup, Duration::from_secs(15))?;
+    if progress {
+        eprintln!(
+            "flying: {} controller, {} over {url} (run folder {})",
+            format!("{:?}", config.controller.kind).to_lowercase(),
+            if args.lockstep { "lockstep" } else { "real time" },
+            run_dir.display()
+        );
+    }
+    sup.signal(Role::Sim, libc::SIGUSR1);
+
+    let mut rec = FlightRecord::default();
+    let mut lat = LatencyHistograms::default();
+    let mut next_status = monotonic_ns();
+    let tty = std::io::stderr().is_terminal();
+    let started = monotonic_ns();
+    loop {
+        let _ = act_sub.wait(Duration::from_millis(20));
+        drain(&truth_sub, &mut rec.truth);
+        drain(&att_sub, &mut rec.attitude);
+        drain(&ctl_sub, &mut rec.control);
+        let before = rec.actuator.len();
+        drain(&act_sub, &mut rec.actuator);
+        for a in &rec.actuator[before..] {
+            lat.record(a);
+        }
+        sup.poll();
+        if sup.finished(Role::Sim) || runtime::signals::stop_requested() {
+            break;
+        }
+        let now = monotonic_ns();
+        if progress && now >= next_status {
+            next_status = now + if tty { 250_000_000 } else { 2_000_000_000 };
+            let line = status_line(&rec, &lat, &script, now - started);
+            if tty {
+                eprint!("\r{line}\x1b[K");
+            } else {
+                eprintln!("{line}");
+            }
+        }
+    }
+    if progress && tty {
+        eprintln!();
+    }
+    sup.stop_all(Duration::from_secs(2));
+    drain(&truth_sub, &mut rec.truth);
+    drain(&att_sub, &mut rec.attitude);
+    drain(&ctl_sub, &mut rec.control);
+
+    let base = read_status(&run_dir.join("sim.status.json"))
+        .and_then(|s| s.get("clock_base_us").and_then(|v| v.as_u64()))
+        .unwrap_or_else(|| rec.truth.first().map_or(0, |t| t.sim_time_us.saturating_sub(1000)));
+    let rows = summary::join(&rec, base);
+    let missed = rec.attitude.last().map_or(0, |a| a.missed_deadlines);
+    let mut s = summary::summarize(
+        &rows,
+        script.phases(),
+        &lat,
+        missed,
+        &format!("{:?}", config.controller.kind).to_lowercase(),
+        args.lockstep,
+    );
+    for e in &sup.events {
+        if !matches!(e.what, crate::process::supervisor::EventKind::Started { .. }) {
+            s.notes.push(format!("{} {:?}", e.role.name(), e.what));
+        }
+    }
+    if let Some(st) = read_status(&run_dir.join("sim.status.json")) {
+        for key in ["lockstep_waits_timed_out", "deadline_misses", "frames_dropped_uart", "offboard_loss_events"] {
+            if let Some(v) = st.get(key).and_then(|v| v.as_u64()).filter(|v| *v > 0) {
+                s.notes.push(format!("sim {key}: {v}"));
+            }
+        }
+    }
+    write_outputs(&run_dir, &rows, &s, args.no_plots)?;
+    Ok(FlightResult { summary: s, run_dir })
+}
+
+fn unique_dir(base: &Path) -> Result<PathBuf, CliError> {
+    for i in 0..100 {
+        let p = if i == 0 {
+            base.to_path_buf()
+        } else {
+            PathBuf::from(format!("{}-{i}", base.display()))
+        };
+        if std::fs::create_dir_all(p.parent().unwrap_or(Path::new("."))).is_ok() && std::fs::create_dir(&p).is_ok() {
+            return Ok(p);
+        }
+    }
+    Err(CliError::Runtime(format!("cannot create a run folder under {}", base.display())))
+}
+
+fn drain<T: ipc_types::TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) {
+    let _ = sub.drain_events();
+    while let Ok(Some(s)) = sub.receive() {
+        out.push(s);
+    }
+}
+
+/// Waits until every topic has its publisher and its pipeline subscriber.
+fn wait_until_wired(
+    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    instance: &str,
+    sup: &mut Supervisor,
+    timeout: Duration,
+) -> Result<(), CliError> {
+    use ipc_types::connections;
+    let until = monotonic_ns() + timeout.as_nanos() as u64;
+    loop {
+        let ok = |r: Result<(usize, usize), ipc_types::TopicError>, subs: usize| {
+            r.is_ok_and(|(p, s)| p >= 1 && s >= subs)
+        };
+        // The launcher's own collector is one of the subscribers.
+        let wired = ok(connections::<ImuSample>(node, instance), 1)
+            && ok(connections::<AttitudeSample>(node, instance), 2)
+            && ok(connections::<ControlSample>(node, instance), 2);
+        if wired {
+            return Ok(());
+        }
+        sup.poll();
+        if monotonic_ns() > until || sup.finished(Role::Sim) {
+            return Err(CliError::Runtime(
+                "the pipeline did not come up in time (see the *.log files in the run folder)".into(),
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn status_line(rec: &FlightRecord, lat: &LatencyHistograms, script: &crate::sim::Script, wall_ns: u64) -> String {
+    let t = rec.truth.last();
+    let a = rec.attitude.last();
+    let sim_t = t.map_or(0.0, |t| {
+        let first = rec.truth.first().map_or(t.sim_time_us, |f| f.sim_time_us);
+        (t.sim_time_us - first) as f64 / 1e6
+    });
+    let phase = &script.phase_at(sim_t).name;
+    let deg = |v: f64| v.to_degrees();
+    let (er, ep, ey) = a.map_or((0.0, 0.0, 0.0), |a| (deg(a.euler_rad[0]), deg(a.euler_rad[1]), deg(a.euler_rad[2])));
+    let rate = a.map_or(0.0, |a| a.imu_rate_hz);
+    let alt = t.map_or(0.0, |t| -t.position_m[2]);
+    format!(
+        "t={sim_t:5.1}s ({:4.1}× real time) {phase:<14} imu {rate:6.0} Hz  att r={er:+6.1} p={ep:+6.1} y={ey:+6.1}°  alt {alt:4.2} m  e2e p50 {:5.1} µs p99 {:6.1} µs  missed {}",
+        sim_t / (wall_ns as f64 / 1e9).max(1e-3),
+        lat.end_to_end.value_at_quantile(0.5) as f64 / 1e3,
+        lat.end_to_end.value_at_quantile(0.99) as f64 / 1e3,
+        a.map_or(0, |a| a.missed_deadlines),
+    )
+}
+
+fn write_outputs(dir: &Path, rows: &[summary::Row], s: &Summary, no_plots: bool) -> Result<(), CliError> {
+    let mut csv = String::from(
+        "t_s,roll_ref_deg,pitch_ref_deg,yaw_ref_deg,roll_est_deg,pitch_est_deg,yaw_est_deg,roll_true_deg,pitch_true_deg,yaw_true_deg,estimator_err_deg,pwm1,pwm2,pwm3,pwm4,armed,latency_us\n",
+    );
+    for r in rows {
+        use std::fmt::Write;
+        let _ = writeln!(
+            csv,
+            "{:.4},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{},{},{},{},{},{}",
+            r.t_s,
+            r.reference_deg[0],
+            r.reference_deg[1],
+            r.reference_deg[2],
+            r.estimate_deg[0],
+            r.estimate_deg[1],
+            r.estimate_deg[2],
+            r.truth_deg[0],
+            r.truth_deg[1],
+            r.truth_deg[2],
+            r.estimator_angle_deg,
+            r.pwm_us[0],
+            r.pwm_us[1],
+            r.pwm_us[2],
+            r.pwm_us[3],
+            r.armed as u8,
+            r.latency_ns.map_or(String::new(), |l| format!("{:.2}", l as f64 / 1e3)),
+        );
+    }
+    std::fs::write(dir.join("flight.csv"), csv).map_err(runtime_err)?;
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(s).map_err(runtime_err)?,
+    )
+    .map_err(runtime_err)?;
+    std::fs::write(dir.join("summary.txt"), s.to_text()).map_err(runtime_err)?;
+    if !no_plots {
+        let title = format!("{} controller: estimated vs reference attitude, motor PWM", s.controller);
+        if let Err(e) = plots::attitude_figure(rows, &title, &dir.join("attitude.png")) {
+            eprintln!("quadctl: plot attitude.png: {e}");
+        }
+        let lat: Vec<f64> = rows.iter().filter_map(|r| r.latency_ns).map(|l| l as f64 / 1e3).collect();
+        if let Err(e) = plots::latency_figure(&lat, "IMU received → motor command sent", &dir.join("latency.png")) {
+            eprintln!("quadctl: plot latency.png: {e}");
+        }
+    }
+    Ok(())
+}
+
+pub fn run(args: &FlyArgs) -> Result<(), CliError> {
+    let r = fly(args, !args.quiet)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&r.summary).map_err(runtime_err)?);
+    } else {
+        println!("{}", r.summary.to_text());
+        println!("log, summary and plots: {}", r.run_dir.display());
+    }
+    Ok(())
+}
+
+/// `quadctl compare`: the three controllers on the same scenario.
+pub fn compare(args: &FlyArgs) -> Result<(), CliError> {
+    let mut results = vec![];
+    for c in [ControllerArg::Pd, ControllerArg::Pid, ControllerArg::Nested] {
+        let mut a = args.clone();
+        a.controller = Some(c);
+        let r = fly(&a, !args.quiet)?;
+        results.push(r);
+    }
+    if args.json {
+        let all: Vec<&Summary> = results.iter().map(|r| &r.summary).collect();
+        println!("{}", serde_json::to_string(&all).map_err(runtime_err)?);
+        return Ok(());
+    }
+    println!("Table 6.1, quantitative (hover: max |error| of the true attitude; steps: true attitude)\n");
+    println!(
+        "{:<8} {:>22} {:>22} {:>26} {:>14}",
+        "", "hover roll/pitch/yaw °", "hover rms r/p/y °", "steps rise s / overshoot %", "e2e p50/p99 µs"
+    );
+    for r in &results {
+        let s = &r.summary;
+        let hover = s.phase("hover");
+        let h = |f: &dyn Fn(&summary::AxisStats) -> f64| {
+            hover.map_or("—".to_string(), |p| format!("{:.2}/{:.2}/{:.2}", f(&p.roll), f(&p.pitch), f(&p.yaw)))
+        };
+        let steps: Vec<String> = s
+            .steps
+            .iter()
+            .map(|st| format!("{}:{}/{:.0}", st.axis, st.rise_s.map_or("—".into(), |x| format!("{x:.2}")), st.overshoot_pct))
+            .collect();
+        println!(
+            "{:<8} {:>22} {:>22} {:>26} {:>14}",
+            s.controller,
+            h(&|a| a.max_err_deg),
+            h(&|a| a.rms_err_deg),
+            steps.join(" "),
+            format!("{:.0}/{:.0}", s.latency_us.end_to_end.p50, s.latency_us.end_to_end.p99)
+        );
+    }
+    for r in &results {
+        println!("{}: {}", r.summary.controller, r.run_dir.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,244 @@
+//! The ingest process: reads MAVLink from the autopilot (serial or UDP),
+//! turns HIGHRES_IMU and RC_CHANNELS into samples through the
+//! [`IngestStage`], and publishes them. It also keeps the link alive: a
+//! companion HEARTBEAT at 1 Hz, stream requests (SET_MESSAGE_INTERVAL) until
+//! the IMU arrives at the configured rate, TIMESYNC for the autopilot's clock
+//! offset, and a reconnect when the autopilot falls silent or the device
+//! goes away.
+
+use std::time::Duration;
+
+use clap::Args;
+use ipc_types::{ImuSample, RcSample, TopicPublisher};
+use mavlink::dialects::common::MavMessage;
+use serde::Serialize;
+
+use super::common::{log, ProcessArgs, StatusFile};
+use crate::cli::CliError;
+use crate::link::frame::{FrameEncoder, FrameParser, ParserStats};
+use crate::link::messages::{self, ids};
+use crate::link::{Link, LinkUrl};
+use crate::runtime::{self, monotonic_ns};
+use crate::stages::ingest::{IngestCounters, IngestStage};
+
+#[derive(Debug, Clone, Args)]
+pub struct IngestArgs {
+    #[command(flatten)]
+    pub common: ProcessArgs,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct IngestStatus {
+    pub role: &'static str,
+    pub link: String,
+    pub connected: bool,
+    pub reconnects: u64,
+    pub autopilot_heartbeats: u64,
+    pub autopilot_armed: bool,
+    pub imu_rate_hz: f64,
+    pub stream_requests: u64,
+    /// Autopilot clock minus ours, from TIMESYNC, µs (None until measured).
+    pub clock_offset_us: Option<f64>,
+    pub timesync_rtt_us: Option<f64>,
+    /// Reception minus the sample's autopilot time (clock offset removed), µs.
+    pub link_latency_us_last: Option<f64>,
+    pub publish_errors: u64,
+    pub counters: IngestCounters,
+    pub parser: ParserStats,
+    pub last_servo_output_us: [u16; 8],
+    pub autopilot_messages: Vec<String>,
+}
+
+pub fn run(args: &IngestArgs) -> Result<(), CliError> {
+    let config = args.common.load_config()?;
+    let url: LinkUrl = config
+        .link
+        .url
+        .parse()
+        .map_err(|e: crate::link::LinkError| {
+            CliError::Usage(format!(
+                "link.url: {e}{}",
+                if config.link.url == "sim" {
+                    " — \"sim\" is resolved by the launcher (quadctl fly)"
+                } else {
+                    ""
+                }
+            ))
+        })?;
+    runtime::signals::install();
+    for w in runtime::rt::apply(&config.processes.ingest).warnings {
+        log("ingest", &w);
+    }
+    let instance = config.instance();
+    let (node, removed) = runtime::node::create(&format!("ingest-{}", std::process::id()))
+        .map_err(|e| CliError::Runtime(e.to_string()))?;
+    if removed > 0 {
+        log("ingest", &format!("removed {removed} dead node(s)"));
+    }
+    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+    let imu_pub = TopicPublisher::<ImuSample>::open(&node, &instance).map_err(rt)?;
+    let rc_pub = TopicPublisher::<RcSample>::open(&node, &instance).map_err(rt)?;
+    let mut stage =
+        IngestStage::new(&config).map_err(|e| CliError::Usage(format!("calibration: {e}")))?;
+    let mut status_file = StatusFile::new(args.common.status_file.as_deref());
+    let mut status = IngestStatus {
+        role: "ingest",
+        link: url.to_string(),
+        ..IngestStatus::default()
+    };
+    let mut encoder = FrameEncoder::new(config.link.system_id, config.link.component_id);
+    let (ts, tc) = (config.link.target_system, config.link.target_component);
+    let hb_timeout_ns = config.link.heartbeat_timeout_ms as u64 * 1_000_000;
+    let mut parser = FrameParser::new();
+    let mut buf = [0u8; 4096];
+
+    'connect: while !runtime::signals::stop_requested() {
+        let mut link = match Link::open(&url) {
+            Ok(l) => l,
+            Err(e) => {
+                status.connected = false;
+                log("ingest", &format!("{e}; retrying in 1 s"));
+                status_file.write(monotonic_ns(), &status);
+                runtime::ticker::sleep_until(monotonic_ns() + 1_000_000_000);
+                continue;
+            }
+        };
+        parser.reset();
+        status.connected = true;
+        status.imu_rate_hz = 0.0;
+        let opened_ns = monotonic_ns();
+        let mut last_hb_ns = opened_ns;
+        let mut next_housekeeping = opened_ns;
+        let mut next_stream_request = opened_ns;
+        let mut rate_window = (opened_ns, 0u64);
+        let mut timesync_sent_ns = 0u64;
+
+        while !runtime::signals::stop_requested() {
+            let now = monotonic_ns();
+            if now >= next_housekeeping {
+                next_housekeeping = now + 1_000_000_000;
+                if link.can_send() {
+                    let _ = link.send(encoder.encode(&messages::heartbeat_companion()));
+                    timesync_sent_ns = now;
+                    let _ = link.send(encoder.encode(&messages::timesync(0, now as i64)));
+                }
+                let elapsed = (now - rate_window.0) as f64 / 1e9;
+                if elapsed > 0.5 {
+                    status.imu_rate_hz = rate_window.1 as f64 / elapsed;
+                }
+                rate_window = (now, 0);
+                status.counters = stage.counters;
+                status.parser = parser.stats();
+                status_file.write(now, &status);
+                if now - last_hb_ns > hb_timeout_ns {
+                    log("ingest", "no autopilot HEARTBEAT: reconnecting");
+                    status.reconnects += 1;
+                    continue 'connect;
+                }
+            }
+            // Ask for the streams until they arrive at the configured rate.
+            if now >= next_stream_request
+                && link.can_send()
+                && status.imu_rate_hz < 0.9 * config.link.imu_stream_hz
+            {
+                next_stream_request = now + 2_000_000_000;
+                status.stream_requests += 1;
+                let _ = link.send(encoder.encode(&messages::set_message_interval(
+                    ids::HIGHRES_IMU,
+                    config.link.imu_stream_hz,
+                    ts,
+                    tc,
+                )));
+                let _ = link.send(encoder.encode(&messages::set_message_interval(
+                    ids::RC_CHANNELS,
+                    config.link.rc_stream_hz,
+                    ts,
+                    tc,
+                )));
+            }
+
+            let wait = Duration::from_nanos(next_housekeeping.saturating_sub(now).min(100_000_000));
+            let n = match link.recv(&mut buf, wait) {
+                Ok(n) => n,
+                Err(e) => {
+                    log("ingest", &format!("link error: {e}; reconnecting"));
+                    status.reconnects += 1;
+                    continue 'connect;
+                }
+            };
+            if n == 0 {
+                continue;
+            }
+            let rx_ns = monotonic_ns();
+            parser.push(&buf[..n], |h, msg| match msg {
+                MavMessage::HIGHRES_IMU(d) => {
+                    let f = messages::read_highres_imu(&d);
+                    if let Some(s) = stage.imu(&f, rx_ns, monotonic_ns()) {
+                        rate_window.1 += 1;
+                        if imu_pub.publish(&s).is_err() {
+                            status.publish_errors += 1;
+                        }
+                        if let Some(off) = status.clock_offset_us {
+                            status.link_latency_us_last =
+                                Some(rx_ns as f64 / 1e3 - (f.time_usec as f64 - off));
+                        }
+                    }
+                }
+                MavMessage::RC_CHANNELS(d) => {
+                    let ch = messages::read_rc_channels(&d);
+                    let s = stage.rc(
+                        &ch,
+                        d.chancount,
+                        d.rssi,
+                        d.time_boot_ms,
+                        rx_ns,
+                        monotonic_ns(),
+                    );
+                    if rc_pub.publish(&s).is_err() {
+                        status.publish_errors += 1;
+                    }
+                }
+                MavMessage::HEARTBEAT(hb)
+                    if hb.autopilot
+                        != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID =>
+                {
+                    last_hb_ns = rx_ns;
+                    status.autopilot_heartbeats += 1;
+                    status.autopilot_armed = messages::heartbeat_armed(&hb);
+                }
+                MavMessage::TIMESYNC(t) if t.tc1 != 0 && t.ts1 as u64 == timesync_sent_ns => {
+                    // NTP-style: the autopilot's clock read at the midpoint.
+                    let rtt_ns = rx_ns.saturating_sub(timesync_sent_ns) as f64;
+                    let mid_ns = timesync_sent_ns as f64 + rtt_ns / 2.0;
+                    status.timesync_rtt_us = Some(rtt_ns / 1e3);
+                    status.clock_offset_us = Some((t.tc1 as f64 - mid_ns) / 1e3);
+                }
+                MavMessage::SERVO_OUTPUT_RAW(d) => {
+                    status.last_servo_output_us = messages::read_servo_output_raw(&d);
+                }
+                MavMessage::STATUSTEXT(d) => {
+                    let text = messages::statustext_str(&d);
+                    log("autopilot", &text);
+                    if status.autopilot_messages.len() < 200 {
+                        status.autopilot_messages.push(text);
+                    }
+                }
+                MavMessage::COMMAND_ACK(a) => {
+                    if a.result != mavlink::dialects::common::MavResult::MAV_RESULT_ACCEPTED {
+                        log(
+                            "ingest",
+                            &format!("autopilot refused {:?}: {:?}", a.command, a.result),
+                        );
+                    }
+                }
+                _ => {
+                    let _ = h;
+                }
+            });
+        }
+    }
+    status.counters = stage.counters;
+    status.parser = parser.stats();
+    status_file.write(monotonic_ns(), &status);
+    Ok(())
+}

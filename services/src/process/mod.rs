@@ -1,0 +1,66 @@
+//! The processes: thin loops around the stages ([`crate::stages`]) that do
+//! the waiting, the I/O and the bookkeeping. Each is started as
+//! `quadctl process <role>` (or its own binary) by the supervisor.
+
+pub mod actuator;
+pub mod common;
+pub mod controller;
+pub mod estimator;
+pub mod ingest;
+pub mod sim;
+pub mod supervisor;
+
+use clap::Subcommand;
+
+use crate::cli::CliError;
+
+#[derive(Debug, Subcommand)]
+pub enum ProcessCommand {
+    /// The simulated Pixhawk (plant, sensors, PX4-like MAVLink endpoint)
+    Sim(sim::SimArgs),
+    /// MAVLink from the autopilot → ImuSample, RcSample
+    Ingest(ingest::IngestArgs),
+    /// ImuSample → AttitudeSample, the observer (4.7)/(4.8) at the IMU rate
+    Estimator(estimator::EstimatorArgs),
+    /// AttitudeSample + RcSample → ControlSample (Chapter 6)
+    Controller(controller::ControllerArgs),
+    /// ControlSample → mixer, PWM (5.5), motor command to the autopilot
+    Actuator(actuator::ActuatorArgs),
+}
+
+pub fn run(cmd: &ProcessCommand) -> Result<(), CliError> {
+    match cmd {
+        ProcessCommand::Sim(a) => sim::run(a),
+        ProcessCommand::Ingest(a) => ingest::run(a),
+        ProcessCommand::Estimator(a) => estimator::run(a),
+        ProcessCommand::Controller(a) => controller::run(a),
+        ProcessCommand::Actuator(a) => actuator::run(a),
+    }
+}
+
+/// Entry point of a dedicated process binary (`estimator`, `controller`, …):
+/// parses `<binary> [args]` as `quadctl process <role> [args]`.
+pub fn main_as(role: &str) -> std::process::ExitCode {
+    use clap::Parser;
+    #[derive(Parser)]
+    struct One {
+        #[command(subcommand)]
+        cmd: ProcessCommand,
+    }
+    let argv = std::iter::once(role.to_string())
+        .chain(std::iter::once(role.to_string()))
+        .chain(std::env::args().skip(1));
+    match One::try_parse_from(argv) {
+        Ok(one) => match run(&one.cmd) {
+            Ok(()) => std::process::ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("{role}: error: {e}");
+                e.exit_code()
+            }
+        },
+        Err(e) => {
+            let _ = e.print();
+            std::process::ExitCode::from(if e.use_stderr() { 2 } else { 0 })
+        }
+    }
+}

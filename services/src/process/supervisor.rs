@@ -1,0 +1,317 @@
+//! The launcher's supervisor: starts the process set, notices a dead
+//! process (child exit), cleans the stale iceoryx2 resources it left,
+//! restarts it with backoff, and records every event with its time.
+//!
+//! Children are this same executable run as `<exe> process <role> …`, so a
+//! flight always runs one consistent build; the dedicated binaries
+//! (`estimator`, `controller`, …) run the same code for deployments that
+//! prefer one unit per process.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use serde::Serialize;
+
+use crate::runtime::monotonic_ns;
+
+/// The processes of the stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    Sim,
+    Ingest,
+    Estimator,
+    Controller,
+    Actuator,
+}
+
+impl Role {
+    pub const PIPELINE: [Role; 4] = [
+        Role::Ingest,
+        Role::Estimator,
+        Role::Controller,
+        Role::Actuator,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Sim => "sim",
+            Role::Ingest => "ingest",
+            Role::Estimator => "estimator",
+            Role::Controller => "controller",
+            Role::Actuator => "actuator",
+        }
+    }
+}
+
+/// How to start one child.
+#[derive(Debug, Clone)]
+pub struct ChildSpec {
+    pub role: Role,
+    pub args: Vec<String>,
+    /// stdout and stderr of the child go here (appended across restarts).
+    pub log: PathBuf,
+    /// Restart on exit (the pipeline); the sim's exit ends the flight instead.
+    pub restart: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SupervisorEvent {
+    pub t_ns: u64,
+    pub role: Role,
+    pub what: EventKind,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum EventKind {
+    Started {
+        pid: u32,
+    },
+    Exited {
+        code: Option<i32>,
+        signal: Option<i32>,
+    },
+    Restarted {
+        pid: u32,
+        attempt: u32,
+    },
+    StaleNodesRemoved {
+        count: u64,
+    },
+    RestartFailed {
+        error: String,
+    },
+}
+
+struct Slot {
+    spec: ChildSpec,
+    child: Option<Child>,
+    restarts: u32,
+    /// When a dead child may be started again.
+    restart_at_ns: Option<u64>,
+    backoff_ns: u64,
+    exited: bool,
+}
+
+pub struct Supervisor {
+    exe: PathBuf,
+    /// Used to remove the stale resources of dead children.
+    node: Option<iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>>,
+    slots: Vec<Slot>,
+    pub events: Vec<SupervisorEvent>,
+    stopping: bool,
+}
+
+const BACKOFF_FIRST_NS: u64 = 50_000_000;
+const BACKOFF_MAX_NS: u64 = 2_000_000_000;
+
+impl Supervisor {
+    pub fn new() -> std::io::Result<Self> {
+        let node = crate::runtime::node::create(&format!("supervisor-{}", std::process::id()))
+            .ok()
+            .map(|(n, _)| n);
+        Ok(Self {
+            exe: std::env::current_exe()?,
+            node,
+            slots: vec![],
+            events: vec![],
+            stopping: false,
+        })
+    }
+
+    fn command(&self, spec: &ChildSpec) -> std::io::Result<Command> {
+        let log = File::options().create(true).append(true).open(&spec.log)?;
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("process")
+            .arg(spec.role.name())
+            .args(&spec.args)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log);
+        Ok(cmd)
+    }
+
+    /// Starts a child and keeps watching it.
+    pub fn spawn(&mut self, spec: ChildSpec) -> std::io::Result<u32> {
+        let child = self.command(&spec)?.spawn()?;
+        let pid = child.id();
+        self.events.push(SupervisorEvent {
+            t_ns: monotonic_ns(),
+            role: spec.role,
+            what: EventKind::Started { pid },
+        });
+        self.slots.push(Slot {
+            spec,
+            child: Some(child),
+            restarts: 0,
+            restart_at_ns: None,
+            backoff_ns: BACKOFF_FIRST_NS,
+            exited: false,
+        });
+        Ok(pid)
+    }
+
+    pub fn pid(&self, role: Role) -> Option<u32> {
+        self.slots
+            .iter()
+            .find(|s| s.spec.role == role)
+            .and_then(|s| s.child.as_ref().map(Child::id))
+    }
+
+    /// Whether the child of `role` has exited and will not be restarted.
+    pub fn finished(&self, role: Role) -> bool {
+        self.slots
+            .iter()
+            .any(|s| s.spec.role == role && s.exited && !s.spec.restart)
+    }
+
+    pub fn restarts(&self, role: Role) -> u32 {
+        self.slots
+            .iter()
+            .filter(|s| s.spec.role == role)
+            .map(|s| s.restarts)
+            .sum()
+    }
+
+    /// Reaps exited children and restarts those due. Call often (each
+    /// supervisor tick); never blocks.
+    pub fn poll(&mut self) {
+        let now = monotonic_ns();
+        let mut removed_nodes = false;
+        for i in 0..self.slots.len() {
+            let exited = match self.slots[i].child.as_mut().map(|c| c.try_wait()) {
+                Some(Ok(Some(status))) => Some(status),
+                _ => None,
+            };
+            if let Some(status) = exited {
+                use std::os::unix::process::ExitStatusExt;
+                let slot = &mut self.slots[i];
+                slot.child = None;
+                slot.exited = true;
+                self.events.push(SupervisorEvent {
+                    t_ns: now,
+                    role: slot.spec.role,
+                    what: EventKind::Exited {
+                        code: status.code(),
+                        signal: status.signal(),
+                    },
+                });
+                if slot.spec.restart && !self.stopping {
+                    slot.restart_at_ns = Some(now + slot.backoff_ns);
+                    slot.backoff_ns = (slot.backoff_ns * 2).min(BACKOFF_MAX_NS);
+                }
+            }
+            let due = self.slots[i].restart_at_ns.is_some_and(|t| now >= t) && !self.stopping;
+            if due {
+                if !removed_nodes {
+                    // The dead child's node and ports must go before its
+                    // replacement opens the same services.
+                    if let Some(node) = &self.node {
+                        let n = crate::runtime::node::remove_dead_nodes(node);
+                        if n > 0 {
+                            self.events.push(SupervisorEvent {
+                                t_ns: now,
+                                role: self.slots[i].spec.role,
+                                what: EventKind::StaleNodesRemoved { count: n },
+                            });
+                        }
+                    }
+                    removed_nodes = true;
+                }
+                let spec = self.slots[i].spec.clone();
+                match self.command(&spec).and_then(|mut c| c.spawn()) {
+                    Ok(child) => {
+                        let slot = &mut self.slots[i];
+                        slot.restarts += 1;
+                        slot.restart_at_ns = None;
+                        slot.exited = false;
+                        self.events.push(SupervisorEvent {
+                            t_ns: now,
+                            role: spec.role,
+                            what: EventKind::Restarted {
+                                pid: child.id(),
+                                attempt: slot.restarts,
+                            },
+                        });
+                        slot.child = Some(child);
+                    }
+                    Err(e) => {
+                        let slot = &mut self.slots[i];
+                        slot.restart_at_ns = Some(now + slot.backoff_ns);
+                        self.events.push(SupervisorEvent {
+                            t_ns: now,
+                            role: spec.role,
+                            what: EventKind::RestartFailed {
+                                error: e.to_string(),
+                            },
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    /// Sends SIGKILL to one child (fault injection); the next `poll` sees it die.
+    pub fn kill(&mut self, role: Role) -> bool {
+        self.signal(role, libc::SIGKILL)
+    }
+
+    pub fn signal(&mut self, role: Role, sig: libc::c_int) -> bool {
+        match self.pid(role) {
+            // SAFETY: kill takes no pointers; the pid is our own child.
+            Some(pid) => unsafe { libc::kill(pid as libc::pid_t, sig) == 0 },
+            None => false,
+        }
+    }
+
+    /// SIGTERM to every child, wait up to `grace`, then SIGKILL the rest.
+    pub fn stop_all(&mut self, grace: Duration) {
+        self.stopping = true;
+        for s in &self.slots {
+            if let Some(c) = &s.child {
+                // SAFETY: as in `signal`.
+                unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+            }
+        }
+        let until = monotonic_ns() + grace.as_nanos() as u64;
+        loop {
+            self.poll();
+            if self.slots.iter().all(|s| s.child.is_none()) || monotonic_ns() >= until {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        for s in &mut self.slots {
+            if let Some(mut c) = s.child.take() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        if self.slots.iter().any(|s| s.child.is_some()) {
+            self.stop_all(Duration::from_millis(500));
+        }
+    }
+}
+
+/// Waits (up to `timeout`) for a file a child writes at start-up, e.g. the
+/// simulated Pixhawk's link URL. Start-up only: not a loop of the pipeline.
+pub fn wait_for_file(path: &Path, timeout: Duration) -> Option<String> {
+    let until = monotonic_ns() + timeout.as_nanos() as u64;
+    while monotonic_ns() < until {
+        if let Ok(s) = std::fs::read_to_string(path) {
+            if s.ends_with('\n') {
+                return Some(s.trim().to_string());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    None
+}

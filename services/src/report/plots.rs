@@ -1,0 +1,164 @@
+//! PNG plots in the style of the thesis figures: estimated vs reference
+//! roll, pitch and yaw (Figs. 6.2/6.3, with the true attitude the thesis
+//! could not measure), the motor PWM, and a latency histogram.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::summary::Row;
+
+type PlotResult = Result<(), String>;
+
+fn err(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+/// Roll/pitch/yaw (estimate, reference, truth) and PWM against time.
+pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
+    if rows.is_empty() {
+        return Err("no samples to plot".into());
+    }
+    let root = BitMapBackend::new(path, (1400, 1300)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (top, rest) = root.split_vertically(40);
+    top.titled(title, ("sans-serif", 26)).map_err(err)?;
+    let panels = rest.split_evenly((4, 1));
+    let t0 = rows.first().map_or(0.0, |r| r.t_s);
+    let t1 = rows.last().map_or(1.0, |r| r.t_s).max(t0 + 1e-3);
+    // Decimate to ~4000 points per series: plenty for a 1400 px wide plot.
+    let step = (rows.len() / 4000).max(1);
+    let names = ["roll (deg)", "pitch (deg)", "yaw (deg)"];
+    for (i, area) in panels.iter().take(3).enumerate() {
+        let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        for r in rows.iter().step_by(step) {
+            for v in [r.reference_deg[i], r.estimate_deg[i], r.truth_deg[i]] {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+        let pad = ((hi - lo) * 0.1).max(1.0);
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(t0..t1, (lo - pad)..(hi + pad))
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .y_desc(names[i])
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(err)?;
+        for (label, which) in [("reference", 0usize), ("estimated", 1), ("true", 2)] {
+            let c = match which {
+                0 => RED,
+                1 => BLUE,
+                _ => RGBColor(90, 90, 90),
+            };
+            chart
+                .draw_series(LineSeries::new(
+                    rows.iter().step_by(step).map(|r| {
+                        let v = match which {
+                            0 => r.reference_deg[i],
+                            1 => r.estimate_deg[i],
+                            _ => r.truth_deg[i],
+                        };
+                        (r.t_s, v)
+                    }),
+                    c.stroke_width(if which == 2 { 1 } else { 2 }),
+                ))
+                .map_err(err)?
+                .label(label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+    }
+    let area = &panels[3];
+    let (lo, hi) = rows
+        .iter()
+        .flat_map(|r| r.pwm_us.iter().copied())
+        .filter(|&p| p > 0)
+        .fold((u16::MAX, 0u16), |(a, b), p| (a.min(p), b.max(p)));
+    let (lo, hi) = if lo > hi { (900.0, 2100.0) } else { (lo as f64 - 20.0, hi as f64 + 20.0) };
+    let mut chart = ChartBuilder::on(area)
+        .margin(8)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(t0..t1, lo..hi)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .y_desc("motor PWM (µs)")
+        .x_desc("time (s)")
+        .draw()
+        .map_err(err)?;
+    let colors = [RED, BLUE, GREEN, MAGENTA];
+    for m in 0..4 {
+        let c = colors[m];
+        chart
+            .draw_series(LineSeries::new(
+                rows.iter().step_by(step).map(|r| (r.t_s, r.pwm_us[m] as f64)),
+                c.stroke_width(1),
+            ))
+            .map_err(err)?
+            .label(format!("motor {}", m + 1))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Histogram of end-to-end latencies (µs), log-spaced bins.
+pub fn latency_figure(latencies_us: &[f64], title: &str, path: &Path) -> PlotResult {
+    let finite: Vec<f64> = latencies_us.iter().copied().filter(|v| v.is_finite() && *v > 0.0).collect();
+    if finite.is_empty() {
+        return Err("no latencies to plot".into());
+    }
+    let lo = finite.iter().copied().fold(f64::MAX, f64::min).max(0.1).log10().floor();
+    let hi = finite.iter().copied().fold(f64::MIN, f64::max).log10().ceil().max(lo + 1.0);
+    let bins = 60usize;
+    let mut counts = vec![0u64; bins];
+    for v in &finite {
+        let b = (((v.log10() - lo) / (hi - lo)) * bins as f64) as usize;
+        counts[b.min(bins - 1)] += 1;
+    }
+    let max = *counts.iter().max().unwrap_or(&1) as f64;
+    let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d((10f64.powf(lo)..10f64.powf(hi)).log_scale(), (0.5..max * 2.0).log_scale())
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("latency (µs)")
+        .y_desc("samples")
+        .draw()
+        .map_err(err)?;
+    chart
+        .draw_series(counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, c)| {
+            let x0 = 10f64.powf(lo + (hi - lo) * i as f64 / bins as f64);
+            let x1 = 10f64.powf(lo + (hi - lo) * (i + 1) as f64 / bins as f64);
+            Rectangle::new([(x0, 0.5), (x1, *c as f64)], BLUE.mix(0.6).filled())
+        }))
+        .map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}

@@ -1,0 +1,302 @@
+//! Estimator stage: [`ImuSample`] in, [`AttitudeSample`] out — the observer
+//! (4.7)/(4.8) run once per IMU sample with that sample's own dt (from the
+//! autopilot's timestamps), plus the watchdog step that propagates on the
+//! last gyro when a sample misses its deadline.
+
+use ipc_types::{attitude_status, imu_valid, AttitudeSample, ImuSample, Trace, LAYOUT_VERSION};
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::estimation::initial::initial_attitude;
+use crate::estimation::observer::{AttitudeEstimator, Estimate, MagInput, ObserverError};
+use crate::math::{Quat, Vec3};
+
+/// After (re)initialisation the estimate is flagged CONVERGING this long.
+pub const CONVERGING_S: f64 = 1.5;
+
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct EstimatorCounters {
+    pub samples: u64,
+    /// Samples whose gyro was unusable (invalid bit or failed the checks here).
+    pub rejected: u64,
+    /// Samples whose time did not advance past what was already integrated.
+    pub time_rejected: u64,
+    /// Gaps longer than `estimator.max_dt_s` (integrated only up to it).
+    pub long_gaps: u64,
+    pub missed_deadlines: u64,
+    pub max_missed_in_row: u32,
+    pub initialisations: u64,
+}
+
+pub struct EstimatorStage {
+    est: AttitudeEstimator,
+    mag_ref: Vec3,
+    initial_bias: Vec3,
+    gyro_limit: f64,
+    accel_limit: f64,
+    mag_limit: f64,
+    max_dt_s: f64,
+    period_us: f64,
+    max_missed_in_row: u32,
+    initialised: bool,
+    /// Autopilot time up to which the state has been integrated, µs.
+    integrated_until_us: u64,
+    converging_until_us: u64,
+    missed_in_row: u32,
+    last_trace: Trace,
+    last_gyro: Vec3,
+    rate_hz: f64,
+    pub counters: EstimatorCounters,
+}
+
+fn usable(v: &[f64; 3], limit: f64) -> Option<Vec3> {
+    v.iter()
+        .all(|x| x.is_finite() && x.abs() <= limit)
+        .then(|| Vec3::from(*v))
+}
+
+impl EstimatorStage {
+    pub fn new(c: &Config) -> Result<Self, ObserverError> {
+        Ok(Self {
+            est: AttitudeEstimator::new(&c.observer, c.vehicle.gravity_m_s2)?,
+            mag_ref: Vec3::from(c.observer.mag_ref),
+            initial_bias: Vec3::from(c.observer.initial_bias_rad_s),
+            gyro_limit: c.estimator.gyro_limit_rad_s,
+            accel_limit: c.estimator.accel_limit_m_s2,
+            mag_limit: c.estimator.mag_limit_gauss,
+            max_dt_s: c.estimator.max_dt_s,
+            period_us: 1e6 / c.pipeline.imu_rate_hz,
+            max_missed_in_row: c.estimator.max_missed_in_row,
+            initialised: false,
+            integrated_until_us: 0,
+            converging_until_us: 0,
+            missed_in_row: 0,
+            last_trace: Trace::default(),
+            last_gyro: Vec3::zeros(),
+            rate_hz: c.pipeline.imu_rate_hz,
+            counters: EstimatorCounters::default(),
+        })
+    }
+
+    /// Whether the first usable sample has set the initial attitude.
+    pub fn initialised(&self) -> bool {
+        self.initialised
+    }
+
+    /// One IMU sample. `None` when there is nothing to publish (no usable
+    /// sample yet, or time did not advance).
+    pub fn process(&mut self, imu: &ImuSample) -> Option<AttitudeSample> {
+        self.counters.samples += 1;
+        let gyro = (imu.valid & imu_valid::GYRO != 0)
+            .then(|| usable(&imu.gyro_rad_s, self.gyro_limit))
+            .flatten();
+        let accel = (imu.valid & imu_valid::ACCEL != 0)
+            .then(|| usable(&imu.accel_m_s2, self.accel_limit))
+            .flatten();
+        let mag = (imu.valid & imu_valid::MAG != 0)
+            .then(|| usable(&imu.mag_gauss, self.mag_limit))
+            .flatten();
+        let t_us = imu.trace.sensor_time_us;
+
+        if !self.initialised {
+            let (Some(g), Some(a)) = (gyro, accel) else {
+                self.counters.rejected += 1;
+                return None;
+            };
+            // Section 4.3 starts from a guess; we start from the first
+            // accelerometer + magnetometer sample when there is one.
+            let q0 = mag
+                .and_then(|m| initial_attitude(&a, &m, &self.mag_ref).ok())
+                .unwrap_or(Quat::IDENTITY);
+            self.est.reset(&q0, &self.initial_bias);
+            self.initialised = true;
+            self.counters.initialisations += 1;
+            self.integrated_until_us = t_us;
+            self.converging_until_us = t_us + (CONVERGING_S * 1e6) as u64;
+            self.last_gyro = g;
+            self.last_trace = imu.trace;
+            self.missed_in_row = 0;
+            return Some(self.sample(self.est.estimate(), 0.0, 0, imu.trace));
+        }
+
+        if t_us <= self.integrated_until_us {
+            // Already integrated up to here by watchdog steps, or time went back.
+            self.counters.time_rejected += 1;
+            return None;
+        }
+        let mut dt = (t_us - self.integrated_until_us) as f64 * 1e-6;
+        let mut extra = 0;
+        if dt > self.max_dt_s {
+            self.counters.long_gaps += 1;
+            dt = self.max_dt_s;
+            extra |= attitude_status::DEGRADED;
+        }
+        self.integrated_until_us = t_us;
+        self.missed_in_row = 0;
+        self.last_trace = imu.trace;
+        self.rate_hz += 0.01 * (1.0 / dt - self.rate_hz);
+
+        let est = match gyro {
+            Some(g) => {
+                self.last_gyro = g;
+                let m = if imu.valid & imu_valid::MAG_FRESH != 0 {
+                    mag.as_ref().map_or(MagInput::Unavailable, MagInput::Fresh)
+                } else if imu.valid & imu_valid::MAG != 0 {
+                    MagInput::Held
+                } else {
+                    MagInput::Unavailable
+                };
+                self.est.update_with_mag(&g, accel.as_ref(), m, dt)
+            }
+            None => {
+                self.counters.rejected += 1;
+                extra |= attitude_status::INPUT_REJECTED | attitude_status::DEGRADED;
+                self.est.propagate(&self.last_gyro, dt)
+            }
+        };
+        Some(self.sample(est, dt, extra, imu.trace))
+    }
+
+    /// The watchdog fired: no sample arrived in time. Propagates one nominal
+    /// period on the last gyro and returns a DEGRADED sample carrying the
+    /// last sample's trace (timestamps are never re-stamped downstream).
+    pub fn on_missed_deadline(&mut self) -> Option<AttitudeSample> {
+        if !self.initialised {
+            return None;
+        }
+        self.counters.missed_deadlines += 1;
+        self.missed_in_row += 1;
+        self.counters.max_missed_in_row = self.counters.max_missed_in_row.max(self.missed_in_row);
+        let dt = self.period_us * 1e-6;
+        self.integrated_until_us += self.period_us.round() as u64;
+        let est = self.est.propagate(&self.last_gyro, dt);
+        Some(self.sample(est, dt, attitude_status::DEGRADED, self.last_trace))
+    }
+
+    fn sample(&self, e: Estimate, dt: f64, extra: u32, trace: Trace) -> AttitudeSample {
+        let mut status = e.status | extra;
+        let finite = e.q.is_finite()
+            && e.bias_rad_s
+                .iter()
+                .chain(e.rate_rad_s.iter())
+                .all(|x| x.is_finite());
+        if finite && self.missed_in_row < self.max_missed_in_row {
+            status |= attitude_status::VALID;
+        }
+        if self.integrated_until_us < self.converging_until_us {
+            status |= attitude_status::CONVERGING;
+        }
+        AttitudeSample {
+            layout_version: LAYOUT_VERSION,
+            status,
+            trace,
+            q: e.q.to_array(),
+            gyro_bias_rad_s: e.bias_rad_s.into(),
+            rate_rad_s: e.rate_rad_s.into(),
+            euler_rad: e.q.to_euler(),
+            dt_s: dt,
+            imu_rate_hz: self.rate_hz,
+            missed_deadlines: self.counters.missed_deadlines,
+            rejected_samples: self.counters.rejected + self.counters.time_rejected,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn imu(t_us: u64, gyro: [f64; 3]) -> ImuSample {
+        ImuSample {
+            layout_version: LAYOUT_VERSION,
+            valid: imu_valid::GYRO | imu_valid::ACCEL | imu_valid::MAG | imu_valid::MAG_FRESH,
+            trace: Trace {
+                imu_seq: t_us,
+                sensor_time_us: t_us,
+                ..Trace::default()
+            },
+            gyro_rad_s: gyro,
+            accel_m_s2: [0.0, 0.0, -9.81],
+            mag_gauss: [0.158177, -0.010346, 0.537342],
+        }
+    }
+
+    fn stage() -> EstimatorStage {
+        EstimatorStage::new(&Config::default_config()).unwrap()
+    }
+
+    #[test]
+    fn first_sample_initialises_level_and_later_ones_are_valid() {
+        let mut s = stage();
+        let a = s.process(&imu(1000, [0.0; 3])).unwrap();
+        assert!(Quat::from_array(a.q).angle() < 1e-3, "{:?}", a.q);
+        assert_ne!(a.status & attitude_status::CONVERGING, 0);
+        let mut last = a;
+        for k in 2..3000 {
+            last = s.process(&imu(1000 * k, [0.0; 3])).unwrap();
+        }
+        assert_ne!(last.status & attitude_status::VALID, 0);
+        assert_eq!(last.status & attitude_status::CONVERGING, 0);
+        assert!((last.dt_s - 0.001).abs() < 1e-12);
+        assert!((last.imu_rate_hz - 1000.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn watchdog_steps_propagate_and_do_not_double_integrate() {
+        let mut s = stage();
+        s.process(&imu(1000, [0.0; 3]));
+        // rotate about z at 1 rad/s: three samples, then two missed deadlines
+        for k in 2..5 {
+            s.process(&imu(1000 * k, [0.0, 0.0, 1.0]));
+        }
+        let d1 = s.on_missed_deadline().unwrap();
+        let d2 = s.on_missed_deadline().unwrap();
+        assert_ne!(d1.status & attitude_status::DEGRADED, 0);
+        assert_eq!(
+            d2.trace.sensor_time_us, 4000,
+            "the last real sample's trace is kept"
+        );
+        // the late sample at 7 ms integrates only the 1 ms not yet covered
+        let a = s.process(&imu(7000, [0.0, 0.0, 1.0])).unwrap();
+        assert!((a.dt_s - 0.001).abs() < 1e-9, "{}", a.dt_s);
+        assert_eq!(s.counters.missed_deadlines, 2);
+        // a sample older than what was integrated is refused
+        assert!(s.process(&imu(6500, [0.0; 3])).is_none());
+    }
+
+    #[test]
+    fn too_many_missed_deadlines_invalidate_the_estimate() {
+        let mut s = stage();
+        s.process(&imu(1000, [0.0; 3]));
+        let mut last = None;
+        for _ in 0..Config::default_config().estimator.max_missed_in_row {
+            last = s.on_missed_deadline();
+        }
+        assert_eq!(last.unwrap().status & attitude_status::VALID, 0);
+        let back = s.process(&imu(100_000, [0.0; 3])).unwrap();
+        assert_ne!(back.status & attitude_status::VALID, 0);
+    }
+
+    #[test]
+    fn bad_values_never_reach_the_estimate() {
+        let mut s = stage();
+        s.process(&imu(1000, [0.0; 3]));
+        for (k, bad) in [f64::NAN, f64::INFINITY, -f64::INFINITY, 1e30]
+            .into_iter()
+            .enumerate()
+        {
+            let mut x = imu(2000 + 1000 * k as u64, [bad, 0.0, 0.0]);
+            x.accel_m_s2 = [bad, 0.0, 0.0];
+            x.mag_gauss = [0.0, bad, 0.0];
+            let a = s.process(&x).unwrap();
+            assert!(a
+                .q
+                .iter()
+                .chain(&a.rate_rad_s)
+                .chain(&a.gyro_bias_rad_s)
+                .all(|v| v.is_finite()));
+            assert_ne!(a.status & attitude_status::INPUT_REJECTED, 0);
+        }
+        assert_eq!(s.counters.rejected, 4);
+    }
+}

@@ -1,0 +1,317 @@
+//! Ingest stage: autopilot messages in, [`ImuSample`] / [`RcSample`] out.
+//! Applies the calibration of Section 4.2 ((4.17) for the magnetometer),
+//! validates every field, and counts what it rejects.
+
+use ipc_types::{imu_valid, rc_flags, ImuSample, RcSample, Trace, LAYOUT_VERSION, SWITCH_UNKNOWN};
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::estimation::calibration::MagCorrection;
+use crate::link::messages::ImuFields;
+use crate::math::Vec3;
+
+/// A gyro that repeats the exact same reading this many times is stuck
+/// (a real sensor's noise makes two equal consecutive f32 vectors rare, 50 in
+/// a row impossible).
+pub const STUCK_SAMPLES: u32 = 50;
+
+/// What ingest rejected, by cause.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
+pub struct IngestCounters {
+    pub imu_received: u64,
+    pub imu_published: u64,
+    /// Samples dropped whole: time going backwards or repeated.
+    pub imu_time_rejected: u64,
+    /// Sensor fields marked invalid (NaN, ±inf, out of range).
+    pub gyro_invalid: u64,
+    pub accel_invalid: u64,
+    pub mag_invalid: u64,
+    pub gyro_stuck: u64,
+    /// Autopilot timestamps that jumped forward by more than 3 periods.
+    pub imu_time_gaps: u64,
+    pub rc_received: u64,
+    pub rc_invalid: u64,
+}
+
+pub struct IngestStage {
+    gyro_bias: Vec3,
+    accel_bias: Vec3,
+    mag: MagCorrection,
+    gyro_limit: f64,
+    accel_limit: f64,
+    mag_limit: f64,
+    nominal_period_us: f64,
+    arm_channel: u8,
+    mode_channel: u8,
+    stick_channels: [u8; 4],
+    last_time_us: Option<u64>,
+    last_gyro: [f32; 3],
+    same_gyro: u32,
+    imu_seq: u64,
+    rc_seq: u64,
+    pub counters: IngestCounters,
+}
+
+fn finite_within(v: &[f32; 3], limit: f64) -> bool {
+    v.iter()
+        .all(|x| x.is_finite() && (*x as f64).abs() <= limit)
+}
+
+fn vec3(v: &[f32; 3]) -> Vec3 {
+    Vec3::new(v[0] as f64, v[1] as f64, v[2] as f64)
+}
+
+impl IngestStage {
+    pub fn new(c: &Config) -> Result<Self, String> {
+        let cal = &c.calibration;
+        let e = &c.estimator;
+        Ok(Self {
+            gyro_bias: Vec3::from(cal.gyro_bias_rad_s),
+            accel_bias: Vec3::from(cal.accel_bias_m_s2),
+            mag: MagCorrection::from_config(cal).map_err(|e| e.to_string())?,
+            gyro_limit: e.gyro_limit_rad_s,
+            accel_limit: e.accel_limit_m_s2,
+            mag_limit: e.mag_limit_gauss,
+            nominal_period_us: 1e6 / c.pipeline.imu_rate_hz,
+            arm_channel: c.rc.arm_channel,
+            mode_channel: c.rc.mode_channel,
+            stick_channels: [
+                c.rc.roll.channel,
+                c.rc.pitch.channel,
+                c.rc.throttle.channel,
+                c.rc.yaw.channel,
+            ],
+            last_time_us: None,
+            last_gyro: [f32::NAN; 3],
+            same_gyro: 0,
+            imu_seq: 0,
+            rc_seq: 0,
+            counters: IngestCounters::default(),
+        })
+    }
+
+    /// One HIGHRES_IMU → an [`ImuSample`] to publish, or `None` if the whole
+    /// sample is refused (its time does not advance).
+    pub fn imu(&mut self, f: &ImuFields, rx_ns: u64, now_ns: u64) -> Option<ImuSample> {
+        self.counters.imu_received += 1;
+        if let Some(last) = self.last_time_us {
+            if f.time_usec <= last {
+                self.counters.imu_time_rejected += 1;
+                return None;
+            }
+            if (f.time_usec - last) as f64 > 3.0 * self.nominal_period_us {
+                self.counters.imu_time_gaps += 1;
+            }
+        }
+        self.last_time_us = Some(f.time_usec);
+
+        use crate::link::messages::fields;
+        let mut valid = imu_valid::CALIBRATED;
+        let mut s = ImuSample {
+            layout_version: LAYOUT_VERSION,
+            ..ImuSample::default()
+        };
+        if f.fields_updated & fields::GYRO == fields::GYRO {
+            if !finite_within(&f.gyro_rad_s, self.gyro_limit) {
+                self.counters.gyro_invalid += 1;
+            } else {
+                if f.gyro_rad_s == self.last_gyro {
+                    self.same_gyro += 1;
+                } else {
+                    self.same_gyro = 0;
+                }
+                self.last_gyro = f.gyro_rad_s;
+                if self.same_gyro >= STUCK_SAMPLES {
+                    self.counters.gyro_stuck += 1;
+                } else {
+                    valid |= imu_valid::GYRO;
+                    s.gyro_rad_s = (vec3(&f.gyro_rad_s) - self.gyro_bias).into();
+                }
+            }
+        }
+        if f.fields_updated & fields::ACCEL == fields::ACCEL {
+            if finite_within(&f.accel_m_s2, self.accel_limit) {
+                valid |= imu_valid::ACCEL;
+                s.accel_m_s2 = (vec3(&f.accel_m_s2) - self.accel_bias).into();
+            } else {
+                self.counters.accel_invalid += 1;
+            }
+        }
+        if f.fields_updated & fields::MAG == fields::MAG {
+            if finite_within(&f.mag_gauss, self.mag_limit) {
+                valid |= imu_valid::MAG | imu_valid::MAG_FRESH;
+                s.mag_gauss = self.mag.apply(&vec3(&f.mag_gauss)).into();
+            } else {
+                self.counters.mag_invalid += 1;
+            }
+        }
+        s.valid = valid;
+        s.trace = Trace {
+            imu_seq: self.imu_seq,
+            sensor_time_us: f.time_usec,
+            rx_ns,
+            hop_ns: [now_ns, 0, 0, 0],
+        };
+        self.imu_seq += 1;
+        self.counters.imu_published += 1;
+        Some(s)
+    }
+
+    /// One RC_CHANNELS → an [`RcSample`].
+    pub fn rc(
+        &mut self,
+        channels: &[u16; 18],
+        count: u8,
+        rssi: u8,
+        time_boot_ms: u32,
+        rx_ns: u64,
+        now_ns: u64,
+    ) -> RcSample {
+        self.counters.rc_received += 1;
+        let get = |ch: u8| -> Option<u16> {
+            let v = *channels.get((ch as usize).checked_sub(1)?)?;
+            (800..=2200).contains(&v).then_some(v)
+        };
+        let sticks_ok = self.stick_channels.iter().all(|&c| get(c).is_some());
+        let mut flags = 0;
+        if sticks_ok && count > 0 {
+            flags |= rc_flags::VALID;
+        } else {
+            self.counters.rc_invalid += 1;
+        }
+        if count == 0 {
+            flags |= rc_flags::FAILSAFE;
+        }
+        let arm_switch = match get(self.arm_channel) {
+            Some(v) if self.arm_channel > 0 => (v > 1500) as u8,
+            _ => SWITCH_UNKNOWN,
+        };
+        let mode_switch = match get(self.mode_channel) {
+            Some(v) if self.mode_channel > 0 => {
+                if v < 1300 {
+                    0
+                } else if v < 1700 {
+                    1
+                } else {
+                    2
+                }
+            }
+            _ => SWITCH_UNKNOWN,
+        };
+        let s = RcSample {
+            layout_version: LAYOUT_VERSION,
+            flags,
+            seq: self.rc_seq,
+            sensor_time_us: time_boot_ms as u64 * 1000,
+            rx_ns,
+            publish_ns: now_ns,
+            channels_us: *channels,
+            channel_count: count,
+            rssi,
+            arm_switch,
+            mode_switch,
+        };
+        self.rc_seq += 1;
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::messages::fields;
+
+    fn stage() -> IngestStage {
+        IngestStage::new(&Config::default_config()).unwrap()
+    }
+
+    fn fields_at(t: u64, gyro: [f32; 3]) -> ImuFields {
+        ImuFields {
+            time_usec: t,
+            accel_m_s2: [0.0, 0.0, -9.81],
+            gyro_rad_s: gyro,
+            mag_gauss: [0.1, 0.0, 0.4],
+            temperature_c: 25.0,
+            fields_updated: fields::ACCEL | fields::GYRO | fields::MAG,
+        }
+    }
+
+    #[test]
+    fn a_good_sample_is_published_with_its_trace() {
+        let mut s = stage();
+        let out = s.imu(&fields_at(1000, [0.01, 0.02, 0.03]), 5, 6).unwrap();
+        assert_eq!(out.valid & imu_valid::GYRO, imu_valid::GYRO);
+        assert_eq!(out.valid & imu_valid::ACCEL, imu_valid::ACCEL);
+        assert_eq!(out.valid & imu_valid::MAG_FRESH, imu_valid::MAG_FRESH);
+        assert_eq!(out.trace.sensor_time_us, 1000);
+        assert_eq!((out.trace.rx_ns, out.trace.hop_ns[0]), (5, 6));
+        assert_eq!(out.trace.imu_seq, 0);
+        assert!(out.gyro_rad_s.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn bad_values_are_marked_invalid_and_counted() {
+        let mut s = stage();
+        let mut f = fields_at(1000, [f32::NAN, 0.0, 0.0]);
+        f.accel_m_s2 = [f32::INFINITY, 0.0, 0.0];
+        f.mag_gauss = [1e9, 0.0, 0.0];
+        let out = s.imu(&f, 0, 0).unwrap();
+        assert_eq!(
+            out.valid & (imu_valid::GYRO | imu_valid::ACCEL | imu_valid::MAG),
+            0
+        );
+        assert_eq!(
+            (
+                s.counters.gyro_invalid,
+                s.counters.accel_invalid,
+                s.counters.mag_invalid
+            ),
+            (1, 1, 1)
+        );
+        assert!(out
+            .gyro_rad_s
+            .iter()
+            .chain(&out.accel_m_s2)
+            .chain(&out.mag_gauss)
+            .all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn time_going_backwards_or_repeating_is_refused() {
+        let mut s = stage();
+        assert!(s.imu(&fields_at(2000, [0.0; 3]), 0, 0).is_some());
+        assert!(s.imu(&fields_at(2000, [0.0; 3]), 0, 0).is_none());
+        assert!(s.imu(&fields_at(1000, [0.0; 3]), 0, 0).is_none());
+        assert_eq!(s.counters.imu_time_rejected, 2);
+        assert!(s.imu(&fields_at(9000, [0.1; 3]), 0, 0).is_some());
+        assert_eq!(s.counters.imu_time_gaps, 1);
+    }
+
+    #[test]
+    fn a_stuck_gyro_is_detected() {
+        let mut s = stage();
+        let mut last = None;
+        for k in 0..(STUCK_SAMPLES as u64 + 5) {
+            last = s.imu(&fields_at(1000 * (k + 1), [0.1, 0.2, 0.3]), 0, 0);
+        }
+        assert_eq!(last.unwrap().valid & imu_valid::GYRO, 0);
+        assert!(s.counters.gyro_stuck > 0);
+    }
+
+    #[test]
+    fn rc_switches_and_validity() {
+        let mut s = stage();
+        let mut ch = [1500u16; 18];
+        ch[2] = 971;
+        ch[4] = 1900; // channel 5: arm switch on
+        ch[5] = 1000; // channel 6: mode position 0
+        let r = s.rc(&ch, 8, 200, 10, 1, 2);
+        assert_eq!(r.flags & rc_flags::VALID, rc_flags::VALID);
+        assert_eq!((r.arm_switch, r.mode_switch), (1, 0));
+        ch[0] = 0;
+        let r = s.rc(&ch, 8, 200, 10, 1, 2);
+        assert_eq!(r.flags & rc_flags::VALID, 0);
+        let r = s.rc(&ch, 0, 0, 10, 1, 2);
+        assert_eq!(r.flags & rc_flags::FAILSAFE, rc_flags::FAILSAFE);
+    }
+}

@@ -1,0 +1,17 @@
+//! The pipeline's stages as plain code, copper-rs style: each declares its
+//! input and output sample types and a `process` step, propagates the
+//! source's [`ipc_types::Trace`] and never re-stamps it. The processes wrap
+//! them in wait loops; the benchmark's in-process baseline and the tests
+//! chain them directly.
+//!
+//! | stage | in | out |
+//! |---|---|---|
+//! | [`ingest`] | HIGHRES_IMU, RC_CHANNELS | `ImuSample`, `RcSample` |
+//! | [`estimator`] | `ImuSample` | `AttitudeSample` |
+//! | [`controller`] | `AttitudeSample`, `RcSample` | `ControlSample` |
+//! | [`actuator`] | `ControlSample` | motor command, `ActuatorSample` |
+
+pub mod actuator;
+pub mod controller;
+pub mod estimator;
+pub mod ingest;
