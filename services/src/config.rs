@@ -51,7 +51,10 @@ pub struct Config {
     pub pwm: PwmConfig,
     pub actuator: ActuatorConfig,
     pub link: LinkConfig,
+    pub autopilot: AutopilotConfig,
     pub processes: ProcessesConfig,
+    /// `[sim]`: the simulated Pixhawk (plant, sensors, script, faults).
+    pub sim: crate::sim::SimConfig,
 }
 
 /// `[pipeline]`: what ties the processes together.
@@ -103,6 +106,18 @@ pub struct ObserverConfig {
     /// Low-pass prefilter cutoffs of Section 4.3.
     pub accel_cutoff_hz: f64,
     pub mag_cutoff_hz: f64,
+    /// A magnetometer sample is reused (not fresh) for at most this long, s.
+    pub mag_max_age_s: f64,
+    /// Robustness extensions beyond the thesis, each off at 0
+    /// (`estimation::observer::Robustness` documents them).
+    pub accel_reject_m_s2: f64,
+    pub mag_norm_reject: f64,
+    pub mag_dip_reject_rad: f64,
+    pub rest_bias_gain: f64,
+    pub rest_gyro_rad_s: f64,
+    pub rest_accel_m_s2: f64,
+    pub rest_time_s: f64,
+    pub prefilter_in_gyro_frame: bool,
 }
 
 /// `[estimator]`: the estimator process around the observer.
@@ -174,6 +189,9 @@ pub struct RcConfig {
     pub gesture_hold_s: f64,
     /// No RC frame for this long: RC lost.
     pub timeout_ms: u32,
+    /// RC lost in flight: the thrust ramps from its last value to zero over
+    /// this time (attitude levelled, heading held), then the motors disarm.
+    pub loss_ramp_s: f64,
 }
 
 /// Which control law of Chapter 6 flies.
@@ -290,6 +308,10 @@ pub struct LinkConfig {
     /// `serial:<device>:<baud>`, `udpin:<ip>:<port>` or `udpout:<ip>:<port>`;
     /// `sim` = the simulated Pixhawk started by the launcher.
     pub url: String,
+    /// Where the actuator sends motor commands: empty = the same as `url`
+    /// (a serial device is shared); over UDP the autopilot's own port,
+    /// e.g. `udpout:127.0.0.1:14560`.
+    pub command_url: String,
     /// Our MAVLink system/component id (companion computer: 1/191 on PX4;
     /// for ArduPilot's RC override the system id must equal SYSID_MYGCS).
     pub system_id: u8,
@@ -302,6 +324,53 @@ pub struct LinkConfig {
     pub rc_stream_hz: f64,
     /// No autopilot HEARTBEAT for this long: link lost, reconnect.
     pub heartbeat_timeout_ms: u32,
+}
+
+/// What the simulated Pixhawk does when motor commands stop (PX4's
+/// COM_OBL_RC_ACT after COM_OF_LOSS_T).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OffboardLossAction {
+    /// Land: hold level on the autopilot's own attitude loop and descend.
+    Land,
+    /// Terminate: motors off at once.
+    Terminate,
+}
+
+/// How the simulated Pixhawk connects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SimTransport {
+    /// A pseudo-terminal: the same code path as a real serial port.
+    Pty,
+    Udp,
+}
+
+/// `[autopilot]`: the simulated Pixhawk's MAVLink endpoint (PX4-like).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutopilotConfig {
+    pub transport: SimTransport,
+    /// UDP mode: the sim binds here (commands arrive here)…
+    pub udp_bind: String,
+    /// …and streams to here (where ingest listens).
+    pub udp_remote: String,
+    /// Pacing of the simulated TELEM port (0: unpaced, as fast as a pty).
+    pub uart_baud: u32,
+    /// Transmit buffer of the simulated port; frames beyond it are dropped.
+    pub tx_buffer_bytes: u32,
+    pub system_id: u8,
+    pub component_id: u8,
+    /// COM_OF_LOSS_T: no motor command for this long while armed → failsafe.
+    pub offboard_loss_timeout_s: f64,
+    pub offboard_loss_action: OffboardLossAction,
+    /// Land failsafe: descent rate the autopilot holds, m/s.
+    pub land_descent_m_s: f64,
+    /// Default stream rates (SET_MESSAGE_INTERVAL changes them).
+    pub rc_rate_hz: f64,
+    pub servo_output_rate_hz: f64,
+    /// Lockstep: how long to wait for a step's command before stepping anyway.
+    pub lockstep_timeout_ms: f64,
 }
 
 /// Where and how one process runs.
@@ -477,8 +546,26 @@ impl Config {
             );
         }
         let nyquist = 0.5 * c.pipeline.imu_rate_hz;
-        v.range("observer.accel_cutoff_hz", o.accel_cutoff_hz, 0.1, nyquist);
-        v.range("observer.mag_cutoff_hz", o.mag_cutoff_hz, 0.1, nyquist);
+        v.range("observer.accel_cutoff_hz", o.accel_cutoff_hz, 0.01, nyquist);
+        v.range("observer.mag_cutoff_hz", o.mag_cutoff_hz, 0.01, nyquist);
+        v.range("observer.mag_max_age_s", o.mag_max_age_s, 0.0, 10.0);
+        v.range(
+            "observer.accel_reject_m_s2",
+            o.accel_reject_m_s2,
+            0.0,
+            100.0,
+        );
+        v.range("observer.mag_norm_reject", o.mag_norm_reject, 0.0, 10.0);
+        v.range(
+            "observer.mag_dip_reject_rad",
+            o.mag_dip_reject_rad,
+            0.0,
+            2.0,
+        );
+        v.range("observer.rest_bias_gain", o.rest_bias_gain, 0.0, 100.0);
+        v.range("observer.rest_gyro_rad_s", o.rest_gyro_rad_s, 0.0, 1.0);
+        v.range("observer.rest_accel_m_s2", o.rest_accel_m_s2, 0.0, 10.0);
+        v.range("observer.rest_time_s", o.rest_time_s, 0.0, 60.0);
 
         let e = &c.estimator;
         v.range("estimator.deadline_slack", e.deadline_slack, 0.05, 20.0);
@@ -567,6 +654,7 @@ impl Config {
         if !(20..=10_000).contains(&r.timeout_ms) {
             v.fail("rc.timeout_ms", "must be 20–10000 ms");
         }
+        v.range("rc.loss_ramp_s", r.loss_ramp_s, 0.0, 60.0);
 
         let co = &c.controller;
         v.range(
@@ -649,6 +737,48 @@ impl Config {
             v.fail("link.heartbeat_timeout_ms", "must be 100–60000 ms");
         }
 
+        let ap = &c.autopilot;
+        for (key, addr) in [
+            ("autopilot.udp_bind", &ap.udp_bind),
+            ("autopilot.udp_remote", &ap.udp_remote),
+        ] {
+            if addr.parse::<std::net::SocketAddr>().is_err() {
+                v.fail(key, "must be an ip:port address");
+            }
+        }
+        if ap.uart_baud != 0 && !(9600..=12_000_000).contains(&ap.uart_baud) {
+            v.fail(
+                "autopilot.uart_baud",
+                "must be 0 (unpaced) or 9600–12000000",
+            );
+        }
+        if !(256..=65_536).contains(&ap.tx_buffer_bytes) {
+            v.fail("autopilot.tx_buffer_bytes", "must be 256–65536");
+        }
+        if ap.system_id == 0 {
+            v.fail("autopilot.system_id", "must be 1–255");
+        }
+        v.range(
+            "autopilot.offboard_loss_timeout_s",
+            ap.offboard_loss_timeout_s,
+            0.05,
+            60.0,
+        );
+        v.range("autopilot.land_descent_m_s", ap.land_descent_m_s, 0.1, 5.0);
+        v.range("autopilot.rc_rate_hz", ap.rc_rate_hz, 1.0, 500.0);
+        v.range(
+            "autopilot.servo_output_rate_hz",
+            ap.servo_output_rate_hz,
+            1.0,
+            500.0,
+        );
+        v.range(
+            "autopilot.lockstep_timeout_ms",
+            ap.lockstep_timeout_ms,
+            1.0,
+            10_000.0,
+        );
+
         for (name, pl) in [
             ("ingest", &c.processes.ingest),
             ("estimator", &c.processes.estimator),
@@ -666,6 +796,7 @@ impl Config {
                 v.fail(&format!("processes.{name}.priority"), "must be 0–99");
             }
         }
+        v.problems.extend(c.sim.validate(&c.rc));
         v.problems
     }
 }
