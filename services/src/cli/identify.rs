@@ -1,10 +1,223 @@
-//! (being written)
-use super::{CliError, IdentifyPropArgs, InertiaArgs};
+//! `quadctl inertia` and `quadctl identify-prop`: Section 3.2 from the
+//! command line. The work is in [`crate::identification`]; this module reads
+//! the record, checks the arguments and formats the result.
 
-pub fn inertia(_args: &InertiaArgs) -> Result<(), CliError> {
-    Err(CliError::Runtime("not yet available".into()))
+use std::fmt::Write as _;
+
+use super::{Axis, CliError, IdentifyPropArgs, InertiaArgs};
+use crate::identification::{
+    bifilar_inertia, natural_frequency_hz, prop_coefficients, IdentificationError,
+};
+use crate::io::{read_columns, InputError};
+
+/// A command-line number that must be finite and > 0.
+fn positive_arg(flag: &str, x: f64) -> Result<f64, CliError> {
+    if x.is_finite() && x > 0.0 {
+        Ok(x)
+    } else {
+        Err(CliError::Usage(format!(
+            "{flag}: must be a finite number > 0, got {x}"
+        )))
+    }
 }
 
-pub fn identify_prop(_args: &IdentifyPropArgs) -> Result<(), CliError> {
-    Err(CliError::Runtime("not yet available".into()))
+fn usage(e: IdentificationError) -> CliError {
+    match e {
+        IdentificationError::NotPositive { name, value } => CliError::Usage(format!(
+            "--{}: must be a finite number > 0, got {value}",
+            name.replace('_', "-")
+        )),
+        other => CliError::Usage(other.to_string()),
+    }
+}
+
+/// The report of `quadctl inertia` (printed by [`inertia`]).
+pub fn inertia_report(args: &InertiaArgs) -> Result<String, CliError> {
+    let d = positive_arg("--d", args.d)?;
+    let l = positive_arg("--l", args.l)?;
+    let m = positive_arg("--m", args.m)?;
+    let g = positive_arg("--g", args.g)?;
+    let table = read_columns(&args.input, &["t_s", "angle"], &[], &[])?;
+    let t: Vec<f64> = table.rows.iter().map(|r| r[0]).collect();
+    let a: Vec<f64> = table.rows.iter().map(|r| r[1]).collect();
+    let est = natural_frequency_hz(&t, &a).map_err(|e| {
+        CliError::Input(InputError::Content {
+            path: args.input.clone(),
+            message: e.to_string(),
+        })
+    })?;
+    let i = bifilar_inertia(d, l, m, g, est.frequency_hz).map_err(usage)?;
+    let axis = match args.axis {
+        Axis::Roll => "roll",
+        Axis::Pitch => "pitch",
+        Axis::Yaw => "yaw",
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "record: {} samples over {:.3} s at {:.3} Hz{}",
+        est.samples,
+        est.duration_s,
+        est.sample_rate_hz,
+        if est.resampled {
+            " (uneven timestamps: resampled)"
+        } else {
+            ""
+        }
+    );
+    let _ = writeln!(
+        s,
+        "f_n = {:.6} Hz (FFT peak {:.0}× the median spectrum)",
+        est.frequency_hz, est.peak_to_median
+    );
+    let _ = writeln!(
+        s,
+        "I_{axis} = {i:.6} kg·m²  (3.18) with d = {d} m, l = {l} m, m = {m} kg, g = {g} m/s²"
+    );
+    Ok(s)
+}
+
+/// The report of `quadctl identify-prop` (printed by [`identify_prop`]).
+pub fn identify_prop_report(args: &IdentifyPropArgs) -> Result<String, CliError> {
+    let p = prop_coefficients(args.thrust_kg, args.torque_nm, args.rpm, args.g).map_err(usage)?;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "ϖ = {:.4} rad/s ({} rpm), 𝒯 = {:.5} N, Q = {} N·m",
+        p.omega_rad_s, args.rpm, p.thrust_n, p.torque_nm
+    );
+    let _ = writeln!(s, "b = {:.5e} N·s²/rad²  (3.16)", p.b);
+    let _ = writeln!(s, "κ = {:.5e} N·m·s²/rad²  (3.17)", p.kappa);
+    Ok(s)
+}
+
+pub fn inertia(args: &InertiaArgs) -> Result<(), CliError> {
+    print!("{}", inertia_report(args)?);
+    Ok(())
+}
+
+pub fn identify_prop(args: &IdentifyPropArgs) -> Result<(), CliError> {
+    print!("{}", identify_prop_report(args)?);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+    use std::path::PathBuf;
+
+    fn prop(thrust_kg: f64, torque_nm: f64, rpm: f64) -> IdentifyPropArgs {
+        IdentifyPropArgs {
+            thrust_kg,
+            torque_nm,
+            rpm,
+            g: 9.81,
+        }
+    }
+
+    fn pendulum_csv(name: &str, f_hz: f64) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("quad-identify-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(name);
+        let mut out = String::from("t_s,angle\n");
+        for k in 0..6000 {
+            let t = k as f64 * 0.01;
+            let a = 3.0 * (-t / 20.0).exp() * (core::f64::consts::TAU * f_hz * t).sin() + 0.7;
+            out.push_str(&format!("{t:.3},{a:.6}\n"));
+        }
+        std::fs::File::create(&p)
+            .unwrap()
+            .write_all(out.as_bytes())
+            .unwrap();
+        p
+    }
+
+    fn inertia_args(input: PathBuf, d: f64) -> InertiaArgs {
+        InertiaArgs {
+            input,
+            axis: Axis::Roll,
+            d,
+            l: 0.540,
+            m: 1.3913,
+            g: 9.81,
+        }
+    }
+
+    #[test]
+    fn identify_prop_prints_b_and_kappa_of_table_3_1() {
+        let s = identify_prop_report(&prop(0.527, 0.08, 6620.0)).unwrap();
+        assert!(s.contains("b = 1.07574e-5"), "{s}");
+        assert!(s.contains("κ = 1.66463e-7"), "{s}");
+        assert!(s.contains("693.2448"), "{s}");
+    }
+
+    #[test]
+    fn identify_prop_bad_values_are_usage_errors_naming_the_flag() {
+        for (a, flag) in [
+            (prop(-0.527, 0.08, 6620.0), "--thrust-kg"),
+            (prop(0.527, 0.0, 6620.0), "--torque-nm"),
+            (prop(0.527, 0.08, f64::NAN), "--rpm"),
+        ] {
+            let e = identify_prop_report(&a).unwrap_err();
+            assert!(matches!(e, CliError::Usage(_)), "{e:?}");
+            assert!(e.to_string().starts_with(flag), "{e}");
+            assert_eq!(e.exit_code(), std::process::ExitCode::from(2));
+        }
+    }
+
+    #[test]
+    fn a_negative_number_on_the_command_line_reaches_the_check() {
+        use clap::Parser;
+        let cli = super::super::Cli::try_parse_from([
+            "quadctl",
+            "identify-prop",
+            "--thrust-kg",
+            "-0.5",
+            "--torque-nm",
+            "0.08",
+            "--rpm",
+            "6620",
+        ])
+        .unwrap();
+        let Some(super::super::Command::IdentifyProp(a)) = cli.command else {
+            panic!("parsed as {:?}", cli.command);
+        };
+        let e = identify_prop_report(&a).unwrap_err();
+        assert!(e.to_string().starts_with("--thrust-kg"), "{e}");
+    }
+
+    #[test]
+    fn inertia_from_a_record_prints_f_n_and_i() {
+        let p = pendulum_csv("roll.csv", 1.06665);
+        let s = inertia_report(&inertia_args(p, 0.285)).unwrap();
+        assert!(s.contains("f_n = 1.0666"), "{s}");
+        assert!(s.contains("I_roll = 0.0114"), "{s}");
+    }
+
+    #[test]
+    fn inertia_bad_arguments_and_files() {
+        let p = pendulum_csv("roll2.csv", 1.06665);
+        let e = inertia_report(&inertia_args(p.clone(), -0.285)).unwrap_err();
+        assert!(matches!(e, CliError::Usage(_)) && e.to_string().starts_with("--d"));
+        let mut a = inertia_args(p, 0.285);
+        a.m = f64::NAN;
+        let e = inertia_report(&a).unwrap_err();
+        assert!(e.to_string().starts_with("--m"), "{e}");
+        // a file without the angle column
+        let dir = std::env::temp_dir().join(format!("quad-identify-{}", std::process::id()));
+        let bad = dir.join("bad.csv");
+        std::fs::write(&bad, "t_s,roll\n0,1\n").unwrap();
+        let e = inertia_report(&inertia_args(bad, 0.285)).unwrap_err();
+        assert!(e.to_string().contains("angle"), "{e}");
+        assert_eq!(e.exit_code(), std::process::ExitCode::from(2));
+        // a record too short to analyse names the file
+        let short = dir.join("short.csv");
+        std::fs::write(&short, "t_s,angle\n0,1\n0.01,2\n").unwrap();
+        let e = inertia_report(&inertia_args(short, 0.285)).unwrap_err();
+        assert!(
+            e.to_string().contains("short.csv") && e.to_string().contains("t_s"),
+            "{e}"
+        );
+    }
 }

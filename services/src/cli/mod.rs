@@ -97,6 +97,8 @@ pub enum Axis {
 }
 
 #[derive(Debug, Args)]
+// negative numbers reach the range check, which names the flag
+#[command(allow_negative_numbers = true)]
 pub struct InertiaArgs {
     /// CSV with columns t_s and angle (any unit: only its frequency matters)
     #[arg(long)]
@@ -118,6 +120,8 @@ pub struct InertiaArgs {
 }
 
 #[derive(Debug, Args)]
+// negative numbers reach the range check, which names the flag
+#[command(allow_negative_numbers = true)]
 pub struct IdentifyPropArgs {
     /// Steady-state thrust in kilogram-force (Table 3.1: 0.527)
     #[arg(long)]

@@ -110,11 +110,47 @@ pub struct StepStats {
     pub name: String,
     pub axis: String,
     pub target_deg: f64,
-    /// 10–90 % rise time of the true angle, s (None: never reached 90 %).
+    /// 10–90 % rise time of the estimated angle (what the controller
+    /// tracks and Fig. 6.3 plots), s; None: never reached 90 %.
     pub rise_s: Option<f64>,
     pub overshoot_pct: f64,
-    /// Mean |truth − reference| over the last second of the step, deg.
+    /// Mean |estimate − reference| over the last second of the step, deg.
     pub steady_err_deg: f64,
+    /// The same for the true attitude (estimator error included).
+    pub true_rise_s: Option<f64>,
+    pub true_overshoot_pct: f64,
+    pub true_steady_err_deg: f64,
+}
+
+/// Rise (10–90 %), overshoot (%) and mean final-second error of `y` against
+/// a step of the reference from `y0` to `target`.
+fn response(
+    rows: &[&Row],
+    y: impl Fn(&Row) -> f64,
+    y0: f64,
+    target: f64,
+    i: usize,
+) -> (Option<f64>, f64, f64) {
+    let size = target - y0;
+    let frac = |r: &Row| (y(r) - y0) / size;
+    let t10 = rows.iter().find(|r| frac(r) >= 0.1).map(|r| r.t_s);
+    let t90 = rows.iter().find(|r| frac(r) >= 0.9).map(|r| r.t_s);
+    let peak = rows.iter().map(|r| frac(r)).fold(f64::MIN, f64::max);
+    let t_end = rows.last().map_or(0.0, |r| r.t_s);
+    let tail: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.t_s >= t_end - 1.0)
+        .map(|r| (y(r) - r.reference_deg[i]).abs())
+        .collect();
+    let rise = match (t10, t90) {
+        (Some(a), Some(b)) => Some(b - a),
+        _ => None,
+    };
+    (
+        rise,
+        ((peak - 1.0) * 100.0).max(0.0),
+        tail.iter().sum::<f64>() / tail.len().max(1) as f64,
+    )
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -255,35 +291,31 @@ fn step_stats(p: &Phase, rows: &[&Row], axis: Axis, target_deg: f64) -> Option<S
     };
     let first = rows.first()?;
     let r0 = first.reference_deg[i];
-    let y0 = first.truth_deg[i];
     // The reference steps with the stick; measure from where it moved.
-    let start = rows.iter().position(|r| (r.reference_deg[i] - r0).abs() > 0.5)?;
+    let start = rows
+        .iter()
+        .position(|r| (r.reference_deg[i] - r0).abs() > 0.5)?;
+    let y0_est = rows[start.saturating_sub(1)].estimate_deg[i];
+    let y0_true = rows[start.saturating_sub(1)].truth_deg[i];
     let rows = &rows[start..];
     let target = rows.last()?.reference_deg[i];
-    let size = target - y0;
-    if size.abs() < 1.0 {
+    if (target - y0_est).abs() < 1.0 {
         return None;
     }
-    let frac = |r: &Row| (r.truth_deg[i] - y0) / size;
-    let t10 = rows.iter().find(|r| frac(r) >= 0.1).map(|r| r.t_s);
-    let t90 = rows.iter().find(|r| frac(r) >= 0.9).map(|r| r.t_s);
-    let peak = rows.iter().map(|r| frac(r)).fold(f64::MIN, f64::max);
-    let t_end = rows.last()?.t_s;
-    let tail: Vec<f64> = rows
-        .iter()
-        .filter(|r| r.t_s >= t_end - 1.0)
-        .map(|r| (r.truth_deg[i] - r.reference_deg[i]).abs())
-        .collect();
+    let (rise_s, overshoot_pct, steady_err_deg) =
+        response(rows, |r| r.estimate_deg[i], y0_est, target, i);
+    let (true_rise_s, true_overshoot_pct, true_steady_err_deg) =
+        response(rows, |r| r.truth_deg[i], y0_true, target, i);
     Some(StepStats {
         name: p.name.clone(),
         axis: axis_name(axis).into(),
         target_deg,
-        rise_s: match (t10, t90) {
-            (Some(a), Some(b)) => Some(b - a),
-            _ => None,
-        },
-        overshoot_pct: ((peak - 1.0) * 100.0).max(0.0),
-        steady_err_deg: tail.iter().sum::<f64>() / tail.len().max(1) as f64,
+        rise_s,
+        overshoot_pct,
+        steady_err_deg,
+        true_rise_s,
+        true_overshoot_pct,
+        true_steady_err_deg,
     })
 }
 
@@ -357,7 +389,11 @@ impl Summary {
             s,
             "Flight summary — controller {} ({}), {:.1} s, {} samples",
             self.controller,
-            if self.lockstep { "lockstep" } else { "real time" },
+            if self.lockstep {
+                "lockstep"
+            } else {
+                "real time"
+            },
             self.flight_s,
             self.samples
         );
@@ -369,7 +405,10 @@ impl Summary {
         for p in &self.phases {
             let f = |a: &AxisStats, est: bool| {
                 if est {
-                    format!("{:>8.2} / {:<8.2}", a.estimator_max_err_deg, a.estimator_rms_err_deg)
+                    format!(
+                        "{:>8.2} / {:<8.2}",
+                        a.estimator_max_err_deg, a.estimator_rms_err_deg
+                    )
                 } else {
                     format!("{:>8.2} / {:<8.2}", a.max_err_deg, a.rms_err_deg)
                 }
@@ -394,17 +433,24 @@ impl Summary {
             );
         }
         if !self.steps.is_empty() {
-            let _ = writeln!(s, "\nsteps (true attitude):");
+            let _ = writeln!(
+                s,
+                "\nsteps (estimated attitude, as Fig. 6.3 plots it | true attitude):"
+            );
+            let rise = |r: Option<f64>| r.map_or("   —   ".into(), |r| format!("{r:.3} s"));
             for st in &self.steps {
                 let _ = writeln!(
                     s,
-                    "  {:<12} {:>5} {:+6.1}°  rise 10–90 % {}  overshoot {:5.1} %  steady error {:.2}°",
+                    "  {:<12} {:>5} {:+6.1}°  rise {}  overshoot {:5.1} %  error {:5.2}°  | rise {}  overshoot {:5.1} %  error {:5.2}°",
                     st.name,
                     st.axis,
                     st.target_deg,
-                    st.rise_s.map_or("   —   ".into(), |r| format!("{r:.3} s")),
+                    rise(st.rise_s),
                     st.overshoot_pct,
-                    st.steady_err_deg
+                    st.steady_err_deg,
+                    rise(st.true_rise_s),
+                    st.true_overshoot_pct,
+                    st.true_steady_err_deg
                 );
             }
         }
@@ -420,7 +466,11 @@ impl Summary {
             ("controller", &l.controller),
             ("actuator", &l.actuator),
         ] {
-            let _ = writeln!(s, "  {name:<10} p50 {:7.1}  p99 {:8.1}  max {:9.1}", p.p50, p.p99, p.max);
+            let _ = writeln!(
+                s,
+                "  {name:<10} p50 {:7.1}  p99 {:8.1}  max {:9.1}",
+                p.p50, p.p99, p.max
+            );
         }
         let _ = writeln!(s, "missed estimator deadlines: {}", self.missed_deadlines);
         for n in &self.notes {
@@ -473,9 +523,14 @@ mod tests {
             },
         };
         let s = step_stats(&p, &refs, Axis::Roll, 20.0).unwrap();
-        assert!((s.rise_s.unwrap() - 0.1 * 9f64.ln()).abs() < 2e-3, "{:?}", s.rise_s);
+        assert!(
+            (s.rise_s.unwrap() - 0.1 * 9f64.ln()).abs() < 2e-3,
+            "{:?}",
+            s.rise_s
+        );
         assert!(s.overshoot_pct < 1e-9);
         assert!(s.steady_err_deg < 1e-3);
+        assert_eq!(s.true_rise_s, s.rise_s);
     }
 
     #[test]
@@ -483,7 +538,13 @@ mod tests {
         let rows: Vec<Row> = (0..2000)
             .map(|k| {
                 let t = k as f64 * 1e-3;
-                let y = if t < 0.5 { 0.0 } else if t < 1.0 { 23.0 } else { 20.0 };
+                let y = if t < 0.5 {
+                    0.0
+                } else if t < 1.0 {
+                    23.0
+                } else {
+                    20.0
+                };
                 row(t, if t < 0.5 { 0.0 } else { 20.0 }, y)
             })
             .collect();
