@@ -485,7 +485,8 @@ fn default_script_with_an_ideal_attitude_hold_the_pilot_holds_height() {
         "height error in steps {worst_any_airborne} m"
     );
     assert!(max_height > 1.3);
-    assert_eq!(step_reached.len(), 2);
+    // two doublets: +20° then −20°, roll and pitch
+    assert_eq!(step_reached.len(), 4);
     for (got, want) in &step_reached {
         assert!((got - want).abs() < 1.0, "step reached {got}° of {want}°");
     }

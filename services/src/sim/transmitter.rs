@@ -374,18 +374,21 @@ mod tests {
         let hover = &ph[climb + 1];
         assert!(matches!(hover.kind, PhaseKind::Hover { .. }));
         assert!((hover.end_s - hover.start_s - 10.0).abs() < 1e-9);
-        // +20° roll and pitch steps of ~3 s, each followed by hover
+        // roll and pitch doublets: +20° for 1.5 s, −20° for 1.5 s, then hover
         for axis in [Axis::Roll, Axis::Pitch] {
             let i = ph
                 .iter()
                 .position(|p| matches!(p.kind, PhaseKind::Step { axis: a, .. } if a == axis))
                 .unwrap_or_else(|| panic!("no {axis:?} step"));
-            let PhaseKind::Step { target_deg, .. } = ph[i].kind else {
-                unreachable!()
-            };
-            assert!((target_deg - 20.0).abs() < 1e-9, "{target_deg}");
-            assert!((ph[i].end_s - ph[i].start_s - 3.0).abs() < 1e-9);
-            assert!(matches!(ph[i + 1].kind, PhaseKind::Hover { .. }));
+            for (j, want) in [(i, 20.0), (i + 1, -20.0)] {
+                let PhaseKind::Step { target_deg, axis: a } = ph[j].kind else {
+                    panic!("phase {} is not a step", ph[j].name)
+                };
+                assert_eq!(a, axis);
+                assert!((target_deg - want).abs() < 1e-9, "{target_deg}");
+                assert!((ph[j].end_s - ph[j].start_s - 1.5).abs() < 1e-9);
+            }
+            assert!(matches!(ph[i + 2].kind, PhaseKind::Hover { .. }));
         }
         // a yaw turn and back (net zero within a degree)
         let turns: Vec<f64> = kinds
