@@ -69,11 +69,13 @@ impl Topic {
             // room for a stall of 32 ms before the oldest is overwritten.
             Topic::Imu => TopicSettings::new(0, 32),
             // A late controller gets the current sticks.
-            Topic::Rc => TopicSettings::new(1, 4),
-            Topic::Attitude => TopicSettings::new(1, 32),
+            Topic::Rc => TopicSettings::new(1, 64),
+            // Deep enough for a logger or the launcher's collector to fall
+            // half a second behind without losing a sample.
+            Topic::Attitude => TopicSettings::new(1, 512),
             // Never history: an old command must not be applied late.
-            Topic::Control => TopicSettings::new(0, 4),
-            Topic::Actuator => TopicSettings::new(1, 32),
+            Topic::Control => TopicSettings::new(0, 512),
+            Topic::Actuator => TopicSettings::new(1, 512),
             // Test and bench readers may fall behind a lockstep run.
             Topic::Truth => TopicSettings::new(0, 4096),
         }

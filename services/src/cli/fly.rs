@@ -131,6 +131,9 @@ pub fn flight_config(args: &FlyArgs) -> Result<Config, CliError> {
         // actuator's staleness check would only add nondeterminism.
         config.estimator.watchdog = false;
         config.actuator.input_deadline_ms = 1000.0;
+        // The sim and the pipeline strictly alternate in lockstep: sharing
+        // the pipeline's core saves two cross-core wake-ups per step.
+        config.processes.sim.core = config.processes.estimator.core;
     }
     // A unique instance: flights (and tests) never share a topic.
     config.pipeline.instance = format!("{}-{}-{}", config.pipeline.instance, std::process::id(), monotonic_ns() % 1_000_000);
@@ -197,7 +200,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
     let truth_sub = TopicSubscriber::<TruthSample>::open(&node, &instance).map_err(rt)?;
     let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
-    let ctl_sub = TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
+    let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;
     let act_sub = TopicSubscriber::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
 
     for role in Role::PIPELINE {

@@ -42,7 +42,11 @@ impl UartPacer {
 
     /// Queues a frame at time `now_ns`; false (and counted) when it does not fit.
     pub fn push(&mut self, frame: &[u8], now_ns: u64) -> bool {
+        // Bytes still "on the line" at now_ns: what the transmit buffer holds.
+        let backlog_ns = self.line_free_ns.saturating_sub(now_ns) as f64;
+        let backlog_bytes = (backlog_ns / self.ns_per_byte) as usize;
         if frame.len() > super::frame::MAX_FRAME_LEN
+            || backlog_bytes + frame.len() > self.capacity_bytes
             || self.bytes_queued + frame.len() > self.capacity_bytes
             || self.count == SLOTS
         {
@@ -85,6 +89,24 @@ impl UartPacer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_budget_holds_when_frames_are_released_at_once() {
+        // Lockstep: frames leave immediately but the byte budget is kept on
+        // simulated time, so the same frames are dropped as in real time.
+        let mut p = UartPacer::new(921_600, 2048);
+        let frame = [0u8; 74];
+        let mut sent = 0u64;
+        let mut t = 0u64;
+        for _ in 0..2000 {
+            p.push(&frame, t);
+            p.release(u64::MAX, |_| sent += 1);
+            t += 500_000;
+        }
+        let budget = 1e9 / (74.0 * 1e9 / 92_160.0);
+        assert!((sent as f64 - budget).abs() < 2048.0 / 74.0 + 2.0, "{sent}");
+    }
+
 
     #[test]
     fn a_921600_baud_uart_carries_about_1245_highres_imu_frames_per_second() {

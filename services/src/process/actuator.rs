@@ -114,7 +114,7 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
     let (node, _) = runtime::node::create(&format!("actuator-{}", std::process::id()))
         .map_err(|e| CliError::Runtime(e.to_string()))?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
-    let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;
+    let ctl_sub = TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let act_pub = TopicPublisher::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
     let mut stage = ActuatorStage::new(&config);
     let mut sender = Sender {

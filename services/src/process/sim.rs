@@ -184,6 +184,9 @@ struct Endpoint {
     rc_period_us: u64,
     servo_period_us: u64,
     companion_seen: bool,
+    lockstep: bool,
+    /// Simulation time, ns (the lockstep UART budget runs on it).
+    sim_now_ns: u64,
 }
 
 impl Endpoint {
@@ -203,6 +206,16 @@ impl Endpoint {
             len = self.rng.random_range(1..len);
         }
         match &mut self.pacer {
+            // Lockstep: the UART's byte budget is kept on simulated time, but
+            // frames leave at once (the sim is waiting for the answer).
+            Some(p) if self.lockstep => {
+                if p.push(&buf[..len], self.sim_now_ns) {
+                    p.release(u64::MAX, |_| {});
+                    self.write_now(&buf[..len]);
+                } else {
+                    self.status.frames_dropped_uart += 1;
+                }
+            }
             Some(p) => {
                 if !p.push(&buf[..len], now_ns) {
                     self.status.frames_dropped_uart += 1;
@@ -618,6 +631,8 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         rc_period_us: (1e6 / ap.rc_rate_hz) as u64,
         servo_period_us: (1e6 / ap.servo_output_rate_hz) as u64,
         companion_seen: false,
+        lockstep: args.lockstep,
+        sim_now_ns: 0,
     };
     let mut status_file = StatusFile::new(args.common.status_file.as_deref());
     let mut truth_log = TruthLog::open(args.truth_log.as_ref())?;
@@ -657,6 +672,7 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         // ---- one step ----
         let now = monotonic_ns();
         let sim_us = sim.time_us();
+        ep.sim_now_ns = sim_us * 1000;
         let armed = ep.command_armed.unwrap_or_else(|| sim.sticks().armed);
         if armed != was_armed {
             let text = if armed { "Armed" } else { "Disarmed" };
