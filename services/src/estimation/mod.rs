@@ -1,1 +1,34 @@
-//! (being written)
+//! Chapter 4: attitude estimation.
+//!
+//! - [`observer`]: the nonlinear observer (4.1)–(4.8) in quaternion form and
+//!   [`AttitudeEstimator`], the per-IMU-sample object (prefilters, observer,
+//!   optional robustness extensions) the estimator process calls;
+//! - [`filters`]: the low-pass prefilters of Section 4.3;
+//! - [`initial`]: Q̂(0) from one accelerometer + magnetometer sample;
+//! - [`calibration`]: Section 4.2 (gyro/accel bias at rest, the magnetometer
+//!   model (4.11) fitted by (4.13)–(4.15), the correction (4.17));
+//! - [`broad`]: offline evaluation against recordings with optical ground
+//!   truth (the BROAD benchmark's format and error measures).
+//!
+//! Everything here except [`broad`]'s file loading is pure: no I/O, and no
+//! allocation in the per-sample steps.
+
+pub mod broad;
+pub mod calibration;
+pub mod filters;
+pub mod initial;
+pub mod observer;
+
+#[cfg(test)]
+mod tests;
+
+pub use calibration::{
+    distortion_matrix, fit_magnetometer, AccelBiasCalibration, CalibrationError,
+    GyroBiasCalibration, MagCalibration, MagCorrection,
+};
+pub use filters::LowPass3;
+pub use initial::{initial_attitude, InitialAttitudeError};
+pub use observer::{
+    AttitudeEstimator, Estimate, Gains, MagInput, Observer, ObserverError, ObserverSettings,
+    Robustness,
+};

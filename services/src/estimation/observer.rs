@@ -1,0 +1,713 @@
+//! The nonlinear attitude observer (4.1)–(4.8) in quaternion form, and
+//! [`AttitudeEstimator`], which feeds it prefiltered samples one IMU step at
+//! a time (the object the estimator process and `quadctl estimate` call).
+//!
+//! ## Discretisation (any dt)
+//! Each step evaluates the innovations (4.5)/(4.6) at the state at the start
+//! of the step, then
+//! - `Q̂ ← Q̂ ⊙ exp(½ Ω̂ dt)` with [`Quat::integrate_body_rate`]: exact for
+//!   Ω̂ constant over the step, renormalised;
+//! - `b̂ ← b̂ + dt σ_b` (explicit Euler, like the quaternion: both use the
+//!   same σ evaluated at the start of the step), then the desaturation
+//!   `−k_b (b̂ − sat_Δ(b̂))` of (4.8) by backward Euler on ‖b̂‖:
+//!   `‖b̂‖ ← (‖b̂‖ + k_b dt Δ)/(1 + k_b dt)` when ‖b̂‖ > Δ. That is stable and
+//!   never overshoots below Δ whatever k_b·dt, and needs no exponential.
+//!
+//! All gains are continuous-time (1/s), so the behaviour does not depend on
+//! the sample rate.
+//!
+//! ## ±Q
+//! `Q̂` and `−Q̂` are the same attitude (Section 2.3). The observer works on
+//! the rotation only (û_B, v̂_B are `R̂ᵀ u_I`, `R̂ᵀ v_I`), so the sign never
+//! matters inside it and it carries whichever sign the integration gives;
+//! [`Estimate::q`] is returned with η ≥ 0 ([`Quat::positive`]) so consumers
+//! see one representative and outputs do not flip between samples.
+//!
+//! ## Robustness extensions
+//! Off (zero) in `config/default.toml`, which is then exactly the thesis
+//! observer; each one is a key of `[observer]` (see [`Robustness`]).
+
+use ipc_types::attitude_status;
+
+use crate::config::ObserverConfig;
+use crate::estimation::filters::{BodyTurn, LowPass3};
+use crate::math::{proj_orthogonal, Quat, Vec3};
+
+const E3: Vec3 = Vec3::new(0.0, 0.0, 1.0);
+
+/// Why an observer cannot be built from its settings.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ObserverError {
+    #[error("observer.{0}: {1}")]
+    Setting(&'static str, String),
+}
+
+/// The gains of (4.3)–(4.8); the thesis values are (4.18).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gains {
+    pub k1: f64,
+    pub k2: f64,
+    pub k3: f64,
+    pub k4: f64,
+    pub kb: f64,
+    /// Δ of sat_Δ (4.4), rad/s.
+    pub delta: f64,
+}
+
+impl Gains {
+    /// (4.18)
+    pub const THESIS: Gains = Gains {
+        k1: 0.8,
+        k2: 0.3,
+        k3: 0.025,
+        k4: 0.01,
+        kb: 30.0,
+        delta: 0.1,
+    };
+
+    fn check(&self) -> Result<(), ObserverError> {
+        for (name, v) in [
+            ("k1", self.k1),
+            ("k2", self.k2),
+            ("k3", self.k3),
+            ("k4", self.k4),
+            ("kb", self.kb),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ObserverError::Setting(name, format!("{v} must be ≥ 0")));
+            }
+        }
+        if !(self.delta.is_finite() && self.delta > 0.0) {
+            return Err(ObserverError::Setting(
+                "delta",
+                format!("{} must be > 0", self.delta),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `sat_Δ(x) = x min(1, Δ/‖x‖)` of (4.4).
+#[inline]
+pub fn sat(x: &Vec3, delta: f64) -> Vec3 {
+    let n = x.norm();
+    if n > delta {
+        x * (delta / n)
+    } else {
+        *x
+    }
+}
+
+/// The correction terms of one step: σ_R (4.5) and σ_b (4.6).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Corrections {
+    pub sigma_r: Vec3,
+    pub sigma_b: Vec3,
+    /// The u (gravity) terms were applied.
+    pub used_u: bool,
+    /// The v (magnetic) terms were applied.
+    pub used_v: bool,
+}
+
+/// The observer of (4.3)–(4.8): state Q̂, b̂ and the reference vectors (4.1).
+#[derive(Debug, Clone, Copy)]
+pub struct Observer {
+    gains: Gains,
+    /// v_I = π_{u_I} m_I / ‖π_{u_I} m_I‖ of (4.1).
+    v_i: Vec3,
+    q: Quat,
+    b: Vec3,
+}
+
+impl Observer {
+    /// An observer at Q̂ = Q_I, b̂ = 0 for the earth field `m_i` (NED, any
+    /// unit; it must not be vertical).
+    pub fn new(gains: Gains, m_i: &Vec3) -> Result<Self, ObserverError> {
+        gains.check()?;
+        let p = proj_orthogonal(&E3, m_i);
+        let n = p.norm();
+        if !(m_i.iter().all(|x| x.is_finite()) && n > 1e-9 * m_i.norm() && n > 0.0) {
+            return Err(ObserverError::Setting(
+                "mag_ref",
+                "needs a finite field with a horizontal component".into(),
+            ));
+        }
+        Ok(Self {
+            gains,
+            v_i: p / n,
+            q: Quat::IDENTITY,
+            b: Vec3::zeros(),
+        })
+    }
+
+    pub fn gains(&self) -> &Gains {
+        &self.gains
+    }
+
+    /// v_I of (4.1).
+    pub fn v_i(&self) -> &Vec3 {
+        &self.v_i
+    }
+
+    pub fn q(&self) -> &Quat {
+        &self.q
+    }
+
+    pub fn bias(&self) -> &Vec3 {
+        &self.b
+    }
+
+    /// Restarts from `q0`, `b0` (b0 is saturated to Δ: (4.4) needs ‖b̂(0)‖ < Δ).
+    pub fn reset(&mut self, q0: &Quat, b0: &Vec3) {
+        self.q = if q0.is_finite() {
+            q0.normalized()
+        } else {
+            Quat::IDENTITY
+        };
+        self.b = if b0.iter().all(|x| x.is_finite()) {
+            sat(b0, self.gains.delta)
+        } else {
+            Vec3::zeros()
+        };
+    }
+
+    /// σ_R (4.5) and σ_b (4.6) for the measured `u_b = −a_B/g` and the
+    /// magnetometer `m_b` (either may be missing), with the gravity terms
+    /// (k1, k3) scaled by `w_u` and the magnetic ones (k2, k4) by `w_v`
+    /// (1, 1 = the thesis).
+    ///
+    /// `v_B = π_{u_B} m_B/‖·‖` (4.1); without an accelerometer the field is
+    /// projected on the plane orthogonal to û_B instead.
+    #[inline]
+    pub fn corrections(
+        &self,
+        u_b: Option<&Vec3>,
+        m_b: Option<&Vec3>,
+        w_u: f64,
+        w_v: f64,
+    ) -> Corrections {
+        let g = &self.gains;
+        // (4.2)
+        let u_hat = self.q.rotate_inverse(&E3);
+        let mut c = Corrections {
+            sigma_r: Vec3::zeros(),
+            sigma_b: Vec3::zeros(),
+            used_u: false,
+            used_v: false,
+        };
+        if let Some(u) = u_b.filter(|_| w_u > 0.0) {
+            let e = u.cross(&u_hat);
+            c.sigma_r += e * (g.k1 * w_u);
+            c.sigma_b -= e * (g.k3 * w_u);
+            c.used_u = true;
+        }
+        if let Some(m) = m_b.filter(|_| w_v > 0.0) {
+            let axis = u_b.unwrap_or(&u_hat);
+            let p = proj_orthogonal(axis, m);
+            let n = p.norm();
+            // a field (nearly) along gravity has no heading information
+            if n > 1e-6 * axis.norm_squared() * m.norm() && n > 0.0 {
+                let v_b = p / n;
+                let v_hat = self.q.rotate_inverse(&self.v_i);
+                let e = v_b.cross(&v_hat);
+                // û_B û_Bᵀ (v_B × v̂_B): the yaw correction acts about û_B only
+                c.sigma_r += u_hat * (g.k2 * w_v * u_hat.dot(&e));
+                c.sigma_b -= e * (g.k4 * w_v);
+                c.used_v = true;
+            }
+        }
+        c
+    }
+
+    /// One step of (4.7)/(4.8) with the gyro `omega_b` and the corrections
+    /// `c` over `dt` seconds (scheme in the module doc). Returns ω_B − b̂
+    /// with the b̂ used in the step.
+    #[inline]
+    pub fn step(&mut self, omega_b: &Vec3, c: &Corrections, dt: f64) -> Vec3 {
+        let rate = omega_b - self.b;
+        // Ω̂ = ω_B − b̂ + σ_R, (4.7)
+        let omega_hat = rate + c.sigma_r;
+        self.q = self.q.integrate_body_rate(&omega_hat, dt);
+        // (4.8): σ_b explicitly, the desaturation implicitly
+        self.b += c.sigma_b * dt;
+        self.desaturate(dt);
+        rate
+    }
+
+    /// `ḃ = −k_b (b̂ − sat_Δ(b̂))` over dt, backward Euler on the norm.
+    #[inline]
+    fn desaturate(&mut self, dt: f64) {
+        let (kb, delta) = (self.gains.kb, self.gains.delta);
+        let n = self.b.norm();
+        if n > delta {
+            let kdt = kb * dt;
+            let n_new = (n + kdt * delta) / (1.0 + kdt);
+            self.b *= n_new / n;
+        }
+    }
+
+    /// ‖b̂‖ has reached Δ (within a part in 10⁶).
+    pub fn bias_saturated(&self) -> bool {
+        self.b.norm() >= self.gains.delta * (1.0 - 1e-6)
+    }
+
+    /// Adds `db` to b̂ (then saturates like (4.8) would over `dt`).
+    #[inline]
+    fn nudge_bias(&mut self, db: &Vec3, dt: f64) {
+        self.b += db;
+        self.desaturate(dt);
+    }
+}
+
+/// Extensions beyond the thesis, each off at zero (the thesis equations).
+///
+/// Evaluated on the ten BROAD trials (`bench --bin broad_eval`, mean total
+/// RMSE with the gains (4.18) throughout): thesis 9.30°; gyro-frame
+/// prefilters at 40/10 Hz 9.00°, at 0.05/1 Hz 4.71°; + magnetometer norm
+/// test 3.08°; + dip test 2.75°; + rest bias 2.71° (`config/observer-broad.toml`).
+/// The accelerometer norm gate made it worse alone (13.1–13.8°: it lets
+/// through the instants of a shaking motion where ‖a‖ crosses g tilted,
+/// while the linear u_B = −a_B/g of (4.1) averages translation out) and
+/// changes nothing on top of the gyro-frame filter; it stays off.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Robustness {
+    /// The gravity terms (k1, k3) fade linearly to zero as `|‖a_B‖ − g|`
+    /// (prefiltered) grows to this, m/s²: the accelerometer measures more
+    /// than gravity under translation. 0: off.
+    pub accel_reject_m_s2: f64,
+    /// The magnetic terms (k2, k4) keep their weight while
+    /// `|‖m_B‖/‖m_I‖ − 1|` (prefiltered m_B) is below this and fade linearly
+    /// to zero at twice this (needs m_I in the magnetometer's unit). 0: off.
+    pub mag_norm_reject: f64,
+    /// …and the same for the sine of the dip of m_B (against û_B) against
+    /// that of m_I (≈ rad for small differences). 0: off.
+    pub mag_dip_reject_rad: f64,
+    /// At rest, b̂ is pulled to the low-passed gyro with this rate, 1/s. 0: off.
+    pub rest_bias_gain: f64,
+    /// Rest: the low-passed gyro stays below this, rad/s…
+    pub rest_gyro_rad_s: f64,
+    /// …and the low-passed accelerometer within this of where it was, m/s²…
+    pub rest_accel_m_s2: f64,
+    /// …for at least this long, s.
+    pub rest_time_s: f64,
+    /// Run the prefilters in the frame propagated by the gyro alone
+    /// (ω_B − b̂, no correction) instead of the body frame: each step the
+    /// filter state turns with the body as the gyro says before the new
+    /// sample is blended in. Rotation then causes no filter lag, so the
+    /// cutoffs can be low enough to average out translational acceleration
+    /// without delaying the attitude (the idea of the VQF filter's
+    /// almost-inertial frame, Laidig & Seel 2023). false: the thesis
+    /// body-frame filters.
+    pub prefilter_in_gyro_frame: bool,
+}
+
+impl Robustness {
+    fn check(&self) -> Result<(), ObserverError> {
+        for (name, v) in [
+            ("accel_reject_m_s2", self.accel_reject_m_s2),
+            ("mag_norm_reject", self.mag_norm_reject),
+            ("mag_dip_reject_rad", self.mag_dip_reject_rad),
+            ("rest_bias_gain", self.rest_bias_gain),
+            ("rest_gyro_rad_s", self.rest_gyro_rad_s),
+            ("rest_accel_m_s2", self.rest_accel_m_s2),
+            ("rest_time_s", self.rest_time_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ObserverError::Setting(name, format!("{v} must be ≥ 0")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Everything [`AttitudeEstimator`] needs (the `[observer]` section plus g).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObserverSettings {
+    pub gains: Gains,
+    /// m_I, NED; only its direction matters unless `mag_norm_reject` is on.
+    pub mag_ref: Vec3,
+    pub initial_bias_rad_s: Vec3,
+    pub accel_cutoff_hz: f64,
+    pub mag_cutoff_hz: f64,
+    /// A held magnetometer value is used for at most this long, s.
+    pub mag_max_age_s: f64,
+    /// g of u_B = −a_B/g (4.1).
+    pub gravity_m_s2: f64,
+    pub robust: Robustness,
+}
+
+impl ObserverSettings {
+    /// From the `[observer]` section and g (`[vehicle] gravity_m_s2`).
+    pub fn from_config(c: &ObserverConfig, gravity_m_s2: f64) -> Self {
+        Self {
+            gains: Gains {
+                k1: c.k1,
+                k2: c.k2,
+                k3: c.k3,
+                k4: c.k4,
+                kb: c.kb,
+                delta: c.delta,
+            },
+            mag_ref: Vec3::from(c.mag_ref),
+            initial_bias_rad_s: Vec3::from(c.initial_bias_rad_s),
+            accel_cutoff_hz: c.accel_cutoff_hz,
+            mag_cutoff_hz: c.mag_cutoff_hz,
+            mag_max_age_s: c.mag_max_age_s,
+            gravity_m_s2,
+            robust: Robustness {
+                accel_reject_m_s2: c.accel_reject_m_s2,
+                mag_norm_reject: c.mag_norm_reject,
+                mag_dip_reject_rad: c.mag_dip_reject_rad,
+                rest_bias_gain: c.rest_bias_gain,
+                rest_gyro_rad_s: c.rest_gyro_rad_s,
+                rest_accel_m_s2: c.rest_accel_m_s2,
+                rest_time_s: c.rest_time_s,
+                prefilter_in_gyro_frame: c.prefilter_in_gyro_frame,
+            },
+        }
+    }
+}
+
+/// What the magnetometer gives in one IMU step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MagInput<'a> {
+    /// A new measurement.
+    Fresh(&'a Vec3),
+    /// No new measurement; the last one is still good (slower magnetometer).
+    Held,
+    /// No usable magnetometer: the magnetic terms are skipped.
+    Unavailable,
+}
+
+/// The observer's output for one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Q̂, sensor → NED, η ≥ 0.
+    pub q: Quat,
+    /// b̂ of (4.8), rad/s.
+    pub bias_rad_s: Vec3,
+    /// ω_B − b̂, rad/s (the rate the controllers use).
+    pub rate_rad_s: Vec3,
+    /// `ipc_types::attitude_status` bits: BIAS_SATURATED, MAG_UNUSED,
+    /// ACCEL_UNUSED (the process adds VALID, DEGRADED, …).
+    pub status: u32,
+}
+
+/// Low-pass used by the rest detector (fixed: it only smooths sensor noise).
+const REST_FILTER_HZ: f64 = 2.0;
+
+/// The observer with its prefilters and the optional robustness logic:
+/// call [`update`](Self::update) once per IMU sample.
+#[derive(Debug, Clone)]
+pub struct AttitudeEstimator {
+    settings: ObserverSettings,
+    observer: Observer,
+    accel_lp: LowPass3,
+    mag_lp: LowPass3,
+    /// Time since the last fresh magnetometer sample went into `mag_lp`.
+    mag_age_s: f64,
+    last_gyro: Vec3,
+    rate: Vec3,
+    status: u32,
+    // rest detector
+    rest_gyro_lp: LowPass3,
+    rest_accel_lp: LowPass3,
+    rest_anchor: Vec3,
+    rest_s: f64,
+}
+
+impl AttitudeEstimator {
+    /// From the `[observer]` section and g.
+    pub fn new(config: &ObserverConfig, gravity_m_s2: f64) -> Result<Self, ObserverError> {
+        Self::from_settings(ObserverSettings::from_config(config, gravity_m_s2))
+    }
+
+    pub fn from_settings(s: ObserverSettings) -> Result<Self, ObserverError> {
+        s.robust.check()?;
+        if !(s.gravity_m_s2.is_finite() && s.gravity_m_s2 > 0.0) {
+            return Err(ObserverError::Setting(
+                "gravity",
+                format!("{} must be > 0", s.gravity_m_s2),
+            ));
+        }
+        for (name, v) in [
+            ("accel_cutoff_hz", s.accel_cutoff_hz),
+            ("mag_cutoff_hz", s.mag_cutoff_hz),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ObserverError::Setting(name, format!("{v} must be > 0")));
+            }
+        }
+        if !(s.mag_max_age_s.is_finite() && s.mag_max_age_s >= 0.0) {
+            return Err(ObserverError::Setting(
+                "mag_max_age_s",
+                format!("{} must be ≥ 0", s.mag_max_age_s),
+            ));
+        }
+        let mut observer = Observer::new(s.gains, &s.mag_ref)?;
+        observer.reset(&Quat::IDENTITY, &s.initial_bias_rad_s);
+        Ok(Self {
+            settings: s,
+            observer,
+            accel_lp: LowPass3::new(s.accel_cutoff_hz),
+            mag_lp: LowPass3::new(s.mag_cutoff_hz),
+            mag_age_s: f64::INFINITY,
+            last_gyro: Vec3::zeros(),
+            rate: Vec3::zeros(),
+            status: 0,
+            rest_gyro_lp: LowPass3::new(REST_FILTER_HZ),
+            rest_accel_lp: LowPass3::new(REST_FILTER_HZ),
+            rest_anchor: Vec3::zeros(),
+            rest_s: 0.0,
+        })
+    }
+
+    pub fn settings(&self) -> &ObserverSettings {
+        &self.settings
+    }
+
+    /// Restarts the observer at `q0`, `b0` and clears the prefilters.
+    pub fn reset(&mut self, q0: &Quat, b0: &Vec3) {
+        self.observer.reset(q0, b0);
+        self.accel_lp.reset();
+        self.mag_lp.reset();
+        self.mag_age_s = f64::INFINITY;
+        self.last_gyro = Vec3::zeros();
+        self.rate = Vec3::zeros();
+        self.status = 0;
+        self.rest_gyro_lp.reset();
+        self.rest_accel_lp.reset();
+        self.rest_s = 0.0;
+    }
+
+    /// Q̂ (sensor → NED), η ≥ 0.
+    pub fn q(&self) -> Quat {
+        self.observer.q().positive()
+    }
+
+    /// b̂, rad/s.
+    pub fn bias(&self) -> Vec3 {
+        *self.observer.bias()
+    }
+
+    /// ω_B − b̂ of the last step, rad/s.
+    pub fn rate(&self) -> Vec3 {
+        self.rate
+    }
+
+    /// attitude_status bits of the last step.
+    pub fn status(&self) -> u32 {
+        self.status
+    }
+
+    pub fn estimate(&self) -> Estimate {
+        Estimate {
+            q: self.q(),
+            bias_rad_s: self.bias(),
+            rate_rad_s: self.rate,
+            status: self.status,
+        }
+    }
+
+    /// One IMU sample: gyro ω_B (rad/s), accelerometer a_B (m/s²) and a
+    /// fresh magnetometer sample m_B, over `dt` seconds since the previous
+    /// sample. `None` (or a non-finite value) means that sensor is not
+    /// usable this sample and its correction is skipped. A non-finite gyro
+    /// is replaced by the last good one; a non-finite or non-positive dt
+    /// leaves the state as it is.
+    #[inline]
+    pub fn update(
+        &mut self,
+        gyro: &Vec3,
+        accel: Option<&Vec3>,
+        mag: Option<&Vec3>,
+        dt: f64,
+    ) -> Estimate {
+        let mag = match mag {
+            Some(m) => MagInput::Fresh(m),
+            None => MagInput::Unavailable,
+        };
+        self.update_with_mag(gyro, accel, mag, dt)
+    }
+
+    /// [`update`](Self::update) for a magnetometer slower than the IMU: the
+    /// magnetometer prefilter runs at the magnetometer's own sample times,
+    /// and its output is used while it is younger than `mag_max_age_s`.
+    pub fn update_with_mag(
+        &mut self,
+        gyro: &Vec3,
+        accel: Option<&Vec3>,
+        mag: MagInput<'_>,
+        dt: f64,
+    ) -> Estimate {
+        if !(dt.is_finite() && dt > 0.0) {
+            return self.estimate();
+        }
+        let finite = |v: &&Vec3| v.iter().all(|x| x.is_finite());
+        if finite(&gyro) {
+            self.last_gyro = *gyro;
+        }
+        let omega = self.last_gyro;
+        let s = &self.settings;
+        let g = s.gravity_m_s2;
+        if s.robust.prefilter_in_gyro_frame {
+            let turn = BodyTurn::new(&((omega - self.observer.b) * dt));
+            self.accel_lp.turn(&turn);
+            self.mag_lp.turn(&turn);
+        }
+
+        let accel = accel.filter(finite);
+        let a_f = accel.map(|a| self.accel_lp.update(a, dt));
+        let u_b = a_f.map(|a| a * (-1.0 / g));
+
+        self.mag_age_s += dt;
+        let m_f = match mag {
+            MagInput::Fresh(m) if finite(&m) => {
+                let age = if self.mag_lp.started() {
+                    self.mag_age_s
+                } else {
+                    0.0
+                };
+                self.mag_age_s = 0.0;
+                Some(self.mag_lp.update(m, age))
+            }
+            MagInput::Held if self.mag_lp.started() && self.mag_age_s <= s.mag_max_age_s => {
+                Some(self.mag_lp.value())
+            }
+            _ => None,
+        };
+
+        let w_u = match a_f {
+            Some(a) => ramp((a.norm() - g).abs(), s.robust.accel_reject_m_s2),
+            None => 0.0,
+        };
+        let w_v = match m_f {
+            Some(m) => self.mag_weight(&m),
+            None => 0.0,
+        };
+
+        let c = self
+            .observer
+            .corrections(u_b.as_ref(), m_f.as_ref(), w_u, w_v);
+        let before = self.observer;
+        self.rate = self.observer.step(&omega, &c, dt);
+        if let Some(a) = accel {
+            self.rest_bias(&omega, a, dt);
+        }
+        if !(self.observer.q.is_finite() && self.observer.b.iter().all(|x| x.is_finite())) {
+            // cannot happen with finite inputs; never hand out a NaN state
+            self.observer = before;
+        }
+
+        let mut status = 0;
+        if self.observer.bias_saturated() {
+            status |= attitude_status::BIAS_SATURATED;
+        }
+        if !c.used_v {
+            status |= attitude_status::MAG_UNUSED;
+        }
+        if !c.used_u {
+            status |= attitude_status::ACCEL_UNUSED;
+        }
+        self.status = status;
+        self.estimate()
+    }
+
+    /// Gyro-only propagation (the watchdog's step when a sample is late):
+    /// (4.7) with σ_R = 0, b̂ held; the prefilters age (and turn with the
+    /// body in the gyro frame) but take no sample.
+    pub fn propagate(&mut self, gyro: &Vec3, dt: f64) -> Estimate {
+        if !(dt.is_finite() && dt > 0.0) {
+            return self.estimate();
+        }
+        if gyro.iter().all(|x| x.is_finite()) {
+            self.last_gyro = *gyro;
+        }
+        let c = Corrections {
+            sigma_r: Vec3::zeros(),
+            sigma_b: Vec3::zeros(),
+            used_u: false,
+            used_v: false,
+        };
+        if self.settings.robust.prefilter_in_gyro_frame {
+            let turn = BodyTurn::new(&((self.last_gyro - self.observer.b) * dt));
+            self.accel_lp.turn(&turn);
+            self.mag_lp.turn(&turn);
+        }
+        self.mag_age_s += dt;
+        self.rate = self.observer.step(&self.last_gyro, &c, dt);
+        self.status = attitude_status::MAG_UNUSED | attitude_status::ACCEL_UNUSED;
+        if self.observer.bias_saturated() {
+            self.status |= attitude_status::BIAS_SATURATED;
+        }
+        self.estimate()
+    }
+
+    /// Weight of the magnetic terms from the field's norm and dip.
+    #[inline]
+    fn mag_weight(&self, m: &Vec3) -> f64 {
+        let r = &self.settings.robust;
+        let mut w = 1.0;
+        if r.mag_norm_reject > 0.0 || r.mag_dip_reject_rad > 0.0 {
+            let nm = m.norm();
+            let nref = self.settings.mag_ref.norm();
+            if r.mag_norm_reject > 0.0 {
+                w *= dead_zone_ramp((nm / nref - 1.0).abs(), r.mag_norm_reject);
+            }
+            if r.mag_dip_reject_rad > 0.0 && nm > 0.0 {
+                let u_hat = self.observer.q.rotate_inverse(&E3);
+                let sin_dip = u_hat.dot(m) / nm;
+                let sin_dip_ref = self.settings.mag_ref.z / nref;
+                w *= dead_zone_ramp((sin_dip - sin_dip_ref).abs(), r.mag_dip_reject_rad);
+            }
+        }
+        w
+    }
+
+    /// Rest detection and the rest bias pull (off when `rest_bias_gain` = 0).
+    #[inline]
+    fn rest_bias(&mut self, omega: &Vec3, accel: &Vec3, dt: f64) {
+        let r = self.settings.robust;
+        if r.rest_bias_gain <= 0.0 {
+            return;
+        }
+        let w = self.rest_gyro_lp.update(omega, dt);
+        let a = self.rest_accel_lp.update(accel, dt);
+        if w.norm() < r.rest_gyro_rad_s && (a - self.rest_anchor).norm() < r.rest_accel_m_s2 {
+            self.rest_s += dt;
+        } else {
+            self.rest_s = 0.0;
+            self.rest_anchor = a;
+        }
+        if self.rest_s >= r.rest_time_s {
+            let k = (r.rest_bias_gain * dt).min(1.0);
+            let db = (w - self.observer.b) * k;
+            self.observer.nudge_bias(&db, dt);
+        }
+    }
+
+    /// True while the rest detector holds.
+    pub fn at_rest(&self) -> bool {
+        self.settings.robust.rest_bias_gain > 0.0 && self.rest_s >= self.settings.robust.rest_time_s
+    }
+}
+
+/// 1 up to `tol`, falling linearly to 0 at 2·`tol` (always 1 when `tol` = 0: off).
+#[inline]
+fn dead_zone_ramp(x: f64, tol: f64) -> f64 {
+    if tol <= 0.0 {
+        1.0
+    } else {
+        (2.0 - x / tol).clamp(0.0, 1.0)
+    }
+}
+
+/// 1 at 0, falling linearly to 0 at `tol` (always 1 when `tol` = 0: off).
+#[inline]
+fn ramp(x: f64, tol: f64) -> f64 {
+    if tol <= 0.0 {
+        1.0
+    } else {
+        (1.0 - x / tol).clamp(0.0, 1.0)
+    }
+}

@@ -1,0 +1,97 @@
+//! The observer on real IMU data with optical ground truth (BROAD subset in
+//! /work/shared/data/broad): the thesis equations, then the robustness
+//! extensions of config/observer-broad.toml. The bounds are what was
+//! measured (see the report of `bench --bin broad_eval`) with margin.
+
+use std::path::PathBuf;
+
+use services::config::Config;
+use services::estimation::broad::{self, Scores};
+use services::estimation::ObserverSettings;
+
+fn data(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data/broad")
+        .join(format!("{name}.csv.gz"))
+}
+
+fn settings(file: Option<&str>) -> ObserverSettings {
+    let c = match file {
+        Some(f) => Config::load(
+            &PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("../config")
+                .join(f),
+        )
+        .unwrap(),
+        None => Config::default_config(),
+    };
+    ObserverSettings::from_config(&c.observer, c.vehicle.gravity_m_s2)
+}
+
+/// The thesis observer in the BROAD site's field (only its direction matters).
+fn thesis() -> ObserverSettings {
+    let mut s = settings(None);
+    s.mag_ref = nalgebra::Vector3::new(15.0, 0.0, 41.0);
+    s
+}
+
+fn score(name: &str, s: &ObserverSettings) -> Scores {
+    let rec = broad::load(&data(name), None).unwrap();
+    broad::run(&rec, s).unwrap()
+}
+
+const ALL: [&str; 10] = [
+    "01_undisturbed_slow_rotation_A",
+    "04_undisturbed_slow_rotation_with_breaks_A",
+    "06_undisturbed_fast_rotation_A",
+    "08_undisturbed_fast_rotation_with_breaks_A",
+    "10_undisturbed_slow_translation_A",
+    "15_undisturbed_fast_translation_A",
+    "24_disturbed_tapping_A",
+    "26_disturbed_phone_vibration_A",
+    "28_disturbed_stationary_magnet_A",
+    "32_disturbed_attached_magnet_1cm",
+];
+
+#[test]
+fn robustness_extensions_fix_fast_translation_and_an_attached_magnet() {
+    // The two trials where the thesis observer fails most (measured: total
+    // RMSE 35.9° and 18.3°, b̂ in sat_Δ 40 % of trial 15) and the extended
+    // one does well (4.3° and 1.7°, never saturated).
+    let robust = settings(Some("observer-broad.toml"));
+    let (t15, t32) = (
+        "15_undisturbed_fast_translation_A",
+        "32_disturbed_attached_magnet_1cm",
+    );
+    let (r15, r32) = (score(t15, &robust), score(t32, &robust));
+    assert!(r15.total_deg < 5.5, "{t15}: {r15:?}");
+    assert!(r32.total_deg < 2.5, "{t32}: {r32:?}");
+    assert_eq!(r15.bias_saturated + r32.bias_saturated, 0);
+    let p15 = score(t15, &thesis());
+    assert!(p15.total_deg > 25.0, "{t15} thesis: {p15:?}");
+    assert!(p15.bias_saturated * 4 > p15.samples, "{p15:?}");
+}
+
+#[test]
+#[ignore = "all ten trials (≈ 4 s in the dev profile): cargo test -p services --test broad -- --ignored"]
+fn all_ten_trials_beat_madgwick() {
+    let robust = settings(Some("observer-broad.toml"));
+    let thesis = thesis();
+    let (mut sr, mut sp) = (0.0, 0.0);
+    for name in ALL {
+        let rec = broad::load(&data(name), None).unwrap();
+        let r = broad::run(&rec, &robust).unwrap();
+        let p = broad::run(&rec, &thesis).unwrap();
+        println!(
+            "{name:<44} thesis {:6.2}  robust {:6.2}",
+            p.total_deg, r.total_deg
+        );
+        sr += r.total_deg;
+        sp += p.total_deg;
+    }
+    let (mr, mp) = (sr / 10.0, sp / 10.0);
+    // measured 9.30 (thesis) and 2.71 (extended); Madgwick 5.47 here, 4.96
+    // on the full dataset; VQF 2.96
+    assert!((8.5..10.5).contains(&mp), "thesis mean {mp}");
+    assert!(mr < 3.0, "extended mean {mr}");
+}
