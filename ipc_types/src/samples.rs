@@ -249,6 +249,49 @@ pub struct ActuatorSample {
     pub send_failures: u64,
 }
 
+/// Flag bits of [`ReadbackSample::flags`].
+pub mod readback_flags {
+    /// Every motor output lies within tolerance of what was commanded.
+    pub const MATCH: u32 = 1 << 0;
+    /// At least one output differs from every command of the alignment window.
+    pub const MISMATCH: u32 = 1 << 1;
+    /// The mismatch has lasted `actuator.readback_warn_ms`: a warning.
+    pub const WARNING: u32 = 1 << 2;
+    /// The mismatch has lasted `actuator.readback_failsafe_ms`: the
+    /// actuator must enter its failsafe (ramp down, disarm).
+    pub const FAILSAFE: u32 = 1 << 3;
+    /// Not enough command history to compare yet (start-up, reconnect).
+    pub const NO_HISTORY: u32 = 1 << 4;
+}
+
+/// Ingest's comparison of the autopilot's SERVO_OUTPUT_RAW with the motor
+/// commands the actuator sent, one per SERVO_OUTPUT_RAW received.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.ReadbackSample.v1")]
+pub struct ReadbackSample {
+    pub layout_version: u32,
+    /// [`readback_flags`] bits.
+    pub flags: u32,
+    /// Counts SERVO_OUTPUT_RAW messages compared (gapless).
+    pub seq: u64,
+    /// Autopilot time of the outputs (SERVO_OUTPUT_RAW.time_usec widened to 64 bits), µs.
+    pub servo_time_us: u64,
+    /// When ingest received the message (`CLOCK_MONOTONIC`), ns.
+    pub rx_ns: u64,
+    /// How long (autopilot time) the current mismatch has lasted, µs (0: none).
+    pub mismatch_us: u64,
+    /// Outputs 1–8 as reported, µs.
+    pub outputs_us: [u16; 8],
+    /// Envelope of the commands in the alignment window, per motor, µs.
+    pub commanded_min_us: [u16; 4],
+    pub commanded_max_us: [u16; 4],
+    /// Largest distance of an output from its envelope, µs.
+    pub max_error_us: u32,
+    /// Bit i set: motor i + 1 is outside its envelope.
+    pub mismatched_motors: u32,
+}
+
 /// Flag bits of [`TruthSample::flags`].
 pub mod truth_flags {
     pub const ON_GROUND: u32 = 1 << 0;

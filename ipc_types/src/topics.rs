@@ -38,16 +38,18 @@ pub enum Topic {
     Control,
     Actuator,
     Truth,
+    Readback,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 6] = [
+    pub const ALL: [Topic; 7] = [
         Topic::Imu,
         Topic::Rc,
         Topic::Attitude,
         Topic::Control,
         Topic::Actuator,
         Topic::Truth,
+        Topic::Readback,
     ];
 
     /// The last segment of the service name.
@@ -59,6 +61,7 @@ impl Topic {
             Topic::Control => "control",
             Topic::Actuator => "actuator",
             Topic::Truth => "truth",
+            Topic::Readback => "readback",
         }
     }
 
@@ -78,6 +81,8 @@ impl Topic {
             Topic::Actuator => TopicSettings::new(1, 512),
             // Test and bench readers may fall behind a lockstep run.
             Topic::Truth => TopicSettings::new(0, 4096),
+            // The actuator reads the latest verdict; a late reader gets the current one.
+            Topic::Readback => TopicSettings::new(1, 16),
         }
     }
 }
@@ -251,6 +256,24 @@ topic_sample!(
         velocity_m_s,
         motor_rad_s,
         gyro_bias_rad_s
+    ]
+);
+
+topic_sample!(
+    ReadbackSample,
+    Topic::Readback,
+    [
+        layout_version,
+        flags,
+        seq,
+        servo_time_us,
+        rx_ns,
+        mismatch_us,
+        outputs_us,
+        commanded_min_us,
+        commanded_max_us,
+        max_error_us,
+        mismatched_motors
     ]
 );
 
@@ -494,7 +517,10 @@ impl<T: TopicSample> TopicSubscriber<T> {
     pub fn wait(&self, timeout: Duration) -> Result<Wake, TopicError> {
         use iceoryx2::port::listener::ListenerWaitError;
         let mut wake = Wake::default();
-        match self.listener.timed_wait(|e| Self::note(&mut wake, e.id), timeout) {
+        match self
+            .listener
+            .timed_wait(|e| Self::note(&mut wake, e.id), timeout)
+        {
             // A signal (SIGTERM on shutdown) ends the wait early: not an error.
             Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(wake),
             Err(e) => Err(ipc_err(&self.service, "wait failed", e)),

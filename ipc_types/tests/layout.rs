@@ -77,6 +77,15 @@ fn truth_sample_layout() {
 }
 
 #[test]
+fn readback_sample_layout() {
+    pin!(ReadbackSample, size 80, fp 0xaaf5cf3acf77919c, [
+        layout_version @ 0, flags @ 4, seq @ 8, servo_time_us @ 16, rx_ns @ 24, mismatch_us @ 32,
+        outputs_us @ 40, commanded_min_us @ 56, commanded_max_us @ 64, max_error_us @ 72,
+        mismatched_motors @ 76,
+    ]);
+}
+
+#[test]
 fn trace_latency_uses_reception_as_origin() {
     let mut t = Trace {
         rx_ns: 1_000,

@@ -57,6 +57,13 @@ pub struct FlyArgs {
     /// No live status line
     #[arg(long)]
     pub quiet: bool,
+    /// Start the pipeline processes in this order (any order works)
+    #[arg(long, value_enum, value_delimiter = ',', hide = true)]
+    pub start_order: Vec<Role>,
+    /// Run the dedicated process binaries (`ingest`, `estimator`, … next to
+    /// quadctl) instead of `quadctl process <role>`
+    #[arg(long)]
+    pub dedicated_binaries: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -136,7 +143,12 @@ pub fn flight_config(args: &FlyArgs) -> Result<Config, CliError> {
         config.processes.sim.core = config.processes.estimator.core;
     }
     // A unique instance: flights (and tests) never share a topic.
-    config.pipeline.instance = format!("{}-{}-{}", config.pipeline.instance, std::process::id(), monotonic_ns() % 1_000_000);
+    config.pipeline.instance = format!(
+        "{}-{}-{}",
+        config.pipeline.instance,
+        std::process::id(),
+        monotonic_ns() % 1_000_000
+    );
     Ok(config)
 }
 
@@ -148,10 +160,14 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         return Err(CliError::Usage(problems.join("\n")));
     }
     // The script's phases (for the summary) come from the same pure code the sim runs.
-    let script = Simulator::new(&config).map_err(runtime_err)?.script().clone();
+    let script = Simulator::new(&config)
+        .map_err(runtime_err)?
+        .script()
+        .clone();
     let run_dir = unique_dir(&args.runs_dir.join(timestamp()))?;
     let cfg_path = run_dir.join("config.toml");
-    std::fs::write(&cfg_path, toml::to_string(&config).map_err(runtime_err)?).map_err(runtime_err)?;
+    std::fs::write(&cfg_path, toml::to_string(&config).map_err(runtime_err)?)
+        .map_err(runtime_err)?;
     let cfg = cfg_path.display().to_string();
     let instance = config.pipeline.instance.clone();
 
@@ -178,11 +194,27 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         sim_args.push("--duration-s".into());
         sim_args.push(d.to_string());
     }
+    let program = |role: Role| -> Result<Option<PathBuf>, CliError> {
+        if !args.dedicated_binaries {
+            return Ok(None);
+        }
+        let exe = std::env::current_exe().map_err(runtime_err)?;
+        let p = exe.with_file_name(role.binary());
+        if p.exists() {
+            Ok(Some(p))
+        } else {
+            Err(CliError::Usage(format!(
+                "--dedicated-binaries: {} not found (build them with `cargo build --release --bins`)",
+                p.display()
+            )))
+        }
+    };
     sup.spawn(ChildSpec {
         role: Role::Sim,
         args: sim_args,
         log: run_dir.join("sim.log"),
         restart: false,
+        program: program(Role::Sim)?,
     })
     .map_err(runtime_err)?;
     let urls = wait_for_file(&link_file, Duration::from_secs(10)).ok_or_else(|| {
@@ -196,14 +228,27 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     let command_url = lines.next().unwrap_or_default().to_string();
 
     // Collect everything from the start.
-    let (node, _) = runtime::node::create(&format!("fly-{}", std::process::id())).map_err(runtime_err)?;
+    let (node, _) =
+        runtime::node::create(&format!("fly-{}", std::process::id())).map_err(runtime_err)?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
     let truth_sub = TopicSubscriber::<TruthSample>::open(&node, &instance).map_err(rt)?;
     let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
     let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;
     let act_sub = TopicSubscriber::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
 
-    for role in Role::PIPELINE {
+    let order: Vec<Role> = if args.start_order.is_empty() {
+        Role::PIPELINE.to_vec()
+    } else {
+        let o = args.start_order.clone();
+        if o.len() != Role::PIPELINE.len() || !Role::PIPELINE.iter().all(|r| o.contains(r)) {
+            return Err(CliError::Usage(
+                "--start-order must name ingest, estimator, controller and actuator once each"
+                    .into(),
+            ));
+        }
+        o
+    };
+    for role in order {
         sup.spawn(ChildSpec {
             role,
             args: vec![
@@ -214,10 +259,14 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
                 "--set".into(),
                 format!("link.command_url={}", toml_string(&command_url)),
                 "--status-file".into(),
-                run_dir.join(format!("{}.status.json", role.name())).display().to_string(),
+                run_dir
+                    .join(format!("{}.status.json", role.name()))
+                    .display()
+                    .to_string(),
             ],
             log: run_dir.join(format!("{}.log", role.name())),
             restart: true,
+            program: program(role)?,
         })
         .map_err(runtime_err)?;
     }
@@ -226,7 +275,11 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         eprintln!(
             "flying: {} controller, {} over {url} (run folder {})",
             format!("{:?}", config.controller.kind).to_lowercase(),
-            if args.lockstep { "lockstep" } else { "real time" },
+            if args.lockstep {
+                "lockstep"
+            } else {
+                "real time"
+            },
             run_dir.display()
         );
     }
@@ -272,7 +325,11 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
 
     let base = read_status(&run_dir.join("sim.status.json"))
         .and_then(|s| s.get("clock_base_us").and_then(|v| v.as_u64()))
-        .unwrap_or_else(|| rec.truth.first().map_or(0, |t| t.sim_time_us.saturating_sub(1000)));
+        .unwrap_or_else(|| {
+            rec.truth
+                .first()
+                .map_or(0, |t| t.sim_time_us.saturating_sub(1000))
+        });
     let rows = summary::join(&rec, base);
     let missed = rec.attitude.last().map_or(0, |a| a.missed_deadlines);
     let mut s = summary::summarize(
@@ -284,19 +341,30 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         args.lockstep,
     );
     for e in &sup.events {
-        if !matches!(e.what, crate::process::supervisor::EventKind::Started { .. }) {
+        if !matches!(
+            e.what,
+            crate::process::supervisor::EventKind::Started { .. }
+        ) {
             s.notes.push(format!("{} {:?}", e.role.name(), e.what));
         }
     }
     if let Some(st) = read_status(&run_dir.join("sim.status.json")) {
-        for key in ["lockstep_waits_timed_out", "deadline_misses", "frames_dropped_uart", "offboard_loss_events"] {
+        for key in [
+            "lockstep_waits_timed_out",
+            "deadline_misses",
+            "frames_dropped_uart",
+            "offboard_loss_events",
+        ] {
             if let Some(v) = st.get(key).and_then(|v| v.as_u64()).filter(|v| *v > 0) {
                 s.notes.push(format!("sim {key}: {v}"));
             }
         }
     }
     write_outputs(&run_dir, &rows, &s, args.no_plots)?;
-    Ok(FlightResult { summary: s, run_dir })
+    Ok(FlightResult {
+        summary: s,
+        run_dir,
+    })
 }
 
 fn unique_dir(base: &Path) -> Result<PathBuf, CliError> {
@@ -306,11 +374,16 @@ fn unique_dir(base: &Path) -> Result<PathBuf, CliError> {
         } else {
             PathBuf::from(format!("{}-{i}", base.display()))
         };
-        if std::fs::create_dir_all(p.parent().unwrap_or(Path::new("."))).is_ok() && std::fs::create_dir(&p).is_ok() {
+        if std::fs::create_dir_all(p.parent().unwrap_or(Path::new("."))).is_ok()
+            && std::fs::create_dir(&p).is_ok()
+        {
             return Ok(p);
         }
     }
-    Err(CliError::Runtime(format!("cannot create a run folder under {}", base.display())))
+    Err(CliError::Runtime(format!(
+        "cannot create a run folder under {}",
+        base.display()
+    )))
 }
 
 fn drain<T: ipc_types::TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) {
@@ -343,14 +416,20 @@ fn wait_until_wired(
         sup.poll();
         if monotonic_ns() > until || sup.finished(Role::Sim) {
             return Err(CliError::Runtime(
-                "the pipeline did not come up in time (see the *.log files in the run folder)".into(),
+                "the pipeline did not come up in time (see the *.log files in the run folder)"
+                    .into(),
             ));
         }
         std::thread::sleep(Duration::from_millis(10));
     }
 }
 
-fn status_line(rec: &FlightRecord, lat: &LatencyHistograms, script: &crate::sim::Script, wall_ns: u64) -> String {
+fn status_line(
+    rec: &FlightRecord,
+    lat: &LatencyHistograms,
+    script: &crate::sim::Script,
+    wall_ns: u64,
+) -> String {
     let t = rec.truth.last();
     let a = rec.attitude.last();
     let sim_t = t.map_or(0.0, |t| {
@@ -359,7 +438,13 @@ fn status_line(rec: &FlightRecord, lat: &LatencyHistograms, script: &crate::sim:
     });
     let phase = &script.phase_at(sim_t).name;
     let deg = |v: f64| v.to_degrees();
-    let (er, ep, ey) = a.map_or((0.0, 0.0, 0.0), |a| (deg(a.euler_rad[0]), deg(a.euler_rad[1]), deg(a.euler_rad[2])));
+    let (er, ep, ey) = a.map_or((0.0, 0.0, 0.0), |a| {
+        (
+            deg(a.euler_rad[0]),
+            deg(a.euler_rad[1]),
+            deg(a.euler_rad[2]),
+        )
+    });
     let rate = a.map_or(0.0, |a| a.imu_rate_hz);
     let alt = t.map_or(0.0, |t| -t.position_m[2]);
     format!(
@@ -371,7 +456,12 @@ fn status_line(rec: &FlightRecord, lat: &LatencyHistograms, script: &crate::sim:
     )
 }
 
-fn write_outputs(dir: &Path, rows: &[summary::Row], s: &Summary, no_plots: bool) -> Result<(), CliError> {
+fn write_outputs(
+    dir: &Path,
+    rows: &[summary::Row],
+    s: &Summary,
+    no_plots: bool,
+) -> Result<(), CliError> {
     let mut csv = String::from(
         "t_s,roll_ref_deg,pitch_ref_deg,yaw_ref_deg,roll_est_deg,pitch_est_deg,yaw_est_deg,roll_true_deg,pitch_true_deg,yaw_true_deg,estimator_err_deg,pwm1,pwm2,pwm3,pwm4,armed,latency_us\n",
     );
@@ -396,7 +486,8 @@ fn write_outputs(dir: &Path, rows: &[summary::Row], s: &Summary, no_plots: bool)
             r.pwm_us[2],
             r.pwm_us[3],
             r.armed as u8,
-            r.latency_ns.map_or(String::new(), |l| format!("{:.2}", l as f64 / 1e3)),
+            r.latency_ns
+                .map_or(String::new(), |l| format!("{:.2}", l as f64 / 1e3)),
         );
     }
     std::fs::write(dir.join("flight.csv"), csv).map_err(runtime_err)?;
@@ -407,12 +498,23 @@ fn write_outputs(dir: &Path, rows: &[summary::Row], s: &Summary, no_plots: bool)
     .map_err(runtime_err)?;
     std::fs::write(dir.join("summary.txt"), s.to_text()).map_err(runtime_err)?;
     if !no_plots {
-        let title = format!("{} controller: estimated vs reference attitude, motor PWM", s.controller);
+        let title = format!(
+            "{} controller: estimated vs reference attitude, motor PWM",
+            s.controller
+        );
         if let Err(e) = plots::attitude_figure(rows, &title, &dir.join("attitude.png")) {
             eprintln!("quadctl: plot attitude.png: {e}");
         }
-        let lat: Vec<f64> = rows.iter().filter_map(|r| r.latency_ns).map(|l| l as f64 / 1e3).collect();
-        if let Err(e) = plots::latency_figure(&lat, "IMU received → motor command sent", &dir.join("latency.png")) {
+        let lat: Vec<f64> = rows
+            .iter()
+            .filter_map(|r| r.latency_ns)
+            .map(|l| l as f64 / 1e3)
+            .collect();
+        if let Err(e) = plots::latency_figure(
+            &lat,
+            "IMU received → motor command sent",
+            &dir.join("latency.png"),
+        ) {
             eprintln!("quadctl: plot latency.png: {e}");
         }
     }
@@ -422,7 +524,10 @@ fn write_outputs(dir: &Path, rows: &[summary::Row], s: &Summary, no_plots: bool)
 pub fn run(args: &FlyArgs) -> Result<(), CliError> {
     let r = fly(args, !args.quiet)?;
     if args.json {
-        println!("{}", serde_json::to_string(&r.summary).map_err(runtime_err)?);
+        println!(
+            "{}",
+            serde_json::to_string(&r.summary).map_err(runtime_err)?
+        );
     } else {
         println!("{}", r.summary.to_text());
         println!("log, summary and plots: {}", r.run_dir.display());
@@ -444,21 +549,36 @@ pub fn compare(args: &FlyArgs) -> Result<(), CliError> {
         println!("{}", serde_json::to_string(&all).map_err(runtime_err)?);
         return Ok(());
     }
-    println!("Table 6.1, quantitative (hover: max |error| of the true attitude; steps: true attitude)\n");
+    println!(
+        "Table 6.1, quantitative (hover: max |error| of the true attitude; steps: true attitude)\n"
+    );
     println!(
         "{:<8} {:>22} {:>22} {:>26} {:>14}",
-        "", "hover roll/pitch/yaw °", "hover rms r/p/y °", "steps rise s / overshoot %", "e2e p50/p99 µs"
+        "",
+        "hover roll/pitch/yaw °",
+        "hover rms r/p/y °",
+        "steps rise s / overshoot %",
+        "e2e p50/p99 µs"
     );
     for r in &results {
         let s = &r.summary;
         let hover = s.phase("hover");
         let h = |f: &dyn Fn(&summary::AxisStats) -> f64| {
-            hover.map_or("—".to_string(), |p| format!("{:.2}/{:.2}/{:.2}", f(&p.roll), f(&p.pitch), f(&p.yaw)))
+            hover.map_or("—".to_string(), |p| {
+                format!("{:.2}/{:.2}/{:.2}", f(&p.roll), f(&p.pitch), f(&p.yaw))
+            })
         };
         let steps: Vec<String> = s
             .steps
             .iter()
-            .map(|st| format!("{}:{}/{:.0}", st.axis, st.rise_s.map_or("—".into(), |x| format!("{x:.2}")), st.overshoot_pct))
+            .map(|st| {
+                format!(
+                    "{}:{}/{:.0}",
+                    st.axis,
+                    st.rise_s.map_or("—".into(), |x| format!("{x:.2}")),
+                    st.overshoot_pct
+                )
+            })
             .collect();
         println!(
             "{:<8} {:>22} {:>22} {:>26} {:>14}",
@@ -466,7 +586,10 @@ pub fn compare(args: &FlyArgs) -> Result<(), CliError> {
             h(&|a| a.max_err_deg),
             h(&|a| a.rms_err_deg),
             steps.join(" "),
-            format!("{:.0}/{:.0}", s.latency_us.end_to_end.p50, s.latency_us.end_to_end.p99)
+            format!(
+                "{:.0}/{:.0}",
+                s.latency_us.end_to_end.p50, s.latency_us.end_to_end.p99
+            )
         );
     }
     for r in &results {

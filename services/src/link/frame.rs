@@ -136,7 +136,7 @@ impl FrameParser {
                     if let Some(msg) = msg {
                         self.note_sequence(&header);
                         self.stats.frames += 1;
-                        on_message(header, msg);
+                        on_message(header, *msg);
                     }
                 }
             }
@@ -216,7 +216,7 @@ impl FrameParser {
         }
         let payload = &b[header_len..crc_at];
         match MavMessage::parse(version, header.message_id, payload) {
-            Ok(msg) => Candidate::Frame(frame_len, header, Some(msg)),
+            Ok(msg) => Candidate::Frame(frame_len, header, Some(Box::new(msg))),
             Err(_) => {
                 self.stats.decode_errors += 1;
                 Candidate::Frame(frame_len, header, None)
@@ -228,7 +228,7 @@ impl FrameParser {
 enum Candidate {
     NeedMore,
     Reject,
-    Frame(usize, FrameHeader, Option<MavMessage>),
+    Frame(usize, FrameHeader, Option<Box<MavMessage>>),
 }
 
 /// Encodes MAVLink 2 frames for one sender (system/component id) with its

@@ -107,7 +107,6 @@ mod tests {
         assert!((sent as f64 - budget).abs() < 2048.0 / 74.0 + 2.0, "{sent}");
     }
 
-
     #[test]
     fn a_921600_baud_uart_carries_about_1245_highres_imu_frames_per_second() {
         // PLATFORM-NOTES: 92 160 B/s, 74-byte HIGHRES_IMU → ~1245 frames/s.

@@ -103,9 +103,9 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
     } else {
         &config.link.command_url
     };
-    let url: LinkUrl = url_text
-        .parse()
-        .map_err(|e: crate::link::LinkError| CliError::Usage(format!("link.command_url / link.url: {e}")))?;
+    let url: LinkUrl = url_text.parse().map_err(|e: crate::link::LinkError| {
+        CliError::Usage(format!("link.command_url / link.url: {e}"))
+    })?;
     runtime::signals::install();
     for w in runtime::rt::apply(&config.processes.actuator).warnings {
         log("actuator", &w);
@@ -114,7 +114,8 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
     let (node, _) = runtime::node::create(&format!("actuator-{}", std::process::id()))
         .map_err(|e| CliError::Runtime(e.to_string()))?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
-    let ctl_sub = TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
+    let ctl_sub =
+        TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let act_pub = TopicPublisher::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
     let mut stage = ActuatorStage::new(&config);
     let mut sender = Sender {
@@ -165,8 +166,12 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
         last_sent_ns = monotonic_ns();
         if sent {
             status.commands_sent += 1;
-            status.pwm_min_sent = status.pwm_min_sent.min(*cmd.pwm_us.iter().min().unwrap_or(&0));
-            status.pwm_max_sent = status.pwm_max_sent.max(*cmd.pwm_us.iter().max().unwrap_or(&0));
+            status.pwm_min_sent = status
+                .pwm_min_sent
+                .min(*cmd.pwm_us.iter().min().unwrap_or(&0));
+            status.pwm_max_sent = status
+                .pwm_max_sent
+                .max(*cmd.pwm_us.iter().max().unwrap_or(&0));
         } else {
             status.send_failures += 1;
         }

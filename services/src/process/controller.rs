@@ -40,7 +40,8 @@ pub fn run(args: &ControllerArgs) -> Result<(), CliError> {
     let (node, _) = runtime::node::create(&format!("controller-{}", std::process::id()))
         .map_err(|e| CliError::Runtime(e.to_string()))?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
-    let att_sub = TopicSubscriber::<AttitudeSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
+    let att_sub =
+        TopicSubscriber::<AttitudeSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let rc_sub = TopicSubscriber::<RcSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let ctl_pub = TopicPublisher::<ControlSample>::open(&node, &instance).map_err(rt)?;
     let mut stage = ControllerStage::new(&config);

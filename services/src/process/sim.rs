@@ -67,16 +67,29 @@ pub struct SimArgs {
 #[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
 pub enum SimControl {
     /// A sensor or motor fault from now on.
-    Fault { effect: FaultKind, duration_s: f64 },
+    Fault {
+        effect: FaultKind,
+        duration_s: f64,
+    },
     ClearFaults,
     /// Nothing sent, everything received ignored, for this long.
-    LinkOutage { duration_ms: f64 },
+    LinkOutage {
+        duration_ms: f64,
+    },
     /// Each outgoing frame has one random byte changed with this probability.
-    Corrupt { probability: f64, duration_ms: f64 },
+    Corrupt {
+        probability: f64,
+        duration_ms: f64,
+    },
     /// Each outgoing frame is cut short with this probability.
-    Truncate { probability: f64, duration_ms: f64 },
+    Truncate {
+        probability: f64,
+        duration_ms: f64,
+    },
     /// Random bytes on the link now.
-    Garbage { bytes: usize },
+    Garbage {
+        bytes: usize,
+    },
     /// End the simulation (as if the script had ended).
     Stop,
 }
@@ -279,7 +292,9 @@ impl Endpoint {
     fn handle(&mut self, msg: MavMessage, now_ns: u64, sim_time_us: u64) -> Option<MavMessage> {
         match msg {
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) => {
-                if self.backend != OutputBackend::Px4ActuatorTarget || d.group_mlx != messages::ACTUATOR_GROUP {
+                if self.backend != OutputBackend::Px4ActuatorTarget
+                    || d.group_mlx != messages::ACTUATOR_GROUP
+                {
                     self.status.commands_ignored += 1;
                     return None;
                 }
@@ -295,7 +310,12 @@ impl Endpoint {
                     self.status.commands_ignored += 1;
                     return None;
                 }
-                for (p, v) in self.pwm_cmd.iter_mut().zip([d.chan1_raw, d.chan2_raw, d.chan3_raw, d.chan4_raw]) {
+                for (p, v) in self.pwm_cmd.iter_mut().zip([
+                    d.chan1_raw,
+                    d.chan2_raw,
+                    d.chan3_raw,
+                    d.chan4_raw,
+                ]) {
                     // 0 = release, 65535 = ignore (ArduPilot): keep the previous value.
                     if v != 0 && v != u16::MAX {
                         *p = v;
@@ -306,7 +326,9 @@ impl Endpoint {
             }
             MavMessage::COMMAND_LONG(c) => {
                 let result = match c.command {
-                    MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => self.set_interval(c.param1 as u32, c.param2),
+                    MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                        self.set_interval(c.param1 as u32, c.param2)
+                    }
                     MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                         self.command_armed = Some(c.param1 >= 0.5);
                         MavResult::MAV_RESULT_ACCEPTED
@@ -334,7 +356,7 @@ impl Endpoint {
         self.cmd_since_step = true;
     }
 
-    fn set_interval(&mut self, id: u32, interval_us: f32, ) -> MavResult {
+    fn set_interval(&mut self, id: u32, interval_us: f32) -> MavResult {
         // interval 0 = default rate, −1 = off (MAVLink).
         let period_us = |default_us: u64| -> Option<u64> {
             if interval_us < -0.5 {
@@ -355,7 +377,8 @@ impl Endpoint {
                 }
                 Some(p) => {
                     // Like PX4, the stream runs at the sensor rate at most.
-                    self.imu_decimation = ((p as f64 / self.status.imu_interval_us as f64).round() as u32).max(1);
+                    self.imu_decimation =
+                        ((p as f64 / self.status.imu_interval_us as f64).round() as u32).max(1);
                     MavResult::MAV_RESULT_ACCEPTED
                 }
                 None => MavResult::MAV_RESULT_DENIED,
@@ -379,7 +402,13 @@ impl Endpoint {
     }
 }
 
-fn truth_sample(sim: &Simulator, time_usec: u64, imu_seq: u64, armed: bool, lost: bool) -> TruthSample {
+fn truth_sample(
+    sim: &Simulator,
+    time_usec: u64,
+    imu_seq: u64,
+    armed: bool,
+    lost: bool,
+) -> TruthSample {
     let t = sim.truth();
     let mut flags = 0;
     if t.on_ground {
@@ -477,7 +506,10 @@ impl TruthLog {
             lost as u8
         );
         if r.is_err() {
-            log("sim", "truth log write failed (disk full?): logging stopped, flight goes on");
+            log(
+                "sim",
+                "truth log write failed (disk full?): logging stopped, flight goes on",
+            );
             self.out = None;
             self.lost = 1;
         }
@@ -512,7 +544,10 @@ impl LandFailsafe {
     fn new(c: &Config) -> Self {
         let vehicle = crate::model::Vehicle::from_config(&c.vehicle);
         Self {
-            controller: crate::control::AttitudeController::new(crate::config::ControllerKind::Pd, &c.controller),
+            controller: crate::control::AttitudeController::new(
+                crate::config::ControllerKind::Pd,
+                &c.controller,
+            ),
             mixer: crate::control::Mixer::new(&vehicle, &c.mixer),
             pwm: crate::control::PwmMap::new(&c.pwm, &vehicle),
             weight_n: vehicle.weight_n(),
@@ -534,7 +569,8 @@ impl LandFailsafe {
         // NED: descending is +v_d; the collective trims the vertical speed.
         let err = self.descent_m_s - t.velocity_ned_m_s.z;
         let tilt = t.attitude.to_rotation()[(2, 2)].max(0.5);
-        let thrust = (self.weight_n * (1.0 - 0.5 * err) / tilt).clamp(0.3 * self.weight_n, 1.3 * self.weight_n);
+        let thrust = (self.weight_n * (1.0 - 0.5 * err) / tilt)
+            .clamp(0.3 * self.weight_n, 1.3 * self.weight_n);
         let mix = self.mixer.mix(&out.torque_nm, thrust, true);
         self.pwm.to_pwm(&mix.motor_rad_s, true)
     }
@@ -565,14 +601,20 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let ap = &config.autopilot;
     let (port, url, command_url) = match ap.transport {
         SimTransport::Pty => {
-            let pty = Pty::open().map_err(|e| CliError::Runtime(format!("cannot open a pseudo-terminal: {e}")))?;
-            let baud = if ap.uart_baud == 0 { 921_600 } else { ap.uart_baud };
+            let pty = Pty::open()
+                .map_err(|e| CliError::Runtime(format!("cannot open a pseudo-terminal: {e}")))?;
+            let baud = if ap.uart_baud == 0 {
+                921_600
+            } else {
+                ap.uart_baud
+            };
             let url = format!("serial:{}:{baud}", pty.path().display());
             (Port::Pty(pty), url, String::new())
         }
         SimTransport::Udp => {
-            let socket = std::net::UdpSocket::bind(&ap.udp_bind)
-                .map_err(|e| CliError::Runtime(format!("autopilot.udp_bind {}: {e}", ap.udp_bind)))?;
+            let socket = std::net::UdpSocket::bind(&ap.udp_bind).map_err(|e| {
+                CliError::Runtime(format!("autopilot.udp_bind {}: {e}", ap.udp_bind))
+            })?;
             socket
                 .set_nonblocking(true)
                 .map_err(|e| CliError::Runtime(e.to_string()))?;
@@ -580,7 +622,9 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                 .udp_remote
                 .parse()
                 .map_err(|_| CliError::Usage("autopilot.udp_remote: not an address".into()))?;
-            let bound = socket.local_addr().map_err(|e| CliError::Runtime(e.to_string()))?;
+            let bound = socket
+                .local_addr()
+                .map_err(|e| CliError::Runtime(e.to_string()))?;
             (
                 Port::Udp { socket, remote },
                 format!("udpin:{}", ap.udp_remote),
@@ -588,7 +632,10 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             )
         }
     };
-    log("sim", &format!("simulated Pixhawk on {url} (lockstep: {})", args.lockstep));
+    log(
+        "sim",
+        &format!("simulated Pixhawk on {url} (lockstep: {})", args.lockstep),
+    );
     if let Some(path) = &args.link_file {
         std::fs::write(path, format!("{url}\n{command_url}\n"))
             .map_err(|e| CliError::Runtime(format!("{}: {e}", path.display())))?;
@@ -597,8 +644,10 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         None => None,
         Some(p) => {
             let _ = std::fs::remove_file(p);
-            let s = UnixDatagram::bind(p).map_err(|e| CliError::Runtime(format!("{}: {e}", p.display())))?;
-            s.set_nonblocking(true).map_err(|e| CliError::Runtime(e.to_string()))?;
+            let s = UnixDatagram::bind(p)
+                .map_err(|e| CliError::Runtime(format!("{}: {e}", p.display())))?;
+            s.set_nonblocking(true)
+                .map_err(|e| CliError::Runtime(e.to_string()))?;
             Some(s)
         }
     };
@@ -606,7 +655,8 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let imu_period_us = (1e6 / sim.imu_rate_hz()).round() as u64;
     let mut ep = Endpoint {
         port,
-        pacer: (ap.uart_baud > 0).then(|| UartPacer::new(ap.uart_baud, ap.tx_buffer_bytes as usize)),
+        pacer: (ap.uart_baud > 0)
+            .then(|| UartPacer::new(ap.uart_baud, ap.tx_buffer_bytes as usize)),
         encoder: FrameEncoder::new(ap.system_id, ap.component_id),
         parser: FrameParser::new(),
         faults: LinkFaults::default(),
@@ -655,7 +705,11 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let end_s = args.duration_s.unwrap_or(sim.script().end_s());
     // Autopilot clock: real time = CLOCK_MONOTONIC (the companion can read
     // link latency off time_usec); lockstep = a virtual boot clock.
-    let clock_base_us = if args.lockstep { 1_000_000 } else { monotonic_ns() / 1000 };
+    let clock_base_us = if args.lockstep {
+        1_000_000
+    } else {
+        monotonic_ns() / 1000
+    };
     ep.status.clock_base_us = clock_base_us;
     let period_ns = imu_period_us * 1000;
     let mut ticker = runtime::ticker::Ticker::new(period_ns);
@@ -700,7 +754,11 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         if offboard_lost && since_cmd_s < ap.offboard_loss_timeout_s && sim.truth().on_ground {
             // Commands back and on the ground: offboard control resumes.
             offboard_lost = false;
-            ep.statustext(MavSeverity::MAV_SEVERITY_INFO, "Offboard control regained", now);
+            ep.statustext(
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Offboard control regained",
+                now,
+            );
         }
         let applied_pwm = if !armed {
             [config.pwm.disarmed_us; 4]
@@ -745,7 +803,10 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         if ep.rc_period_us != u64::MAX && sim_us >= next_rc_us {
             let ch = sim.rc_channels();
             let count = config.sim.transmitter.channel_count;
-            ep.send(&messages::rc_channels((time_usec / 1000) as u32, &ch, count, 200), now);
+            ep.send(
+                &messages::rc_channels((time_usec / 1000) as u32, &ch, count, 200),
+                now,
+            );
             next_rc_us = sim_us + ep.rc_period_us;
         }
         if sent_imu {
@@ -795,8 +856,16 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                     ep.status.lockstep_waits_timed_out += 1;
                     break;
                 }
-                let next = ep.pacer.as_ref().and_then(UartPacer::next_release_ns).unwrap_or(limit).min(limit);
-                let _ = wait_readable(ep.port.fd(), Duration::from_nanos(next.saturating_sub(now).max(1)));
+                let next = ep
+                    .pacer
+                    .as_ref()
+                    .and_then(UartPacer::next_release_ns)
+                    .unwrap_or(limit)
+                    .min(limit);
+                let _ = wait_readable(
+                    ep.port.fd(),
+                    Duration::from_nanos(next.saturating_sub(now).max(1)),
+                );
             }
         } else {
             loop {
@@ -812,7 +881,10 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                     .as_ref()
                     .and_then(UartPacer::next_release_ns)
                     .map_or(ticker.next_ns(), |r| r.min(ticker.next_ns()));
-                let _ = wait_readable(ep.port.fd(), Duration::from_nanos(next.saturating_sub(now).max(1)));
+                let _ = wait_readable(
+                    ep.port.fd(),
+                    Duration::from_nanos(next.saturating_sub(now).max(1)),
+                );
             }
             let before = ticker.missed;
             ticker.advance(monotonic_ns());
@@ -823,7 +895,13 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     ep.statustext(MavSeverity::MAV_SEVERITY_INFO, "Simulation finished", now);
     // Let the last frames leave the simulated UART.
     let until = now + 50_000_000;
-    while ep.pacer.as_ref().and_then(UartPacer::next_release_ns).is_some() && monotonic_ns() < until {
+    while ep
+        .pacer
+        .as_ref()
+        .and_then(UartPacer::next_release_ns)
+        .is_some()
+        && monotonic_ns() < until
+    {
         ep.release(monotonic_ns());
         std::thread::sleep(Duration::from_micros(200));
     }
@@ -833,7 +911,12 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-fn handle_control(control: &Option<UnixDatagram>, sim: &mut Simulator, ep: &mut Endpoint, now_ns: u64) {
+fn handle_control(
+    control: &Option<UnixDatagram>,
+    sim: &mut Simulator,
+    ep: &mut Endpoint,
+    now_ns: u64,
+) {
     let Some(sock) = control else { return };
     let mut buf = [0u8; 2048];
     while let Ok(n) = sock.recv(&mut buf) {

@@ -35,6 +35,14 @@ impl Role {
         Role::Actuator,
     ];
 
+    /// The dedicated binary of this role (services/src/bin/).
+    pub fn binary(self) -> &'static str {
+        match self {
+            Role::Sim => "pixhawk_sim",
+            other => other.name(),
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Role::Sim => "sim",
@@ -55,6 +63,9 @@ pub struct ChildSpec {
     pub log: PathBuf,
     /// Restart on exit (the pipeline); the sim's exit ends the flight instead.
     pub restart: bool,
+    /// Run this executable (a dedicated process binary) instead of
+    /// `<this executable> process <role>`.
+    pub program: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -124,10 +135,15 @@ impl Supervisor {
 
     fn command(&self, spec: &ChildSpec) -> std::io::Result<Command> {
         let log = File::options().create(true).append(true).open(&spec.log)?;
-        let mut cmd = Command::new(&self.exe);
-        cmd.arg("process")
-            .arg(spec.role.name())
-            .args(&spec.args)
+        let mut cmd = match &spec.program {
+            Some(p) => Command::new(p),
+            None => {
+                let mut c = Command::new(&self.exe);
+                c.arg("process").arg(spec.role.name());
+                c
+            }
+        };
+        cmd.args(&spec.args)
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log);

@@ -70,7 +70,9 @@ pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
                 ))
                 .map_err(err)?
                 .label(label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()
@@ -86,7 +88,11 @@ pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
         .flat_map(|r| r.pwm_us.iter().copied())
         .filter(|&p| p > 0)
         .fold((u16::MAX, 0u16), |(a, b), p| (a.min(p), b.max(p)));
-    let (lo, hi) = if lo > hi { (900.0, 2100.0) } else { (lo as f64 - 20.0, hi as f64 + 20.0) };
+    let (lo, hi) = if lo > hi {
+        (900.0, 2100.0)
+    } else {
+        (lo as f64 - 20.0, hi as f64 + 20.0)
+    };
     let mut chart = ChartBuilder::on(area)
         .margin(8)
         .x_label_area_size(35)
@@ -99,12 +105,12 @@ pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
         .x_desc("time (s)")
         .draw()
         .map_err(err)?;
-    let colors = [RED, BLUE, GREEN, MAGENTA];
-    for m in 0..4 {
-        let c = colors[m];
+    for (m, c) in [RED, BLUE, GREEN, MAGENTA].into_iter().enumerate() {
         chart
             .draw_series(LineSeries::new(
-                rows.iter().step_by(step).map(|r| (r.t_s, r.pwm_us[m] as f64)),
+                rows.iter()
+                    .step_by(step)
+                    .map(|r| (r.t_s, r.pwm_us[m] as f64)),
                 c.stroke_width(1),
             ))
             .map_err(err)?
@@ -124,12 +130,28 @@ pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
 
 /// Histogram of end-to-end latencies (µs), log-spaced bins.
 pub fn latency_figure(latencies_us: &[f64], title: &str, path: &Path) -> PlotResult {
-    let finite: Vec<f64> = latencies_us.iter().copied().filter(|v| v.is_finite() && *v > 0.0).collect();
+    let finite: Vec<f64> = latencies_us
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
     if finite.is_empty() {
         return Err("no latencies to plot".into());
     }
-    let lo = finite.iter().copied().fold(f64::MAX, f64::min).max(0.1).log10().floor();
-    let hi = finite.iter().copied().fold(f64::MIN, f64::max).log10().ceil().max(lo + 1.0);
+    let lo = finite
+        .iter()
+        .copied()
+        .fold(f64::MAX, f64::min)
+        .max(0.1)
+        .log10()
+        .floor();
+    let hi = finite
+        .iter()
+        .copied()
+        .fold(f64::MIN, f64::max)
+        .log10()
+        .ceil()
+        .max(lo + 1.0);
     let bins = 60usize;
     let mut counts = vec![0u64; bins];
     for v in &finite {
@@ -144,7 +166,10 @@ pub fn latency_figure(latencies_us: &[f64], title: &str, path: &Path) -> PlotRes
         .margin(10)
         .x_label_area_size(40)
         .y_label_area_size(70)
-        .build_cartesian_2d((10f64.powf(lo)..10f64.powf(hi)).log_scale(), (0.5..max * 2.0).log_scale())
+        .build_cartesian_2d(
+            (10f64.powf(lo)..10f64.powf(hi)).log_scale(),
+            (0.5..max * 2.0).log_scale(),
+        )
         .map_err(err)?;
     chart
         .configure_mesh()
@@ -153,11 +178,17 @@ pub fn latency_figure(latencies_us: &[f64], title: &str, path: &Path) -> PlotRes
         .draw()
         .map_err(err)?;
     chart
-        .draw_series(counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, c)| {
-            let x0 = 10f64.powf(lo + (hi - lo) * i as f64 / bins as f64);
-            let x1 = 10f64.powf(lo + (hi - lo) * (i + 1) as f64 / bins as f64);
-            Rectangle::new([(x0, 0.5), (x1, *c as f64)], BLUE.mix(0.6).filled())
-        }))
+        .draw_series(
+            counts
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| **c > 0)
+                .map(|(i, c)| {
+                    let x0 = 10f64.powf(lo + (hi - lo) * i as f64 / bins as f64);
+                    let x1 = 10f64.powf(lo + (hi - lo) * (i + 1) as f64 / bins as f64);
+                    Rectangle::new([(x0, 0.5), (x1, *c as f64)], BLUE.mix(0.6).filled())
+                }),
+        )
         .map_err(err)?;
     root.present().map_err(err)?;
     Ok(())

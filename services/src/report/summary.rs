@@ -198,7 +198,7 @@ impl LatencyHistograms {
     /// estimator, estimator → controller, controller → actuator, and rx → actuator.
     pub fn record(&mut self, a: &ActuatorSample) {
         let t = &a.trace;
-        if t.rx_ns == 0 || t.hop_ns.iter().any(|&h| h == 0) {
+        if t.rx_ns == 0 || t.hop_ns.contains(&0) {
             return;
         }
         let mut prev = t.rx_ns;

@@ -16,7 +16,9 @@
 //!
 //! Every pulse it ever returns is inside [min(pwm.disarmed_us, pwm.min_us), pwm.max_us].
 
-use ipc_types::{actuator_flags, control_flags, safe_state, ActuatorSample, ControlSample, Trace, LAYOUT_VERSION};
+use ipc_types::{
+    actuator_flags, control_flags, safe_state, ActuatorSample, ControlSample, Trace, LAYOUT_VERSION,
+};
 use serde::Serialize;
 
 use crate::config::Config;
@@ -170,7 +172,12 @@ impl ActuatorStage {
         match self.state {
             safe_state::HOLD => {
                 let speeds = self.pwm.from_pwm(&pwm);
-                self.command(pwm, speeds, actuator_flags::ARMED | actuator_flags::FAILSAFE, good_trace)
+                self.command(
+                    pwm,
+                    speeds,
+                    actuator_flags::ARMED | actuator_flags::FAILSAFE,
+                    good_trace,
+                )
             }
             safe_state::RAMP_DOWN => {
                 let since = now_ns.saturating_sub(self.state_since_ns);
@@ -182,7 +189,12 @@ impl ActuatorStage {
                 }
                 let mix = self.mixer.mix(&Vec3::zeros(), thrust * left, true);
                 let p = self.pwm.to_pwm(&mix.motor_rad_s, true);
-                self.command(p, mix.motor_rad_s, mix.flags | actuator_flags::FAILSAFE, good_trace)
+                self.command(
+                    p,
+                    mix.motor_rad_s,
+                    mix.flags | actuator_flags::FAILSAFE,
+                    good_trace,
+                )
             }
             _ => {
                 self.enter(safe_state::DISARMED, now_ns);
@@ -193,11 +205,21 @@ impl ActuatorStage {
 
     fn disarmed(&self, trace: Trace) -> MotorCommand {
         let pwm = self.pwm.to_pwm(&[0.0; 4], false);
-        let flags = if self.counters.failsafe_entries > 0 { actuator_flags::FAILSAFE } else { 0 };
+        let flags = if self.counters.failsafe_entries > 0 {
+            actuator_flags::FAILSAFE
+        } else {
+            0
+        };
         self.command(pwm, [0.0; 4], flags, trace)
     }
 
-    fn command(&self, pwm: [u16; 4], motor_rad_s: [f64; 4], flags: u32, trace: Trace) -> MotorCommand {
+    fn command(
+        &self,
+        pwm: [u16; 4],
+        motor_rad_s: [f64; 4],
+        flags: u32,
+        trace: Trace,
+    ) -> MotorCommand {
         MotorCommand {
             pwm_us: pwm,
             sensor_time_us: trace.sensor_time_us,
@@ -235,7 +257,8 @@ mod tests {
     }
 
     fn in_range(c: &Config, p: &[u16; 4]) -> bool {
-        p.iter().all(|&x| x >= c.pwm.disarmed_us.min(c.pwm.min_us) && x <= c.pwm.max_us)
+        p.iter()
+            .all(|&x| x >= c.pwm.disarmed_us.min(c.pwm.min_us) && x <= c.pwm.max_us)
     }
 
     #[test]
@@ -244,7 +267,7 @@ mod tests {
         let mut s = ActuatorStage::new(&c);
         let ms = 1_000_000u64;
         let hover = Vehicle::from_config(&c.vehicle).weight_n();
-        let first = s.process(&control(0, true, hover), 1 * ms);
+        let first = s.process(&control(0, true, hover), ms);
         assert_eq!(s.state(), safe_state::NOMINAL);
         assert!(first.pwm_us.iter().all(|&p| p > c.pwm.min_us));
         // the controller stops: hold the last command…
@@ -255,7 +278,12 @@ mod tests {
         let r1 = s.on_timeout(25 * ms + (c.actuator.hold_ms as u64 + 1) * ms);
         assert_eq!(s.state(), safe_state::RAMP_DOWN);
         let r2 = s.on_timeout(25 * ms + (c.actuator.hold_ms as u64 + 1) * ms + 1000 * ms);
-        assert!(r2.pwm_us[0] < r1.pwm_us[0], "{:?} {:?}", r1.pwm_us, r2.pwm_us);
+        assert!(
+            r2.pwm_us[0] < r1.pwm_us[0],
+            "{:?} {:?}",
+            r1.pwm_us,
+            r2.pwm_us
+        );
         // …then disarm.
         let d = s.on_timeout(10_000 * ms);
         assert_eq!(s.state(), safe_state::DISARMED);

@@ -5,7 +5,8 @@
 //! only armed, airborne and on a valid, non-degraded estimate.
 
 use ipc_types::{
-    attitude_status, control_flags, rc_flags, AttitudeSample, ControlSample, RcSample, LAYOUT_VERSION,
+    attitude_status, control_flags, rc_flags, AttitudeSample, ControlSample, RcSample,
+    LAYOUT_VERSION,
 };
 use serde::Serialize;
 
@@ -89,7 +90,11 @@ impl ControllerStage {
         let degraded = att.status & attitude_status::DEGRADED != 0;
         let q_hat = Quat::from_array(att.q);
         let rate = Vec3::from(att.rate_rad_s);
-        let yaw = if att_valid { att.euler_rad[2] } else { f64::NAN };
+        let yaw = if att_valid {
+            att.euler_rad[2]
+        } else {
+            f64::NAN
+        };
 
         let (channels, rc_valid) = match &self.last_rc {
             Some(r) => {
@@ -114,9 +119,7 @@ impl ControllerStage {
             self.counters.rc_lost_cycles += 1;
         }
         // No arming on an estimate that is not ready (PX4's preflight check).
-        if reference.just_armed
-            && (!att_valid || att.status & attitude_status::CONVERGING != 0)
-        {
+        if reference.just_armed && (!att_valid || att.status & attitude_status::CONVERGING != 0) {
             self.rc.disarm();
             self.counters.arm_refused += 1;
         }
@@ -162,7 +165,8 @@ impl ControllerStage {
             sample.flags = flags | control_flags::INPUT_INVALID;
             return sample;
         }
-        let integrate = !degraded && integrators_enabled(armed, thrust, self.weight_n, self.airborne_thrust_ratio);
+        let integrate = !degraded
+            && integrators_enabled(armed, thrust, self.weight_n, self.airborne_thrust_ratio);
         let out = self.law.step(&ControlInput {
             q_hat,
             rate_rad_s: rate,
@@ -238,7 +242,10 @@ mod tests {
         let mut s = ControllerStage::new(&c);
         let ok = attitude_status::VALID;
         s.on_rc(&rc(1000, false, 971));
-        assert_eq!(s.process(&att(1000, Quat::IDENTITY, ok), 0).flags & control_flags::ARMED, 0);
+        assert_eq!(
+            s.process(&att(1000, Quat::IDENTITY, ok), 0).flags & control_flags::ARMED,
+            0
+        );
         s.on_rc(&rc(2000, true, 971));
         let out = s.process(&att(2000, Quat::IDENTITY, ok), 0);
         assert_ne!(out.flags & control_flags::ARMED, 0);

@@ -1,0 +1,191 @@
+//! The whole process set — simulated Pixhawk, ingest, estimator, controller,
+//! actuator, each its own process over iceoryx2 and a pseudo-terminal —
+//! flies the default scenario in lockstep (deterministic), for each
+//! controller, and must meet at least the thesis's own hover bounds
+//! (Figs. 6.2/6.5/6.9) and track the steps.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+use serde_json::Value;
+
+fn fly(name: &str, extra: &[&str]) -> (Value, std::path::PathBuf) {
+    let dir = scratch(name);
+    let mut args = vec![
+        "fly",
+        "--lockstep",
+        "--json",
+        "--quiet",
+        "--no-plots",
+        "--runs-dir",
+        "runs",
+    ];
+    args.extend_from_slice(extra);
+    let out = run_quadctl(&args, &dir, Duration::from_secs(240));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "quadctl fly failed\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    let summary: Value =
+        serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("not JSON ({e}): {stdout}"));
+    let run = std::fs::read_dir(dir.join("runs"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    (summary, run)
+}
+
+fn phase<'a>(s: &'a Value, name: &str) -> &'a Value {
+    s["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == name)
+        .unwrap_or_else(|| panic!("no phase {name} in {s}"))
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// Flies the whole scenario and checks the thesis's bounds in the 10 s hover
+/// (true attitude against the reference), and that every step was tracked.
+fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
+    let (s, run) = fly(&format!("fly-{kind}"), &["--controller", kind]);
+    assert_eq!(s["controller"], kind);
+    assert!(
+        f(&s["flight_s"]) > 49.0,
+        "the whole scenario was flown: {}",
+        s["flight_s"]
+    );
+    assert!(s["samples"].as_u64().unwrap() > 49_000);
+
+    let hover = phase(&s, "hover");
+    for (axis, bound) in ["roll", "pitch", "yaw"].iter().zip(bounds_deg) {
+        let err = f(&hover[*axis]["max_err_deg"]);
+        assert!(
+            err <= bound,
+            "{kind}: hover {axis} max error {err:.2}° > the thesis's ±{bound}°"
+        );
+        let est = f(&hover[*axis]["estimator_max_err_deg"]);
+        assert!(est < 2.0, "{kind}: hover {axis} estimator error {est:.2}°");
+    }
+
+    let steps = s["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 4, "two doublets (roll, pitch): {steps:?}");
+    for st in steps {
+        // The estimate (what the controller tracks) ends the step near the
+        // reference: within 35 % of the 20° step for every law (the PID-like
+        // law of (6.13) pulls back to its starting attitude through ∫ω).
+        let err = f(&st["steady_err_deg"]);
+        assert!(
+            err < 7.0,
+            "{kind}: step {} ends {err:.2}° from the reference",
+            st["name"]
+        );
+        // and the true attitude went the right way and did not run away
+        let ov = f(&st["true_overshoot_pct"]);
+        assert!(
+            ov < 100.0,
+            "{kind}: step {} true overshoot {ov:.0} %",
+            st["name"]
+        );
+    }
+    // The yaw turn is tracked too.
+    let yaw = phase(&s, "yaw_hover");
+    assert!(f(&yaw["yaw"]["estimated_max_err_deg"]) < 10.0);
+
+    // Latency comes from the trace fields of every sample.
+    let lat = &s["latency_us"];
+    assert!(lat["count"].as_u64().unwrap() > 49_000);
+    assert!(f(&lat["p50"]) > 0.0 && f(&lat["p50"]) <= f(&lat["p99"]));
+    for file in [
+        "flight.csv",
+        "summary.json",
+        "summary.txt",
+        "truth.csv",
+        "config.toml",
+    ] {
+        assert!(
+            run.join(file).exists(),
+            "{file} missing in {}",
+            run.display()
+        );
+    }
+}
+
+#[test]
+fn pd_like_flies_the_scenario_within_the_thesis_bounds() {
+    // Fig. 6.2: roll ±3°, pitch ±5°, yaw ±2°.
+    check_controller("pd", [3.0, 5.0, 2.0]);
+}
+
+#[test]
+fn pid_like_flies_the_scenario_within_the_thesis_bounds() {
+    // Fig. 6.5: roll ±3°, pitch ±2°, yaw ±2°.
+    check_controller("pid", [3.0, 2.0, 2.0]);
+}
+
+#[test]
+fn nested_pid_like_flies_the_scenario_within_the_thesis_bounds() {
+    // Fig. 6.9: roll ±5°, pitch ±2°, yaw ±3°.
+    check_controller("nested", [5.0, 2.0, 3.0]);
+}
+
+fn flight_csv_without_latency(run: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(run.join("flight.csv")).unwrap();
+    text.lines()
+        .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn lockstep_is_deterministic_and_any_start_order_works() {
+    // The same flight twice, once with the processes started in reverse
+    // order: every estimate, reference and motor command is identical.
+    let (a, run_a) = fly("det-a", &["--duration-s", "9"]);
+    let (b, run_b) = fly(
+        "det-b",
+        &[
+            "--duration-s",
+            "9",
+            "--start-order",
+            "actuator,controller,estimator,ingest",
+        ],
+    );
+    assert_eq!(a["samples"], b["samples"]);
+    let (ca, cb) = (
+        flight_csv_without_latency(&run_a),
+        flight_csv_without_latency(&run_b),
+    );
+    assert!(ca.lines().count() > 8_000);
+    assert!(ca == cb, "two lockstep flights differ");
+    let ta = std::fs::read_to_string(run_a.join("truth.csv")).unwrap();
+    let tb = std::fs::read_to_string(run_b.join("truth.csv")).unwrap();
+    assert!(ta == tb, "the simulated vehicle moved differently");
+}
+
+#[test]
+fn a_mixed_start_order_and_the_dedicated_binaries_fly_too() {
+    // The dedicated binaries (`ingest`, `estimator`, … linked separately
+    // from quadctl) agree with each other on every sample layout.
+    let (s, _) = fly(
+        "dedicated",
+        &[
+            "--duration-s",
+            "9",
+            "--dedicated-binaries",
+            "--start-order",
+            "estimator,actuator,ingest,controller",
+        ],
+    );
+    let hover = phase(&s, "hover");
+    assert!(f(&hover["roll"]["max_err_deg"]) < 3.0);
+}
