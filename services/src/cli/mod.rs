@@ -9,10 +9,14 @@ use clap::{Args, Parser, Subcommand};
 use crate::config::ConfigError;
 use crate::io::InputError;
 
+mod calibrate;
 mod calibrate_mag;
 mod estimate;
 pub mod fly;
 mod identify;
+pub mod launch;
+pub mod link_session;
+mod plot;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -32,6 +36,12 @@ pub enum Command {
     Fly(fly::FlyArgs),
     /// Fly the scenario with each controller and compare them (Table 6.1).
     Compare(fly::FlyArgs),
+    /// Run the simulated Pixhawk alone (prints its link; connect your own tools or the pipeline).
+    Sim(crate::process::sim::SimArgs),
+    /// On the companion computer: preflight checks, then the pipeline against the real autopilot.
+    Launch(launch::LaunchArgs),
+    /// Calibrate on the vehicle over the live link (Section 4.2, Table 5.1); writes the config.
+    Calibrate(calibrate::CalibrateArgs),
     /// Run one process of the stack (the launcher starts these).
     #[command(subcommand, hide = true)]
     Process(crate::process::ProcessCommand),
@@ -43,6 +53,10 @@ pub enum Command {
     Inertia(InertiaArgs),
     /// Thrust and torque coefficients from propeller data, (3.16)/(3.17).
     IdentifyProp(IdentifyPropArgs),
+    /// PNGs like Figs. 4.2, 6.2, 6.3, 6.9–6.13 and a latency histogram from a flight log.
+    Plot(plot::PlotArgs),
+    /// A flight log (ULog) as one CSV file per topic.
+    Export(plot::ExportArgs),
 }
 
 #[derive(Debug, Args)]
@@ -209,10 +223,15 @@ pub fn main() -> ExitCode {
         Command::Fly(a) => fly::run(a),
         Command::Compare(a) => fly::compare(a),
         Command::Process(p) => crate::process::run(p),
+        Command::Launch(a) => launch::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
+        Command::Sim(a) => crate::process::sim::run(a),
         Command::Estimate(a) => estimate::run(a),
         Command::CalibrateMag(a) => calibrate_mag::run(a),
         Command::Inertia(a) => identify::inertia(a),
         Command::IdentifyProp(a) => identify::identify_prop(a),
+        Command::Plot(a) => plot::plot(a),
+        Command::Export(a) => plot::export(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,7 +13,14 @@
 //! k's `time_usec` before stepping, so a run is deterministic.
 //!
 //! Faults: the `[sim]` sensor/motor faults, plus link faults and run-time
-//! injection through a UNIX datagram control socket (JSON, see [`SimControl`]).
+//! injection through a UNIX datagram control socket (JSON, see [`SimControl`]):
+//! among them a USB unplug (the pty disappears, and reappears behind the
+//! stable `--device-link` symlink, like /dev/serial/by-id/…), outputs that
+//! differ from the commands (for the read-back), and a calibration turntable.
+//!
+//! Like PX4, HIGHRES_IMU starts at `autopilot.imu_default_rate_hz` until the
+//! companion asks for more; like ArduPilot, RC_CHANNELS_OVERRIDE counts only
+//! from the system id `autopilot.gcs_system_id` (SYSID_MYGCS).
 
 use std::io::Write;
 use std::os::unix::net::UnixDatagram;
@@ -59,6 +66,14 @@ pub struct SimArgs {
     /// Stop after this much simulated time, s [default: the end of the script]
     #[arg(long)]
     pub duration_s: Option<f64>,
+    /// Use this serial device (e.g. one end of a `socat` pair or a UART to
+    /// another machine) instead of creating a pseudo-terminal
+    #[arg(long)]
+    pub device: Option<PathBuf>,
+    /// Keep a symlink to the pty here (a stable device path, like
+    /// /dev/serial/by-id/…, that survives an `unplug`); the link file then names it
+    #[arg(long)]
+    pub device_link: Option<PathBuf>,
 }
 
 /// Run-time commands on the control socket, one JSON object per datagram,
@@ -89,6 +104,26 @@ pub enum SimControl {
     /// Random bytes on the link now.
     Garbage {
         bytes: usize,
+    },
+    /// The USB cable pulled: the pty closes (the companion's device reads
+    /// hang-up, its path disappears) and a new one appears after
+    /// `duration_ms` behind `--device-link`, with the streams at their defaults.
+    Unplug {
+        duration_ms: f64,
+    },
+    /// The autopilot's output `motor` (1–4, 0: all) is off the command by
+    /// `offset_us` while armed (a wrong mixer or output mapping).
+    OutputFault {
+        motor: u8,
+        offset_us: i32,
+        duration_ms: f64,
+    },
+    /// A calibration turntable turns the grounded, disarmed vehicle
+    /// (`crate::sim::Turntable`).
+    Turntable {
+        yaw_rate_deg_s: f64,
+        roll_rate_deg_s: f64,
+        duration_s: f64,
     },
     /// End the simulation (as if the script had ended).
     Stop,
@@ -121,11 +156,18 @@ pub struct SimStatus {
     pub clock_base_us: u64,
     /// Time from an IMU sample's send to the arrival of its command (link-inclusive), µs.
     pub command_latency_us_max: u64,
+    /// RC_CHANNELS_OVERRIDE refused for a system id other than SYSID_MYGCS.
+    pub overrides_refused_sysid: u64,
+    pub unplugs: u64,
     pub statustext: Vec<String>,
 }
 
 enum Port {
     Pty(Pty),
+    /// A device opened by path (`--device`).
+    Device(crate::link::Link),
+    /// The pty is gone (an `unplug` in progress).
+    Unplugged,
     Udp {
         socket: std::net::UdpSocket,
         remote: std::net::SocketAddr,
@@ -137,18 +179,24 @@ impl Port {
         use std::os::fd::AsRawFd;
         match self {
             Port::Pty(p) => p.master_fd(),
+            Port::Device(l) => l.fd(),
+            // poll ignores a negative descriptor: waits just time out.
+            Port::Unplugged => -1,
             Port::Udp { socket, .. } => socket.as_raw_fd(),
         }
     }
     fn write(&self, frame: &[u8]) -> std::io::Result<()> {
         match self {
             Port::Pty(p) => p.write(frame).map(|_| ()),
+            Port::Device(l) => crate::link::write_fd(l.fd(), frame).map(|_| ()),
+            Port::Unplugged => Err(std::io::Error::from(std::io::ErrorKind::NotConnected)),
             Port::Udp { socket, remote } => socket.send_to(frame, remote).map(|_| ()),
         }
     }
     fn read(&self, buf: &mut [u8]) -> std::io::Result<usize> {
         match self {
-            Port::Pty(_) => match read_fd(self.fd(), buf) {
+            Port::Unplugged => Ok(0),
+            Port::Pty(_) | Port::Device(_) => match read_fd(self.fd(), buf) {
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(0),
                 // A pty whose every slave closed reads EIO: nobody is connected.
                 Err(e) if e.raw_os_error() == Some(libc::EIO) => Ok(0),
@@ -200,6 +248,19 @@ struct Endpoint {
     lockstep: bool,
     /// Simulation time, ns (the lockstep UART budget runs on it).
     sim_now_ns: u64,
+    /// The sensor rate's period and the default stream's decimation.
+    imu_default_decimation: u32,
+    /// A SET_MESSAGE_INTERVAL for HIGHRES_IMU arrived.
+    imu_interval_requested: bool,
+    /// SYSID_MYGCS (RC override only from this system id).
+    gcs_system_id: u8,
+    /// `OutputFault`: (motor, offset, until ns).
+    output_fault: Option<(u8, i32, u64)>,
+    /// `Unplug`: replug at this time, behind this symlink.
+    replug_at_ns: Option<u64>,
+    device_link: Option<PathBuf>,
+    rc_default_period_us: u64,
+    servo_default_period_us: u64,
 }
 
 impl Endpoint {
@@ -259,7 +320,8 @@ impl Endpoint {
         self.send(&messages::statustext(severity, text), now_ns);
     }
 
-    /// Reads and handles everything pending on the link.
+    /// Reads and handles everything pending on the link (one read unless
+    /// it filled the buffer).
     fn receive(&mut self, now_ns: u64, sim_time_us: u64) {
         let mut buf = [0u8; 4096];
         loop {
@@ -267,14 +329,15 @@ impl Endpoint {
                 Ok(0) | Err(_) => return,
                 Ok(n) => n,
             };
+            let more = n == buf.len();
             if now_ns < self.faults.outage_until_ns {
                 continue;
             }
             let mut parser = core::mem::take(&mut self.parser);
             let mut replies: [Option<MavMessage>; 4] = Default::default();
             let mut nreplies = 0;
-            parser.push(&buf[..n], |_, msg| {
-                if let Some(r) = self.handle(msg, now_ns, sim_time_us) {
+            parser.push(&buf[..n], |h, msg| {
+                if let Some(r) = self.handle(h.system_id, msg, now_ns, sim_time_us) {
                     if nreplies < replies.len() {
                         replies[nreplies] = Some(r);
                         nreplies += 1;
@@ -286,10 +349,19 @@ impl Endpoint {
             for r in replies.iter().take(nreplies).flatten() {
                 self.send(r, now_ns);
             }
+            if !more {
+                return;
+            }
         }
     }
 
-    fn handle(&mut self, msg: MavMessage, now_ns: u64, sim_time_us: u64) -> Option<MavMessage> {
+    fn handle(
+        &mut self,
+        sender_system_id: u8,
+        msg: MavMessage,
+        now_ns: u64,
+        sim_time_us: u64,
+    ) -> Option<MavMessage> {
         match msg {
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) => {
                 if self.backend != OutputBackend::Px4ActuatorTarget
@@ -307,6 +379,21 @@ impl Endpoint {
             }
             MavMessage::RC_CHANNELS_OVERRIDE(d) => {
                 if self.backend != OutputBackend::ArdupilotRcOverride {
+                    self.status.commands_ignored += 1;
+                    return None;
+                }
+                if sender_system_id != self.gcs_system_id {
+                    // ArduPilot ignores overrides from anyone but its GCS, silently.
+                    if self.status.overrides_refused_sysid == 0 {
+                        log(
+                            "sim",
+                            &format!(
+                                "RC_CHANNELS_OVERRIDE from system {sender_system_id} ignored: SYSID_MYGCS is {}",
+                                self.gcs_system_id
+                            ),
+                        );
+                    }
+                    self.status.overrides_refused_sysid += 1;
                     self.status.commands_ignored += 1;
                     return None;
                 }
@@ -339,13 +426,96 @@ impl Endpoint {
             }
             MavMessage::TIMESYNC(t) => {
                 // A request (tc1 = 0) is answered with our clock, PX4-style (ns).
-                (t.tc1 == 0).then(|| messages::timesync(sim_time_us as i64 * 1000, t.ts1))
+                // On the clock of HIGHRES_IMU.time_usec (boot time + simulation time).
+                let now_us = self.status.clock_base_us + sim_time_us;
+                (t.tc1 == 0).then(|| messages::timesync(now_us as i64 * 1000, t.ts1))
             }
             MavMessage::HEARTBEAT(_) => {
                 self.companion_seen = true;
                 None
             }
             _ => None,
+        }
+    }
+
+    /// HEARTBEAT as the configured autopilot sends it (PX4, or ArduPilot for
+    /// the RC-override backend).
+    fn heartbeat(&self, armed: bool) -> MavMessage {
+        let mut hb = messages::heartbeat_autopilot(armed);
+        if let (MavMessage::HEARTBEAT(d), OutputBackend::ArdupilotRcOverride) =
+            (&mut hb, self.backend)
+        {
+            d.autopilot = mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
+            d.custom_mode = 0;
+        }
+        hb
+    }
+
+    /// The outputs for the latest command, with an `OutputFault` applied.
+    fn faulty_outputs(&mut self, now_ns: u64) -> [u16; 4] {
+        let mut out = self.pwm_cmd;
+        match self.output_fault {
+            Some((motor, offset, until)) if now_ns < until => {
+                for (i, p) in out.iter_mut().enumerate() {
+                    if motor == 0 || usize::from(motor) == i + 1 {
+                        *p = (*p as i32 + offset).clamp(800, 2200) as u16;
+                    }
+                }
+            }
+            Some(_) => self.output_fault = None,
+            None => {}
+        }
+        out
+    }
+
+    /// `Unplug`: the pty goes away (every slave reads hang-up) and the
+    /// stable symlink with it.
+    fn unplug(&mut self, duration_ms: f64, now_ns: u64) {
+        if !matches!(self.port, Port::Pty(_)) {
+            log("sim", "control socket: unplug needs the pty transport");
+            return;
+        }
+        self.port = Port::Unplugged;
+        if let Some(link) = &self.device_link {
+            let _ = std::fs::remove_file(link);
+        }
+        self.status.unplugs += 1;
+        self.replug_at_ns = Some(now_ns + (duration_ms.max(0.0) * 1e6) as u64);
+        log("sim", &format!("unplugged for {duration_ms} ms"));
+    }
+
+    /// Plugs back in when due: a new pty behind the symlink, streams at
+    /// their defaults (a USB MAVLink instance restarts).
+    fn replug_if_due(&mut self, now_ns: u64) {
+        if self.replug_at_ns.is_none_or(|t| now_ns < t) {
+            return;
+        }
+        self.replug_at_ns = None;
+        match Pty::open() {
+            Ok(pty) => {
+                if let Some(link) = &self.device_link {
+                    if let Err(e) = point_device_link(link, pty.path()) {
+                        log("sim", &format!("replug: {}: {e}", link.display()));
+                    }
+                }
+                log(
+                    "sim",
+                    &format!("plugged in again as {}", pty.path().display()),
+                );
+                self.port = Port::Pty(pty);
+                self.parser.reset();
+                self.imu_decimation = self.imu_default_decimation;
+                self.rc_period_us = self.rc_default_period_us;
+                self.servo_period_us = self.servo_default_period_us;
+                self.companion_seen = false;
+            }
+            Err(e) => {
+                log(
+                    "sim",
+                    &format!("replug: cannot open a pseudo-terminal: {e}"),
+                );
+                self.replug_at_ns = Some(now_ns + 100_000_000);
+            }
         }
     }
 
@@ -370,27 +540,31 @@ impl Endpoint {
             }
         };
         match id {
-            ids::HIGHRES_IMU => match period_us(self.status.imu_interval_us) {
-                Some(u64::MAX) => {
-                    self.imu_decimation = 0;
-                    MavResult::MAV_RESULT_ACCEPTED
+            ids::HIGHRES_IMU => {
+                match period_us(self.status.imu_interval_us * self.imu_default_decimation as u64) {
+                    Some(u64::MAX) => {
+                        self.imu_interval_requested = true;
+                        self.imu_decimation = 0;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    Some(p) => {
+                        // Like PX4, the stream runs at the sensor rate at most.
+                        self.imu_interval_requested = true;
+                        self.imu_decimation =
+                            ((p as f64 / self.status.imu_interval_us as f64).round() as u32).max(1);
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    None => MavResult::MAV_RESULT_DENIED,
                 }
-                Some(p) => {
-                    // Like PX4, the stream runs at the sensor rate at most.
-                    self.imu_decimation =
-                        ((p as f64 / self.status.imu_interval_us as f64).round() as u32).max(1);
-                    MavResult::MAV_RESULT_ACCEPTED
-                }
-                None => MavResult::MAV_RESULT_DENIED,
-            },
-            ids::RC_CHANNELS => match period_us(20_000) {
+            }
+            ids::RC_CHANNELS => match period_us(self.rc_default_period_us) {
                 Some(p) => {
                     self.rc_period_us = p;
                     MavResult::MAV_RESULT_ACCEPTED
                 }
                 None => MavResult::MAV_RESULT_DENIED,
             },
-            ids::SERVO_OUTPUT_RAW => match period_us(20_000) {
+            ids::SERVO_OUTPUT_RAW => match period_us(self.servo_default_period_us) {
                 Some(p) => {
                     self.servo_period_us = p;
                     MavResult::MAV_RESULT_ACCEPTED
@@ -599,8 +773,26 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let mut land = LandFailsafe::new(&config);
 
     let ap = &config.autopilot;
-    let (port, url, command_url) = match ap.transport {
-        SimTransport::Pty => {
+    let (port, url, command_url) = match (&args.device, ap.transport) {
+        (Some(dev), _) => {
+            let baud = if ap.uart_baud == 0 {
+                921_600
+            } else {
+                ap.uart_baud
+            };
+            let url = crate::link::LinkUrl::Serial {
+                device: dev.clone(),
+                baud,
+            };
+            let link = crate::link::Link::open(&url)
+                .map_err(|e| CliError::Usage(format!("--device: {e}")))?;
+            (
+                Port::Device(link),
+                format!("serial:<the other end of {}>:{baud}", dev.display()),
+                String::new(),
+            )
+        }
+        (None, SimTransport::Pty) => {
             let pty = Pty::open()
                 .map_err(|e| CliError::Runtime(format!("cannot open a pseudo-terminal: {e}")))?;
             let baud = if ap.uart_baud == 0 {
@@ -608,10 +800,19 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             } else {
                 ap.uart_baud
             };
-            let url = format!("serial:{}:{baud}", pty.path().display());
+            let path = match &args.device_link {
+                Some(link) => {
+                    point_device_link(link, pty.path()).map_err(|e| {
+                        CliError::Runtime(format!("--device-link {}: {e}", link.display()))
+                    })?;
+                    link.clone()
+                }
+                None => pty.path().to_path_buf(),
+            };
+            let url = format!("serial:{}:{baud}", path.display());
             (Port::Pty(pty), url, String::new())
         }
-        SimTransport::Udp => {
+        (None, SimTransport::Udp) => {
             let socket = std::net::UdpSocket::bind(&ap.udp_bind).map_err(|e| {
                 CliError::Runtime(format!("autopilot.udp_bind {}: {e}", ap.udp_bind))
             })?;
@@ -653,6 +854,9 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     };
 
     let imu_period_us = (1e6 / sim.imu_rate_hz()).round() as u64;
+    // PX4-like: HIGHRES_IMU starts slow; the companion asks for the rate it needs.
+    let imu_default_decimation =
+        ((sim.imu_rate_hz() / ap.imu_default_rate_hz).round() as u32).max(1);
     let mut ep = Endpoint {
         port,
         pacer: (ap.uart_baud > 0)
@@ -677,12 +881,20 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         last_cmd_time_usec: 0,
         cmd_since_step: false,
         command_armed: None,
-        imu_decimation: 1,
+        imu_decimation: imu_default_decimation,
         rc_period_us: (1e6 / ap.rc_rate_hz) as u64,
         servo_period_us: (1e6 / ap.servo_output_rate_hz) as u64,
         companion_seen: false,
         lockstep: args.lockstep,
         sim_now_ns: 0,
+        imu_default_decimation,
+        imu_interval_requested: false,
+        gcs_system_id: ap.gcs_system_id,
+        output_fault: None,
+        replug_at_ns: None,
+        device_link: args.device_link.clone(),
+        rc_default_period_us: (1e6 / ap.rc_rate_hz) as u64,
+        servo_default_period_us: (1e6 / ap.servo_output_rate_hz) as u64,
     };
     let mut status_file = StatusFile::new(args.common.status_file.as_deref());
     let mut truth_log = TruthLog::open(args.truth_log.as_ref())?;
@@ -693,7 +905,27 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         while !GO.load(std::sync::atomic::Ordering::SeqCst) && !runtime::signals::stop_requested() {
             let now = monotonic_ns();
             if now >= next_hb {
-                ep.send(&messages::heartbeat_autopilot(false), now);
+                ep.send(&ep.heartbeat(false), now);
+                next_hb = now + 1_000_000_000;
+            }
+            ep.release(now);
+            ep.receive(now, 0);
+            let _ = wait_readable(ep.port.fd(), Duration::from_millis(5));
+        }
+    }
+    if args.lockstep {
+        // The companion asks for the IMU rate right after connecting: wait
+        // for it (bounded), so a lockstep run never starts with a few
+        // default-rate samples and stays deterministic.
+        let until = monotonic_ns() + 2_000_000_000;
+        let mut next_hb = 0;
+        while !ep.imu_interval_requested
+            && monotonic_ns() < until
+            && !runtime::signals::stop_requested()
+        {
+            let now = monotonic_ns();
+            if now >= next_hb {
+                ep.send(&ep.heartbeat(false), now);
                 next_hb = now + 1_000_000_000;
             }
             ep.release(now);
@@ -769,7 +1001,7 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                 OffboardLossAction::Land => land.command(&sim, dt),
             }
         } else {
-            ep.pwm_cmd
+            ep.faulty_outputs(now)
         };
         sim.set_pwm(applied_pwm, armed);
 
@@ -797,7 +1029,7 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         };
         let sent_imu = ep.imu_decimation > 0 && seq % ep.imu_decimation as u64 == 0;
         if sim_us >= next_hb_us {
-            ep.send(&messages::heartbeat_autopilot(armed), now);
+            ep.send(&ep.heartbeat(armed), now);
             next_hb_us = sim_us + 1_000_000;
         }
         if ep.rc_period_us != u64::MAX && sim_us >= next_rc_us {
@@ -837,11 +1069,14 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             }
             let wait_start = monotonic_ns();
             let limit = wait_start + (ap.lockstep_timeout_ms * 1e6) as u64;
+            handle_control(&control, &mut sim, &mut ep, monotonic_ns());
+            let mut readable = true;
             loop {
                 let now = monotonic_ns();
                 ep.release(now);
-                ep.receive(now, sim.time_us());
-                handle_control(&control, &mut sim, &mut ep, now);
+                if readable {
+                    ep.receive(now, sim.time_us());
+                }
                 let done = match ep.backend {
                     OutputBackend::Px4ActuatorTarget => ep.last_cmd_time_usec >= time_usec,
                     OutputBackend::ArdupilotRcOverride => ep.cmd_since_step,
@@ -862,17 +1097,23 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                     .and_then(UartPacer::next_release_ns)
                     .unwrap_or(limit)
                     .min(limit);
-                let _ = wait_readable(
+                readable = wait_readable(
                     ep.port.fd(),
                     Duration::from_nanos(next.saturating_sub(now).max(1)),
-                );
+                )
+                .unwrap_or(true);
             }
         } else {
+            // Run-time faults are read once per step: the control socket is
+            // not worth a syscall per wake-up.
+            handle_control(&control, &mut sim, &mut ep, monotonic_ns());
+            let mut readable = true;
             loop {
                 let now = monotonic_ns();
                 ep.release(now);
-                ep.receive(now, sim.time_us());
-                handle_control(&control, &mut sim, &mut ep, now);
+                if readable {
+                    ep.receive(now, sim.time_us());
+                }
                 if now >= ticker.next_ns() {
                     break;
                 }
@@ -881,10 +1122,11 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                     .as_ref()
                     .and_then(UartPacer::next_release_ns)
                     .map_or(ticker.next_ns(), |r| r.min(ticker.next_ns()));
-                let _ = wait_readable(
+                readable = wait_readable(
                     ep.port.fd(),
                     Duration::from_nanos(next.saturating_sub(now).max(1)),
-                );
+                )
+                .unwrap_or(true);
             }
             let before = ticker.missed;
             ticker.advance(monotonic_ns());
@@ -917,6 +1159,7 @@ fn handle_control(
     ep: &mut Endpoint,
     now_ns: u64,
 ) {
+    ep.replug_if_due(now_ns);
     let Some(sock) = control else { return };
     let mut buf = [0u8; 2048];
     while let Ok(n) = sock.recv(&mut buf) {
@@ -952,7 +1195,43 @@ fn handle_control(
                     let _ = ep.port.write(chunk);
                 }
             }
+            SimControl::Unplug { duration_ms } => ep.unplug(duration_ms, now_ns),
+            SimControl::OutputFault {
+                motor,
+                offset_us,
+                duration_ms,
+            } => {
+                if motor > 4 {
+                    log(
+                        "sim",
+                        "control socket: output_fault motor must be 0 (all) or 1–4",
+                    );
+                } else {
+                    ep.output_fault = Some((motor, offset_us, ms(duration_ms)));
+                }
+            }
+            SimControl::Turntable {
+                yaw_rate_deg_s,
+                roll_rate_deg_s,
+                duration_s,
+            } => {
+                if let Err(e) = sim.start_turntable(
+                    yaw_rate_deg_s.to_radians(),
+                    roll_rate_deg_s.to_radians(),
+                    duration_s,
+                ) {
+                    log("sim", &format!("control socket: {e}"));
+                }
+            }
             SimControl::Stop => runtime::signals::request_stop(),
         }
     }
+}
+
+/// Points the symlink `link` at `target` atomically (a new symlink renamed over it).
+fn point_device_link(link: &std::path::Path, target: &std::path::Path) -> std::io::Result<()> {
+    let tmp = link.with_extension("new-link");
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp)?;
+    std::fs::rename(&tmp, link)
 }
