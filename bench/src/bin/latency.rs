@@ -1,0 +1,811 @@
+//! The latency harness: the real pipeline processes fed by a 1 kHz IMU
+//! source over a pseudo-terminal, against a UNIX-socket baseline and the
+//! same stages as plain function calls, each with and without pinning and
+//! SCHED_FIFO, idle and under a CPU hog, next to the machine's own timing
+//! floor measured in the same run.
+//!
+//! Writes `report.md`, one `.hgrm` percentile file per configuration and a
+//! PNG of the latency distributions into `--out` (default
+//! `bench/reports/<timestamp>/`), and prints the report.
+//!
+//! ```text
+//! cargo build --release --workspace
+//! target/release/latency --quick          # ≤ 60 s smoke run (CI)
+//! target/release/latency --long           # 10 min (600 k cycles) of the default, then the matrix
+//! ```
+
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use bench::floor::{self, Floor, Hog, StallDetector};
+use bench::procstat::ProcSample;
+use bench::source::{self, histogram};
+use bench::variants::{self, from_bytes, Sockets};
+use clap::{Parser, Subcommand, ValueEnum};
+use hdrhistogram::Histogram;
+use ipc_types::{hop, ActuatorSample, TopicSubscriber};
+use services::config::Config;
+use services::link::pty::Pty;
+use services::runtime::{self, monotonic_ns};
+
+#[derive(Parser)]
+#[command(about = "Pipeline latency against a socket baseline and the machine's own floor")]
+struct Args {
+    #[command(subcommand)]
+    role: Option<Role>,
+    /// ≤ 60 s smoke run: short measurements, no hog/unpinned variants of the baselines
+    #[arg(long)]
+    quick: bool,
+    /// 10 minutes (600 k cycles) of the default configuration first
+    #[arg(long)]
+    long: bool,
+    /// Seconds measured per configuration [default: 3, quick: 2]
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Report folder [default: bench/reports/<timestamp>]
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Configuration file for the pipeline [default: built-in]
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+/// Internal: the baseline processes (started by the harness itself).
+#[derive(Subcommand)]
+enum Role {
+    #[command(hide = true)]
+    Run {
+        #[arg(value_enum)]
+        stage: Stage,
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        pty: String,
+        #[arg(long)]
+        sock_dir: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq, Eq, Debug)]
+enum Stage {
+    UdsIngest,
+    UdsEstimator,
+    UdsController,
+    UdsActuator,
+    Inproc,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Transport {
+    /// (a) iceoryx2, event wake-ups: the real processes, default config.
+    IoxEvent,
+    /// (b) the real processes with `pipeline.wake = "futex"`.
+    IoxFutex,
+    /// (c) UNIX domain sockets.
+    Uds,
+    /// (d) plain function calls in one process.
+    InProcess,
+}
+
+impl Transport {
+    fn label(self) -> &'static str {
+        match self {
+            Transport::IoxEvent => "(a) iceoryx2, event wake-ups",
+            Transport::IoxFutex => "(b) iceoryx2, futex doorbell wake-ups",
+            Transport::Uds => "(c) UNIX domain sockets",
+            Transport::InProcess => "(d) function calls, one process",
+        }
+    }
+    fn key(self) -> &'static str {
+        match self {
+            Transport::IoxEvent => "iox-event",
+            Transport::IoxFutex => "iox-futex",
+            Transport::Uds => "uds",
+            Transport::InProcess => "inproc",
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+struct Variant {
+    transport: Transport,
+    /// Pinned cores + SCHED_FIFO from [processes.*] (else: OS placement, normal priority).
+    realtime: bool,
+    hog: bool,
+    /// Extra config overrides defining a variant of the pipeline (e.g. (b)).
+    tweak: &'static [&'static str],
+    name: &'static str,
+}
+
+impl Variant {
+    fn key(&self) -> String {
+        format!(
+            "{}{}{}{}",
+            self.transport.key(),
+            if self.name.is_empty() {
+                String::new()
+            } else {
+                format!("-{}", self.name)
+            },
+            if self.realtime { "-rt" } else { "-os" },
+            if self.hog { "-hog" } else { "-idle" }
+        )
+    }
+    fn label(&self) -> String {
+        format!(
+            "{}{}, {}, {}",
+            self.transport.label(),
+            if self.name.is_empty() {
+                String::new()
+            } else {
+                format!(" [{}]", self.name)
+            },
+            if self.realtime {
+                "pinned + FIFO"
+            } else {
+                "OS scheduling"
+            },
+            if self.hog { "CPU hog" } else { "idle" }
+        )
+    }
+}
+
+struct RunResult {
+    variant: Variant,
+    e2e: Histogram<u64>,
+    hops: [Histogram<u64>; hop::COUNT],
+    round_trip: Histogram<u64>,
+    jitter: Histogram<u64>,
+    samples: u64,
+    sent: u64,
+    over_deadline: u64,
+    over_deadline_in_stall: u64,
+    estimator_missed: Option<u64>,
+    cpu_pct: f64,
+    switches_per_s: f64,
+    floor: Floor,
+}
+
+fn exe_dir() -> PathBuf {
+    std::env::current_exe()
+        .expect("exe")
+        .parent()
+        .expect("dir")
+        .to_path_buf()
+}
+
+fn quadctl() -> PathBuf {
+    let q = exe_dir().join("quadctl");
+    assert!(
+        q.exists(),
+        "{} not found: run `cargo build --release --workspace` first",
+        q.display()
+    );
+    q
+}
+
+fn config_for(base: &Config, v: &Variant, pty: &Path, instance: &str) -> Config {
+    let mut c = base
+        .with_overrides(&v.tweak.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+        .expect("variant overrides");
+    if v.transport == Transport::IoxFutex {
+        c.pipeline.wake = services::config::WakeConfig::Futex;
+    }
+    c.link.url = format!("serial:{}:921600", pty.display());
+    c.link.command_url = String::new();
+    c.pipeline.instance = instance.to_string();
+    if !v.realtime {
+        for p in [
+            &mut c.processes.ingest,
+            &mut c.processes.estimator,
+            &mut c.processes.controller,
+            &mut c.processes.actuator,
+        ] {
+            p.core = -1;
+            p.priority = 0;
+        }
+    }
+    c
+}
+
+struct Children(Vec<(String, Child)>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            // SAFETY: kill takes no pointers; the pid is our child.
+            unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        for (_, c) in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn spawn(cmd: &mut Command, name: &str, out: &mut Children) {
+    let child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+    out.0.push((name.to_string(), child));
+}
+
+fn read_estimator_missed(status: &Path) -> Option<u64> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(status).ok()?).ok()?;
+    v["counters"]["missed_deadlines"].as_u64()
+}
+
+fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult {
+    let tag = format!("lat-{}-{}", v.key(), std::process::id());
+    let work = dir.join("work").join(v.key());
+    let _ = std::fs::create_dir_all(&work);
+    let pty = Pty::open().expect("pty");
+    let cfg = config_for(base, &v, pty.path(), &tag.replace('.', "_"));
+    let cfg_path = work.join("config.toml");
+    std::fs::write(&cfg_path, toml::to_string(&cfg).expect("toml")).expect("write config");
+    let socks = Sockets { dir: work.clone() };
+
+    // The source runs where the simulated Pixhawk would: its core, FIFO 70.
+    let stop = Arc::new(AtomicBool::new(false));
+    let src_placement = if v.realtime {
+        base.processes.sim.clone()
+    } else {
+        services::config::ProcessPlacement {
+            core: -1,
+            priority: 0,
+        }
+    };
+
+    let mut children = Children(vec![]);
+    let collector = UnixDatagram::bind(socks.path("collector")).expect("collector");
+    collector.set_nonblocking(true).expect("nonblocking");
+    let mut iox_sub = None;
+    let mut node_keep = None;
+    match v.transport {
+        Transport::IoxEvent | Transport::IoxFutex => {
+            let (node, _) =
+                runtime::node::create(&format!("latency-{}", std::process::id())).expect("node");
+            iox_sub = Some(
+                TopicSubscriber::<ActuatorSample>::open_with(
+                    &node,
+                    &cfg.pipeline.instance,
+                    512,
+                    cfg.pipeline.wake.into(),
+                )
+                .expect("sub"),
+            );
+            node_keep = Some(node);
+            for role in ["ingest", "estimator", "controller", "actuator"] {
+                let mut cmd = Command::new(quadctl());
+                cmd.args(["process", role, "--config"])
+                    .arg(&cfg_path)
+                    .arg("--status-file")
+                    .arg(work.join(format!("{role}.status.json")));
+                spawn(&mut cmd, role, &mut children);
+            }
+        }
+        Transport::Uds => {
+            let me = std::env::current_exe().expect("exe");
+            for (stage, name) in [
+                ("uds-actuator", "actuator"),
+                ("uds-controller", "controller"),
+                ("uds-estimator", "estimator"),
+                ("uds-ingest", "ingest"),
+            ] {
+                let mut cmd = Command::new(&me);
+                cmd.args(["run", stage, "--config"])
+                    .arg(&cfg_path)
+                    .args(["--pty", &pty.path().display().to_string(), "--sock-dir"])
+                    .arg(&work);
+                spawn(&mut cmd, name, &mut children);
+            }
+        }
+        Transport::InProcess => {
+            let me = std::env::current_exe().expect("exe");
+            let mut cmd = Command::new(&me);
+            cmd.args(["run", "inproc", "--config"])
+                .arg(&cfg_path)
+                .args(["--pty", &pty.path().display().to_string(), "--sock-dir"])
+                .arg(&work);
+            spawn(&mut cmd, "inproc", &mut children);
+        }
+    }
+    // Let the processes come up and wire themselves.
+    std::thread::sleep(Duration::from_millis(700));
+
+    let hog = v.hog.then(|| Hog::start(runtime::rt::num_cpus_online()));
+    let s2 = stop.clone();
+    let pty = Arc::new(pty);
+    let p2 = pty.clone();
+    let src = std::thread::spawn(move || {
+        let _ = runtime::rt::apply(&src_placement);
+        source::run(&p2, 1000.0, s2)
+    });
+    // Warm-up: the first second (initialisation, page faults) is not measured.
+    std::thread::sleep(Duration::from_millis(1000));
+    let drain = |res: &mut Vec<ActuatorSample>| {
+        if let Some(sub) = &iox_sub {
+            let _ = sub.drain_events();
+            while let Ok(Some(a)) = sub.receive() {
+                res.push(a);
+            }
+        }
+        let mut buf = [0u8; 512];
+        while let Ok(n) = collector.recv(&mut buf) {
+            if let Some(a) = from_bytes::<ActuatorSample>(&buf[..n]) {
+                res.push(a);
+            }
+        }
+    };
+    let mut samples: Vec<ActuatorSample> = Vec::with_capacity((seconds * 1100.0) as usize);
+    drain(&mut samples);
+    samples.clear();
+    let missed0 = read_estimator_missed(&work.join("estimator.status.json"));
+    let pids: Vec<u32> = children.0.iter().map(|(_, c)| c.id()).collect();
+    let before: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
+    let detector = StallDetector::start(Some(0), if v.realtime { 90 } else { 0 });
+    let t0 = monotonic_ns();
+    let until = t0 + (seconds * 1e9) as u64;
+    while monotonic_ns() < until {
+        std::thread::sleep(Duration::from_millis(10));
+        drain(&mut samples);
+    }
+    let wall = (monotonic_ns() - t0) as f64 / 1e9;
+    let after: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
+    let floor = detector.stop();
+    std::thread::sleep(Duration::from_millis(50));
+    drain(&mut samples);
+    let missed1 = read_estimator_missed(&work.join("estimator.status.json"));
+    stop.store(true, Ordering::Relaxed);
+    let src_res = src.join().expect("source");
+    if let Some(h) = hog {
+        h.stop();
+    }
+    drop(children);
+    drop(node_keep);
+    ipc_types::doorbell::remove_bells(&cfg.pipeline.instance);
+
+    let (mut cpu, mut switches) = (0.0, 0.0);
+    for (b, a) in before.iter().zip(&after) {
+        if let (Some(b), Some(a)) = (b, a) {
+            let d = b.delta(a);
+            cpu += d.cpu_s;
+            switches += (d.voluntary_switches + d.involuntary_switches) as f64;
+        }
+    }
+
+    let mut e2e = histogram();
+    let mut hops = [histogram(), histogram(), histogram(), histogram()];
+    let mut jitter = histogram();
+    let (mut over, mut over_stall) = (0u64, 0u64);
+    let period = 1_000_000u64;
+    let mut prev: Option<&ActuatorSample> = None;
+    samples.sort_by_key(|a| a.trace.imu_seq);
+    for a in &samples {
+        let t = &a.trace;
+        if t.rx_ns < t0 || t.hop_ns.contains(&0) {
+            continue;
+        }
+        let mut p = t.rx_ns;
+        for (i, &h) in t.hop_ns.iter().enumerate() {
+            let _ = hops[i].record(h.saturating_sub(p).max(1));
+            p = h;
+        }
+        let l = t.hop_ns[hop::ACTUATOR].saturating_sub(t.rx_ns).max(1);
+        let _ = e2e.record(l);
+        if l > period {
+            over += 1;
+            if floor.stalled_during(t.rx_ns, t.hop_ns[hop::ACTUATOR], period) {
+                over_stall += 1;
+            }
+        }
+        if let Some(q) = prev {
+            if a.trace.imu_seq == q.trace.imu_seq + 1 {
+                let d = t.hop_ns[hop::ESTIMATOR] as i64 - q.trace.hop_ns[hop::ESTIMATOR] as i64;
+                let _ = jitter.record((d - period as i64).unsigned_abs().max(1));
+            }
+        }
+        prev = Some(a);
+    }
+    RunResult {
+        variant: v,
+        e2e,
+        hops,
+        round_trip: src_res.round_trip,
+        jitter,
+        samples: samples.len() as u64,
+        sent: src_res.imu_sent,
+        over_deadline: over,
+        over_deadline_in_stall: over_stall,
+        estimator_missed: match (missed0, missed1) {
+            (Some(a), Some(b)) => Some(b.saturating_sub(a)),
+            _ => None,
+        },
+        cpu_pct: 100.0 * cpu / wall,
+        switches_per_s: switches / wall,
+        floor,
+    }
+}
+
+fn us(h: &Histogram<u64>, q: f64) -> f64 {
+    if h.is_empty() {
+        return f64::NAN;
+    }
+    h.value_at_quantile(q) as f64 / 1e3
+}
+
+/// HdrHistogram's classic `.hgrm` percentile distribution, in µs.
+fn write_hgrm(h: &Histogram<u64>, path: &Path) {
+    use std::fmt::Write;
+    let mut s = String::from("       Value     Percentile TotalCount 1/(1-Percentile)\n\n");
+    for v in h.iter_quantiles(5) {
+        let p = v.quantile_iterated_to();
+        let inv = if p < 1.0 {
+            1.0 / (1.0 - p)
+        } else {
+            f64::INFINITY
+        };
+        let _ = writeln!(
+            s,
+            "{:12.3} {:2.12} {:10} {:14.2}",
+            v.value_iterated_to() as f64 / 1e3,
+            p,
+            v.count_since_last_iteration(),
+            inv
+        );
+    }
+    let _ = writeln!(
+        s,
+        "#[Mean    = {:12.3}, StdDeviation   = {:12.3}]\n#[Max     = {:12.3}, Total count    = {:12}]\n#[Buckets = {:12}, SubBuckets     = {:12}]",
+        h.mean() / 1e3,
+        h.stdev() / 1e3,
+        h.max() as f64 / 1e3,
+        h.len(),
+        h.buckets(),
+        h.distinct_values()
+    );
+    let _ = std::fs::write(path, s);
+}
+
+fn plot(results: &[RunResult], floor: &Floor, path: &Path) -> Result<(), String> {
+    use plotters::prelude::*;
+    let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let max_us = results
+        .iter()
+        .map(|r| r.e2e.max() as f64 / 1e3)
+        .chain(std::iter::once(floor.latency.max() as f64 / 1e3))
+        .fold(10.0, f64::max);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "IMU received → motor command sent: latency by percentile",
+            ("sans-serif", 22),
+        )
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(
+            (1.0f64..1e5).log_scale(),
+            (0.5f64..max_us * 2.0).log_scale(),
+        )
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc("1/(1 − percentile)  (10 = p90, 100 = p99, 1000 = p99.9)")
+        .y_desc("latency (µs)")
+        .draw()
+        .map_err(|e| e.to_string())?;
+    let mut series: Vec<(String, &hdrhistogram::Histogram<u64>)> =
+        results.iter().map(|r| (r.variant.key(), &r.e2e)).collect();
+    series.push(("machine floor (timer wake-up)".into(), &floor.latency));
+    for (i, (name, h)) in series.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let pts: Vec<(f64, f64)> = h
+            .iter_quantiles(4)
+            .filter(|v| v.quantile_iterated_to() < 0.99999)
+            .map(|v| {
+                (
+                    1.0 / (1.0 - v.quantile_iterated_to()),
+                    (v.value_iterated_to() as f64 / 1e3).max(0.5),
+                )
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label(name.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+fn report(
+    results: &[RunResult],
+    floor: &Floor,
+    dir: &Path,
+    seconds: f64,
+    long: Option<&RunResult>,
+) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "# Pipeline latency report\n");
+    let _ = writeln!(
+        s,
+        "{} — {} vCPU, {} s per configuration after 1 s of warm-up, 1 kHz IMU source on a pseudo-terminal.\n",
+        humantime::format_rfc3339_seconds(std::time::SystemTime::now()),
+        runtime::rt::num_cpus_online(),
+        seconds
+    );
+    let _ = writeln!(s, "## The machine's own floor (same run)\n");
+    let fl = &floor.latency;
+    let _ = writeln!(
+        s,
+        "{}: wake-up latency p50 {:.1} µs, p90 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} µs over {} cycles.\n",
+        floor.source,
+        us(fl, 0.5),
+        us(fl, 0.9),
+        us(fl, 0.99),
+        us(fl, 0.999),
+        fl.max() as f64 / 1e3,
+        fl.len()
+    );
+    let _ = writeln!(
+        s,
+        "## End to end: ingest receives the IMU sample → actuator has written the motor command\n"
+    );
+    let _ = writeln!(
+        s,
+        "| configuration | p50 µs | p90 | p99 | p99.9 | p99.99 | max | serial round trip p50 / p99 µs | 1 kHz jitter p99 µs | > 1 ms (during a machine stall) | machine stalls | estimator missed | CPU % | ctx sw/s | p50 ÷ (c) | p99 ÷ (c) |"
+    );
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    let baseline = |r: &RunResult| {
+        results.iter().find(|b| {
+            b.variant.transport == Transport::Uds
+                && b.variant.realtime == r.variant.realtime
+                && b.variant.hog == r.variant.hog
+        })
+    };
+    for r in results.iter().chain(long) {
+        let h = &r.e2e;
+        let (rp50, rp99) = match baseline(r) {
+            Some(b) => (us(h, 0.5) / us(&b.e2e, 0.5), us(h, 0.99) / us(&b.e2e, 0.99)),
+            None => (f64::NAN, f64::NAN),
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} / {:.0} | {:.1} | {} ({}) | {} | {} | {:.1} | {:.0} | {:.2} | {:.2} |",
+            r.variant.label(),
+            us(h, 0.5),
+            us(h, 0.9),
+            us(h, 0.99),
+            us(h, 0.999),
+            us(h, 0.9999),
+            h.max() as f64 / 1e3,
+            us(&r.round_trip, 0.5),
+            us(&r.round_trip, 0.99),
+            us(&r.jitter, 0.99),
+            r.over_deadline,
+            r.over_deadline_in_stall,
+            r.floor.stalls.len(),
+            r.estimator_missed.map_or("—".into(), |m| m.to_string()),
+            r.cpu_pct,
+            r.switches_per_s,
+            rp50,
+            rp99
+        );
+    }
+    let _ = writeln!(s, "\n## Per hop, p50 / p99 µs\n");
+    let _ = writeln!(s, "| configuration | link → ingest published | → estimator | → controller | → actuator sent | samples / sent |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for r in results.iter().chain(long) {
+        let f = |h: &Histogram<u64>| format!("{:.1} / {:.1}", us(h, 0.5), us(h, 0.99));
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} / {} |",
+            r.variant.label(),
+            f(&r.hops[0]),
+            f(&r.hops[1]),
+            f(&r.hops[2]),
+            f(&r.hops[3]),
+            r.samples,
+            r.sent
+        );
+    }
+    // Targets
+    let a = results.iter().find(|r| {
+        r.variant.transport == Transport::IoxEvent
+            && r.variant.realtime
+            && !r.variant.hog
+            && r.variant.name.is_empty()
+    });
+    let c = results
+        .iter()
+        .find(|r| r.variant.transport == Transport::Uds && r.variant.realtime && !r.variant.hog);
+    let _ = writeln!(s, "\n## Targets (2-vCPU machine)\n");
+    if let Some(a) = long.or(a) {
+        let pass = |b: bool| if b { "met" } else { "NOT met" };
+        let p50 = us(&a.e2e, 0.5);
+        let _ = writeln!(
+            s,
+            "- end-to-end p50 ≤ 10 µs: {:.1} µs — {}",
+            p50,
+            pass(p50 <= 10.0)
+        );
+        let (p99, f99) = (us(&a.e2e, 0.99), us(fl, 0.99));
+        let (p999, f999) = (us(&a.e2e, 0.999), us(fl, 0.999));
+        let _ = writeln!(
+            s,
+            "- p99 within 1.2× the floor's: {p99:.1} vs {f99:.1} µs — {}; p99.9: {p999:.1} vs {f999:.1} µs — {}",
+            pass(p99 <= 1.2 * f99),
+            pass(p999 <= 1.2 * f999)
+        );
+        let unexplained = a.over_deadline - a.over_deadline_in_stall;
+        let _ = writeln!(
+            s,
+            "- no missed 1 kHz deadline not explained by a machine stall: {} over 1 ms, {} of them during a measured stall — {}",
+            a.over_deadline,
+            a.over_deadline_in_stall,
+            pass(unexplained == 0)
+        );
+        let _ = writeln!(
+            s,
+            "- pipeline CPU ≤ 10 % of one core: {:.1} % — {}",
+            a.cpu_pct,
+            pass(a.cpu_pct <= 10.0)
+        );
+        if let Some(c) = c {
+            let r = us(&c.e2e, 0.99) / us(&a.e2e, 0.99);
+            let _ = writeln!(
+                s,
+                "- end-to-end p99 ≥ 2× lower than the socket baseline: {r:.2}× — {}",
+                pass(r >= 2.0)
+            );
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\n## The link\n\nThe serial round trip above (IMU frame written by the stand-in autopilot → its motor command read back, over the pseudo-terminal) has no byte time: a pty moves 200–400 k frames/s. A real 921600-baud UART carries 92 160 B/s: a 74-byte HIGHRES_IMU takes 0.80 ms and a 55-byte SET_ACTUATOR_CONTROL_TARGET 0.60 ms on the wire, so at most ~1245 IMU frames per second fit, and the round trip gains ≥ 1.4 ms.\n"
+    );
+    let _ = writeln!(
+        s,
+        "Files: `<configuration>.hgrm` (HdrHistogram percentile distributions, µs), `latency.png`. Configurations: (a) the real processes with iceoryx2 and event wake-ups, (b) the same with a futex doorbell in shared memory instead of iceoryx2's event (`pipeline.wake = \"futex\"`), (c) the same stages as four processes over UNIX datagram sockets, (d) the same stages as function calls in one process."
+    );
+    let _ = std::fs::write(dir.join("report.md"), &s);
+    s
+}
+
+fn run_role(stage: Stage, config: &Path, pty: &str, sock_dir: &Path) {
+    let c = Config::load(config).expect("config");
+    runtime::signals::install();
+    let placement = match stage {
+        Stage::UdsIngest => &c.processes.ingest,
+        Stage::UdsEstimator | Stage::Inproc => &c.processes.estimator,
+        Stage::UdsController => &c.processes.controller,
+        Stage::UdsActuator => &c.processes.actuator,
+    };
+    let _ = runtime::rt::apply(placement);
+    let s = Sockets {
+        dir: sock_dir.to_path_buf(),
+    };
+    match stage {
+        Stage::UdsIngest => variants::uds_ingest(&c, pty, &s),
+        Stage::UdsEstimator => variants::uds_estimator(&c, &s),
+        Stage::UdsController => variants::uds_controller(&c, &s),
+        Stage::UdsActuator => variants::uds_actuator(&c, pty, &s),
+        Stage::Inproc => variants::inproc(&c, pty, &s),
+    }
+}
+
+fn main() {
+    let args = Args::parse();
+    if let Some(Role::Run {
+        stage,
+        config,
+        pty,
+        sock_dir,
+    }) = &args.role
+    {
+        run_role(*stage, config, pty, sock_dir);
+        return;
+    }
+    services::runtime::node::quiet_iceoryx_log();
+    let base = match &args.config {
+        Some(p) => Config::load(p).expect("config"),
+        None => Config::default_config(),
+    };
+    let seconds = args.seconds.unwrap_or(if args.quick { 2.0 } else { 3.0 });
+    let dir = args.out.clone().unwrap_or_else(|| {
+        let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
+            .to_string()
+            .replace([':', '-'], "")
+            .replace('T', "-")
+            .trim_end_matches('Z')
+            .to_string();
+        PathBuf::from("bench/reports").join(stamp)
+    });
+    std::fs::create_dir_all(&dir).expect("report dir");
+
+    eprintln!("machine floor…");
+    let floor = floor::cyclictest(if args.quick { 4 } else { 15 }).unwrap_or_else(|| {
+        let d = StallDetector::start(Some(0), 80);
+        std::thread::sleep(Duration::from_secs(if args.quick { 4 } else { 15 }));
+        d.stop()
+    });
+
+    let mut variants = vec![];
+    for realtime in [true, false] {
+        for hog in [false, true] {
+            for transport in [
+                Transport::IoxEvent,
+                Transport::IoxFutex,
+                Transport::Uds,
+                Transport::InProcess,
+            ] {
+                // The quick run keeps the baselines to the headline cases.
+                if args.quick && transport != Transport::IoxEvent && (hog || !realtime) {
+                    continue;
+                }
+                variants.push(Variant {
+                    transport,
+                    realtime,
+                    hog,
+                    tweak: &[],
+                    name: "",
+                });
+            }
+        }
+    }
+    let long = args.long.then(|| {
+        eprintln!("long run: 600 s of (a), pinned + FIFO, idle…");
+        run_variant(
+            &base,
+            Variant {
+                transport: Transport::IoxEvent,
+                realtime: true,
+                hog: false,
+                tweak: &[],
+                name: "600 s",
+            },
+            600.0,
+            &dir,
+        )
+    });
+    let mut results = vec![];
+    for v in variants {
+        eprintln!("{}…", v.label());
+        let r = run_variant(&base, v, seconds, &dir);
+        write_hgrm(&r.e2e, &dir.join(format!("{}.hgrm", v.key())));
+        results.push(r);
+    }
+    if let Some(l) = &long {
+        write_hgrm(&l.e2e, &dir.join(format!("{}.hgrm", l.variant.key())));
+    }
+    write_hgrm(&floor.latency, &dir.join("machine-floor.hgrm"));
+    if let Err(e) = plot(&results, &floor, &dir.join("latency.png")) {
+        eprintln!("latency.png: {e}");
+    }
+    let text = report(&results, &floor, &dir, seconds, long.as_ref());
+    let _ = std::fs::remove_dir_all(dir.join("work"));
+    println!("{text}");
+    println!("report: {}", dir.join("report.md").display());
+}
