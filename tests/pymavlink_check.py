@@ -71,6 +71,12 @@ def heartbeat():
 
 # A udpin connection learns the sim's address from the first packet it gets.
 heartbeat()
+# Like PX4, HIGHRES_IMU starts slow ([autopilot] imu_default_rate_hz = 50)
+# until the companion asks for its rate with SET_MESSAGE_INTERVAL.
+slow = [x for _, x in collect(1.0, {"HIGHRES_IMU"})]
+check("highres_imu_default_rate", 35 <= len(slow) <= 65, f"{len(slow)} in 1 s before the request")
+m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 105, 1000, 0, 0, 0, 0, 0)
+collect(0.1)
 msgs = collect(1.5)
 hb = [x for _, x in msgs if x.get_type() == "HEARTBEAT"]
 imu = [x for _, x in msgs if x.get_type() == "HIGHRES_IMU"]

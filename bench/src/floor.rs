@@ -172,3 +172,41 @@ impl Hog {
         }
     }
 }
+
+/// Keeps one core busy at SCHED_IDLE (it yields to anything else at once):
+/// a halted vCPU costs a VM exit and cold caches on its next wake-up.
+pub struct KeepAlive {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl KeepAlive {
+    pub fn start(core: usize) -> KeepAlive {
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = stop.clone();
+        let thread = std::thread::spawn(move || {
+            core_affinity::set_for_current(core_affinity::CoreId { id: core });
+            // SAFETY: sched_setscheduler on this thread with a valid param.
+            unsafe {
+                let p = libc::sched_param { sched_priority: 0 };
+                libc::sched_setscheduler(0, libc::SCHED_IDLE, &p);
+            }
+            while !s.load(Ordering::Relaxed) {
+                std::hint::spin_loop();
+            }
+        });
+        KeepAlive {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for KeepAlive {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

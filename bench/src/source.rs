@@ -23,6 +23,8 @@ pub struct SourceResult {
     pub imu_sent: u64,
     pub imu_write_failures: u64,
     pub commands: u64,
+    /// Commands echoing a time older than 100 ms (failsafe repeats).
+    pub stale_echoes: u64,
     /// Ticks the source itself was late for by a whole period.
     pub source_missed: u64,
 }
@@ -42,6 +44,7 @@ pub fn run(pty: &Pty, rate_hz: f64, stop: Arc<AtomicBool>) -> SourceResult {
         imu_sent: 0,
         imu_write_failures: 0,
         commands: 0,
+        stale_echoes: 0,
         source_missed: 0,
     };
     let mut buf = [0u8; 4096];
@@ -95,8 +98,12 @@ pub fn run(pty: &Pty, rate_hz: f64, stop: Arc<AtomicBool>) -> SourceResult {
                 if let MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) = m {
                     res.commands += 1;
                     let sent_ns = d.time_usec * 1000;
-                    if sent_ns > 0 && rx > sent_ns {
+                    // A failsafe command repeats an old sample's time: it is
+                    // not a round trip (counted apart).
+                    if sent_ns > 0 && rx > sent_ns && rx - sent_ns < 100_000_000 {
                         let _ = res.round_trip.record(rx - sent_ns);
+                    } else {
+                        res.stale_echoes += 1;
                     }
                 }
             });

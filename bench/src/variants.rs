@@ -62,6 +62,15 @@ fn send_to(sock: &UnixDatagram, path: &Path, bytes: &[u8]) {
     let _ = sock.send_to(bytes, path);
 }
 
+/// A non-blocking socket for the report to the collector: the harness
+/// drains it every 10 ms and a full queue (net.unix.max_dgram_qlen, 10 by
+/// default) must not stall the stage.
+fn reporter() -> UnixDatagram {
+    let s = UnixDatagram::unbound().expect("socket");
+    s.set_nonblocking(true).expect("nonblocking");
+    s
+}
+
 fn link(pty: &str) -> Link {
     let url: LinkUrl = format!("serial:{pty}:921600").parse().expect("pty url");
     Link::open(&url).expect("open pty")
@@ -156,6 +165,7 @@ pub fn uds_actuator(c: &Config, pty: &str, s: &Sockets) {
     sock.set_read_timeout(Some(Duration::from_millis(100)))
         .expect("timeout");
     let mut l = link(pty);
+    let report = reporter();
     let mut enc = FrameEncoder::new(1, 191);
     let mut buf = [0u8; 512];
     while !runtime::signals::stop_requested() {
@@ -165,10 +175,12 @@ pub fn uds_actuator(c: &Config, pty: &str, s: &Sockets) {
         };
         let cmd = stage.process(&ctl, monotonic_ns());
         let msg = command_frame(&mut enc, c, &cmd);
+        let before = monotonic_ns();
         let _ = l.send(enc.encode(&msg));
         let mut a: ActuatorSample = cmd.sample;
         a.trace.hop_ns[hop::ACTUATOR] = monotonic_ns();
-        send_to(&sock, &s.path("collector"), as_bytes(&a));
+        a.write_ns = (a.trace.hop_ns[hop::ACTUATOR] - before) as u32;
+        send_to(&report, &s.path("collector"), as_bytes(&a));
     }
 }
 
@@ -179,18 +191,18 @@ pub fn inproc(c: &Config, pty: &str, s: &Sockets) {
     let mut ctl = ControllerStage::new(c);
     let mut act = ActuatorStage::new(c);
     let mut l = link(pty);
-    let report = bind(&s.path("inproc"));
+    let report = reporter();
     let mut enc = FrameEncoder::new(1, 191);
     let mut parser = FrameParser::new();
     let mut buf = [0u8; 4096];
     let mut results: Vec<ActuatorSample> = Vec::with_capacity(16);
+    let mut commands: Vec<MotorCommand> = Vec::with_capacity(16);
     while !runtime::signals::stop_requested() {
         let n = l.recv(&mut buf, Duration::from_millis(100)).unwrap_or(0);
         if n == 0 {
             continue;
         }
         let rx = monotonic_ns();
-        let mut commands: Vec<MotorCommand> = Vec::with_capacity(4);
         parser.push(&buf[..n], |_, m| match m {
             MavMessage::HIGHRES_IMU(d) => {
                 let Some(mut imu) = ingest.imu(&messages::read_highres_imu(&d), rx, monotonic_ns())
@@ -212,11 +224,13 @@ pub fn inproc(c: &Config, pty: &str, s: &Sockets) {
             }
             _ => {}
         });
-        for cmd in commands {
+        for cmd in commands.drain(..) {
             let msg = command_frame(&mut enc, c, &cmd);
+            let before = monotonic_ns();
             let _ = l.send(enc.encode(&msg));
             let mut a = cmd.sample;
             a.trace.hop_ns[hop::ACTUATOR] = monotonic_ns();
+            a.write_ns = (a.trace.hop_ns[hop::ACTUATOR] - before) as u32;
             results.push(a);
         }
         for a in results.drain(..) {

@@ -4,13 +4,14 @@
 //! Nothing here allocates per sample; a sample is written straight into
 //! iceoryx2's shared memory and read in place by every subscriber.
 
+pub mod doorbell;
 pub mod samples;
 pub mod topics;
 
 pub use samples::*;
 pub use topics::{
     connections, service_name, validate_instance, Topic, TopicError, TopicPublisher, TopicSample,
-    TopicSettings, TopicSubscriber, Wake,
+    TopicSettings, TopicSubscriber, Wake, WakeMode,
 };
 
 /// Nanoseconds of `CLOCK_MONOTONIC`: the clock every trace field uses. All

@@ -242,7 +242,9 @@ pub struct ActuatorSample {
     /// P_i of (5.5), always inside [PWM_min, PWM_max].
     pub pwm_us: [u16; 4],
     pub safe_state: u32,
-    pub _reserved: u32,
+    /// How long the link write of this command took, ns (so latency can be
+    /// read both at "command sent" and at "command ready").
+    pub write_ns: u32,
     /// Motor commands sent to the autopilot so far.
     pub commands_sent: u64,
     /// Commands the link refused so far.
@@ -322,4 +324,48 @@ pub struct TruthSample {
     pub motor_rad_s: [f64; 4],
     /// The gyro bias the simulated sensor applied (to score b̂).
     pub gyro_bias_rad_s: [f64; 3],
+}
+
+/// The live-tunable parameters (gains, limits, prefilter cutoffs, the
+/// controller kind), published by the telemetry process whenever a ground
+/// station changes one; the controller and the estimator apply each new
+/// sample within one cycle. History 1: a restarted stage gets the current
+/// values. The names the ground station sees are in `services::params`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.ParamSample.v1")]
+pub struct ParamSample {
+    pub layout_version: u32,
+    /// The law to fly, a [`controller_id`] value.
+    pub controller_kind: u32,
+    /// 0 = the configuration's values; +1 per accepted change.
+    pub revision: u64,
+    /// When the telemetry process published it (`CLOCK_MONOTONIC`), ns.
+    pub publish_ns: u64,
+    /// `controller.torque_limit_nm`.
+    pub torque_limit_nm: [f64; 3],
+    /// (6.10)/(6.11): α, diag(Γ1).
+    pub pd_alpha: f64,
+    pub pd_gamma1: [f64; 3],
+    /// (6.13)/(6.14): α, diag(Γ1), k1, k2, anti-windup limit (N·m).
+    pub pid_alpha: f64,
+    pub pid_gamma1: [f64; 3],
+    pub pid_k1: f64,
+    pub pid_k2: f64,
+    pub pid_integral_limit_nm: f64,
+    /// (6.19)–(6.21): K, Γ, K_p, K_d, derivative filter, limits.
+    pub nested_k: f64,
+    pub nested_gamma: f64,
+    pub nested_kp: f64,
+    pub nested_kd: f64,
+    pub nested_derivative_cutoff_hz: f64,
+    pub nested_integral_limit_rad_s: f64,
+    pub nested_rate_limit_rad_s: f64,
+    /// (4.18): k1–k4, k_b, Δ (rad/s).
+    pub observer_k: [f64; 4],
+    pub observer_kb: f64,
+    pub observer_delta: f64,
+    /// Section 4.3 prefilters.
+    pub observer_accel_cutoff_hz: f64,
+    pub observer_mag_cutoff_hz: f64,
 }

@@ -20,7 +20,22 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 
+use crate::doorbell::Doorbell;
 use crate::samples::*;
+
+/// How a subscriber is woken when a sample is published.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum WakeMode {
+    /// iceoryx2's event service (a UNIX datagram per listener).
+    #[default]
+    Event,
+    /// A futex doorbell in shared memory ([`crate::doorbell`]): fewer
+    /// syscalls per hop. Publishers then skip the iceoryx2 notification.
+    Futex,
+}
+
+/// The estimator's IMU queue: 32 samples, a 32 ms stall at 1 kHz.
+pub const ESTIMATOR_IMU_QUEUE: usize = 32;
 
 /// Event id a publisher sends after each sample.
 pub const EVENT_SAMPLE: EventId = EventId::new(0);
@@ -39,10 +54,11 @@ pub enum Topic {
     Actuator,
     Truth,
     Readback,
+    Params,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 8] = [
         Topic::Imu,
         Topic::Rc,
         Topic::Attitude,
@@ -50,6 +66,7 @@ impl Topic {
         Topic::Actuator,
         Topic::Truth,
         Topic::Readback,
+        Topic::Params,
     ];
 
     /// The last segment of the service name.
@@ -62,6 +79,7 @@ impl Topic {
             Topic::Actuator => "actuator",
             Topic::Truth => "truth",
             Topic::Readback => "readback",
+            Topic::Params => "params",
         }
     }
 
@@ -69,8 +87,9 @@ impl Topic {
     pub const fn settings(self) -> TopicSettings {
         match self {
             // The estimator must see every IMU sample (each contributes its dt):
-            // room for a stall of 32 ms before the oldest is overwritten.
-            Topic::Imu => TopicSettings::new(0, 32),
+            // it asks for ESTIMATOR_IMU_QUEUE, room for a stall of 32 ms before
+            // the oldest is overwritten; the logger polls with the deepest queue.
+            Topic::Imu => TopicSettings::new(0, 512),
             // A late controller gets the current sticks.
             Topic::Rc => TopicSettings::new(1, 64),
             // Deep enough for a logger or the launcher's collector to fall
@@ -83,6 +102,9 @@ impl Topic {
             Topic::Truth => TopicSettings::new(0, 4096),
             // The actuator reads the latest verdict; a late reader gets the current one.
             Topic::Readback => TopicSettings::new(1, 16),
+            // Rare; history 1: a restarted controller or estimator gets the
+            // current values at once.
+            Topic::Params => TopicSettings::new(1, 16),
         }
     }
 }
@@ -236,6 +258,7 @@ topic_sample!(
         motor_rad_s,
         pwm_us,
         safe_state,
+        write_ns,
         commands_sent,
         send_failures
     ]
@@ -274,6 +297,37 @@ topic_sample!(
         commanded_max_us,
         max_error_us,
         mismatched_motors
+    ]
+);
+
+topic_sample!(
+    ParamSample,
+    Topic::Params,
+    [
+        layout_version,
+        controller_kind,
+        revision,
+        publish_ns,
+        torque_limit_nm,
+        pd_alpha,
+        pd_gamma1,
+        pid_alpha,
+        pid_gamma1,
+        pid_k1,
+        pid_k2,
+        pid_integral_limit_nm,
+        nested_k,
+        nested_gamma,
+        nested_kp,
+        nested_kd,
+        nested_derivative_cutoff_hz,
+        nested_integral_limit_rad_s,
+        nested_rate_limit_rad_s,
+        observer_k,
+        observer_kb,
+        observer_delta,
+        observer_accel_cutoff_hz,
+        observer_mag_cutoff_hz
     ]
 );
 
@@ -410,10 +464,23 @@ pub struct TopicPublisher<T: TopicSample> {
     service: String,
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
+    bell: Option<Doorbell>,
+    mode: WakeMode,
 }
 
 impl<T: TopicSample> TopicPublisher<T> {
     pub fn open(node: &Node<ipc::Service>, instance: &str) -> Result<Self, TopicError> {
+        Self::open_with(node, instance, WakeMode::Event)
+    }
+
+    /// Opens with the given wake-up mechanism. The doorbell is rung in both
+    /// modes (one atomic add; a syscall only when a futex subscriber waits),
+    /// the iceoryx2 event only in [`WakeMode::Event`].
+    pub fn open_with(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        mode: WakeMode,
+    ) -> Result<Self, TopicError> {
         let (service, pubsub, event) = open_services::<T>(node, instance)?;
         let publisher = pubsub
             .publisher_builder()
@@ -424,15 +491,24 @@ impl<T: TopicSample> TopicPublisher<T> {
             .default_event_id(EVENT_SAMPLE)
             .create()
             .map_err(|e| ipc_err(&service, "cannot create the notifier", e))?;
+        let bell = match Doorbell::open(&service) {
+            Ok(b) => Some(b),
+            Err(e) if mode == WakeMode::Futex => {
+                return Err(ipc_err(&service, "cannot open the doorbell", e))
+            }
+            Err(_) => None,
+        };
         Ok(Self {
             service,
             publisher,
             notifier,
+            bell,
+            mode,
         })
     }
 
     /// Writes `value` straight into a loaned shared-memory slot, sends it and
-    /// notifies the listeners. Returns the number of subscribers reached.
+    /// wakes the subscribers. Returns the number of subscribers reached.
     pub fn publish(&self, value: &T) -> Result<usize, TopicError> {
         let sample = self
             .publisher
@@ -442,9 +518,14 @@ impl<T: TopicSample> TopicPublisher<T> {
         let delivered = sample
             .send()
             .map_err(|e| ipc_err(&self.service, "send failed", e))?;
-        self.notifier
-            .notify()
-            .map_err(|e| ipc_err(&self.service, "notify failed", e))?;
+        if let Some(b) = &self.bell {
+            b.ring();
+        }
+        if self.mode == WakeMode::Event {
+            self.notifier
+                .notify()
+                .map_err(|e| ipc_err(&self.service, "notify failed", e))?;
+        }
         Ok(delivered)
     }
 
@@ -463,6 +544,16 @@ impl<T: TopicSample> TopicPublisher<T> {
     pub fn service(&self) -> &str {
         &self.service
     }
+
+    /// Connects subscribers that appeared since the last send and hands them
+    /// the history: iceoryx2 does that only on a send or here, so a publisher
+    /// that sends rarely (the live parameters) calls this periodically.
+    pub fn update_connections(&self) -> Result<(), TopicError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher
+            .update_connections()
+            .map_err(|e| ipc_err(&self.service, "update connections failed", e))
+    }
 }
 
 /// What a wake-up of [`TopicSubscriber::wait`] brought.
@@ -479,6 +570,8 @@ pub struct TopicSubscriber<T: TopicSample> {
     service: String,
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
+    /// Set in [`WakeMode::Futex`].
+    bell: Option<Doorbell>,
 }
 
 impl<T: TopicSample> TopicSubscriber<T> {
@@ -493,6 +586,16 @@ impl<T: TopicSample> TopicSubscriber<T> {
         instance: &str,
         buffer: usize,
     ) -> Result<Self, TopicError> {
+        Self::open_with(node, instance, buffer, WakeMode::Event)
+    }
+
+    /// Opens with a queue of `buffer` samples and the given wake-up mechanism.
+    pub fn open_with(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        buffer: usize,
+        mode: WakeMode,
+    ) -> Result<Self, TopicError> {
         let (service, pubsub, event) = open_services::<T>(node, instance)?;
         let buffer = buffer.clamp(1, T::TOPIC.settings().max_subscriber_buffer);
         let subscriber = pubsub
@@ -504,10 +607,18 @@ impl<T: TopicSample> TopicSubscriber<T> {
             .listener_builder()
             .create()
             .map_err(|e| ipc_err(&service, "cannot create the listener", e))?;
+        let bell = match mode {
+            WakeMode::Event => None,
+            WakeMode::Futex => Some(
+                Doorbell::open(&service)
+                    .map_err(|e| ipc_err(&service, "cannot open the doorbell", e))?,
+            ),
+        };
         Ok(Self {
             service,
             subscriber,
             listener,
+            bell,
         })
     }
 
@@ -515,21 +626,48 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// pending notifications (a listener left with pending events would make
     /// every later wait return at once).
     pub fn wait(&self, timeout: Duration) -> Result<Wake, TopicError> {
-        use iceoryx2::port::listener::ListenerWaitError;
-        let mut wake = Wake::default();
-        match self
-            .listener
-            .timed_wait(|e| Self::note(&mut wake, e.id), timeout)
-        {
-            // A signal (SIGTERM on shutdown) ends the wait early: not an error.
-            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(wake),
-            Err(e) => Err(ipc_err(&self.service, "wait failed", e)),
+        if let Some(bell) = &self.bell {
+            let seen = bell.seq();
+            if !self.has_samples()? {
+                bell.wait(seen, timeout);
+            }
+            return Ok(Wake {
+                samples: self.has_samples()?,
+                publisher_dead: false,
+            });
         }
+        // Not the listener's own timed_wait: it hands the timeout to
+        // SO_RCVTIMEO, which has the kernel tick's resolution (a 1.5 ms
+        // watchdog deadline woke 4–8 ms late here) and where zero means
+        // "wait forever" (a deadline already due blocked until the next
+        // sample). ppoll on the listener's descriptor has a high-resolution
+        // timer; then every pending notification is collected.
+        if timeout >= Duration::from_micros(1) {
+            use iceoryx2::prelude::FileDescriptorBased;
+            // SAFETY: the descriptor stays open as long as the listener.
+            let fd = unsafe { self.listener.file_descriptor().native_handle() };
+            let mut p = libc::pollfd {
+                fd,
+                events: libc::POLLIN,
+                revents: 0,
+            };
+            let ts = libc::timespec {
+                tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
+                tv_nsec: timeout.subsec_nanos() as libc::c_long,
+            };
+            // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+            // EINTR (SIGTERM on shutdown) just ends the wait early.
+            unsafe { libc::ppoll(&mut p, 1, &ts, core::ptr::null()) };
+        }
+        self.drain_events()
     }
 
     /// Consumes pending notifications without sleeping.
     pub fn drain_events(&self) -> Result<Wake, TopicError> {
         let mut wake = Wake::default();
+        if self.bell.is_some() {
+            return Ok(wake);
+        }
         self.listener
             .try_wait(|e| Self::note(&mut wake, e.id))
             .map_err(|e| ipc_err(&self.service, "wait failed", e))?;

@@ -61,9 +61,9 @@ fn control_sample_layout() {
 
 #[test]
 fn actuator_sample_layout() {
-    pin!(ActuatorSample, size 128, fp 0xab22841fbabddaf4, [
+    pin!(ActuatorSample, size 128, fp 0xe7527022239b271c, [
         layout_version @ 0, flags @ 4, trace @ 8, motor_rad_s @ 64, pwm_us @ 96, safe_state @ 104,
-        _reserved @ 108, commands_sent @ 112, send_failures @ 120,
+        write_ns @ 108, commands_sent @ 112, send_failures @ 120,
     ]);
 }
 
@@ -82,6 +82,19 @@ fn readback_sample_layout() {
         layout_version @ 0, flags @ 4, seq @ 8, servo_time_us @ 16, rx_ns @ 24, mismatch_us @ 32,
         outputs_us @ 40, commanded_min_us @ 56, commanded_max_us @ 64, max_error_us @ 72,
         mismatched_motors @ 76,
+    ]);
+}
+
+#[test]
+fn param_sample_layout() {
+    pin!(ParamSample, size 256, fp 0xbb6ef5949ad47063, [
+        layout_version @ 0, controller_kind @ 4, revision @ 8, publish_ns @ 16,
+        torque_limit_nm @ 24, pd_alpha @ 48, pd_gamma1 @ 56, pid_alpha @ 80, pid_gamma1 @ 88,
+        pid_k1 @ 112, pid_k2 @ 120, pid_integral_limit_nm @ 128, nested_k @ 136,
+        nested_gamma @ 144, nested_kp @ 152, nested_kd @ 160, nested_derivative_cutoff_hz @ 168,
+        nested_integral_limit_rad_s @ 176, nested_rate_limit_rad_s @ 184, observer_k @ 192,
+        observer_kb @ 224, observer_delta @ 232, observer_accel_cutoff_hz @ 240,
+        observer_mag_cutoff_hz @ 248,
     ]);
 }
 

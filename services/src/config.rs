@@ -53,6 +53,8 @@ pub struct Config {
     pub link: LinkConfig,
     pub autopilot: AutopilotConfig,
     pub processes: ProcessesConfig,
+    pub telemetry: TelemetryConfig,
+    pub logger: LoggerConfig,
     /// `[sim]`: the simulated Pixhawk (plant, sensors, script, faults).
     pub sim: crate::sim::SimConfig,
 }
@@ -66,6 +68,27 @@ pub struct PipelineConfig {
     pub instance: String,
     /// Nominal IMU rate: the estimator's 1 kHz clock and watchdog period.
     pub imu_rate_hz: f64,
+    /// How a stage is woken by its input: `"event"` (iceoryx2's event
+    /// service) or `"futex"` (a futex doorbell in shared memory: fewer
+    /// syscalls per hop; see ipc_types::doorbell and the latency report).
+    pub wake: WakeConfig,
+}
+
+/// `pipeline.wake`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WakeConfig {
+    Event,
+    Futex,
+}
+
+impl From<WakeConfig> for ipc_types::WakeMode {
+    fn from(w: WakeConfig) -> Self {
+        match w {
+            WakeConfig::Event => ipc_types::WakeMode::Event,
+            WakeConfig::Futex => ipc_types::WakeMode::Futex,
+        }
+    }
 }
 
 /// `[vehicle]`: Table 3.3 and the motor limits of Fig. 3.2.
@@ -283,7 +306,7 @@ pub struct PwmConfig {
 pub enum OutputBackend {
     /// SET_ACTUATOR_CONTROL_TARGET, PX4 ≤ v1.13 offboard.
     Px4ActuatorTarget,
-    /// RC_CHANNELS_OVERRIDE with SERVOn_FUNCTION = RCINn, ArduPilot.
+    /// RC_CHANNELS_OVERRIDE on channels 9–12 with SERVO1..4_FUNCTION = RCIN9..12, ArduPilot.
     ArdupilotRcOverride,
 }
 
@@ -299,6 +322,14 @@ pub struct ActuatorConfig {
     /// …then ramp the collective from its last value to idle over this time,
     /// zero torque, then disarm.
     pub ramp_down_s: f64,
+    /// Read-back (ingest compares SERVO_OUTPUT_RAW with the commands): an
+    /// output further than this from every command of the alignment window
+    /// is a mismatch, µs.
+    pub readback_tolerance_us: u16,
+    /// A mismatch lasting this long (autopilot time) is a warning, ms (0: off).
+    pub readback_warn_ms: f64,
+    /// …and this long a failsafe: the actuator ramps down and disarms, ms (0: off).
+    pub readback_failsafe_ms: f64,
 }
 
 /// `[link]`: the MAVLink connection to the autopilot.
@@ -322,6 +353,8 @@ pub struct LinkConfig {
     /// HIGHRES_IMU and RC_CHANNELS rates requested with SET_MESSAGE_INTERVAL.
     pub imu_stream_hz: f64,
     pub rc_stream_hz: f64,
+    /// SERVO_OUTPUT_RAW rate requested for the read-back.
+    pub servo_stream_hz: f64,
     /// No autopilot HEARTBEAT for this long: link lost, reconnect.
     pub heartbeat_timeout_ms: u32,
 }
@@ -366,6 +399,13 @@ pub struct AutopilotConfig {
     pub offboard_loss_action: OffboardLossAction,
     /// Land failsafe: descent rate the autopilot holds, m/s.
     pub land_descent_m_s: f64,
+    /// HIGHRES_IMU rate before any SET_MESSAGE_INTERVAL (PX4 streams far
+    /// below the sensor rate by default; the companion must ask).
+    pub imu_default_rate_hz: f64,
+    /// ArduPilot's SYSID_MYGCS: with `actuator.backend =
+    /// "ardupilot_rc_override"` RC_CHANNELS_OVERRIDE is accepted only from
+    /// this system id (ArduPilot's default 255).
+    pub gcs_system_id: u8,
     /// Default stream rates (SET_MESSAGE_INTERVAL changes them).
     pub rc_rate_hz: f64,
     pub servo_output_rate_hz: f64,
@@ -392,6 +432,54 @@ pub struct ProcessesConfig {
     pub controller: ProcessPlacement,
     pub actuator: ProcessPlacement,
     pub sim: ProcessPlacement,
+    pub telemetry: ProcessPlacement,
+    pub logger: ProcessPlacement,
+}
+
+/// `[telemetry]`: MAVLink to a ground station and the live parameters
+/// (docs/ground-station.md). Rates of 0 switch a stream off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// `quadctl fly` starts the telemetry process.
+    pub enabled: bool,
+    /// Where the ground station is: `udpout:<ip>:<port>` (QGroundControl and
+    /// MAVProxy listen on 14550), `udpin:`, `udp:` or `serial:<dev>:<baud>`.
+    pub url: String,
+    /// Our ids on this link; component 1 (MAV_COMP_ID_AUTOPILOT1) is what
+    /// QGroundControl accepts as a vehicle.
+    pub system_id: u8,
+    pub component_id: u8,
+    pub heartbeat_hz: f64,
+    /// ATTITUDE and ATTITUDE_QUATERNION.
+    pub attitude_hz: f64,
+    pub attitude_target_hz: f64,
+    pub servo_output_hz: f64,
+    /// HIGHRES_IMU, decimated from the 1 kHz ImuSample stream.
+    pub highres_imu_hz: f64,
+    /// The thesis's serial framing for Simulink (Section 5.1.4, header
+    /// [13 11 11 11], terminator [13 10 10 10]) to this link URL; "" = off.
+    pub simulink_url: String,
+    pub simulink_hz: f64,
+}
+
+/// `[logger]`: the ULog flight log (`flight.ulg` in the run folder).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoggerConfig {
+    /// `quadctl fly` starts the logger process.
+    pub enabled: bool,
+    /// How often the topics are drained; the IMU queue holds 32 samples, so
+    /// at 1 kHz this must stay well above 31 Hz.
+    pub poll_hz: f64,
+    /// Also log PX4-named topics (vehicle_attitude, vehicle_attitude_setpoint,
+    /// actuator_outputs) for Flight Review and PlotJuggler's PX4 layouts.
+    pub px4_topics: bool,
+    /// Encoded data go to the writer thread in chunks of this size…
+    pub chunk_kib: u32,
+    /// …of which at most this many wait for the disk; beyond, data are
+    /// dropped and counted (a full or slow disk never stops the flight).
+    pub queue_chunks: u32,
 }
 
 impl Config {
@@ -723,6 +811,30 @@ impl Config {
         );
         v.range("actuator.hold_ms", a.hold_ms, 0.0, 5000.0);
         v.range("actuator.ramp_down_s", a.ramp_down_s, 0.0, 60.0);
+        if !(1..=500).contains(&a.readback_tolerance_us) {
+            v.fail("actuator.readback_tolerance_us", "must be 1–500 µs");
+        }
+        v.range(
+            "actuator.readback_warn_ms",
+            a.readback_warn_ms,
+            0.0,
+            60_000.0,
+        );
+        v.range(
+            "actuator.readback_failsafe_ms",
+            a.readback_failsafe_ms,
+            0.0,
+            60_000.0,
+        );
+        if a.readback_failsafe_ms > 0.0
+            && a.readback_warn_ms > 0.0
+            && a.readback_failsafe_ms < a.readback_warn_ms
+        {
+            v.fail(
+                "actuator.readback_failsafe_ms",
+                "must not be shorter than actuator.readback_warn_ms",
+            );
+        }
 
         let l = &c.link;
         if l.url.trim().is_empty() {
@@ -733,6 +845,7 @@ impl Config {
         }
         v.range("link.imu_stream_hz", l.imu_stream_hz, 1.0, 8000.0);
         v.range("link.rc_stream_hz", l.rc_stream_hz, 1.0, 500.0);
+        v.range("link.servo_stream_hz", l.servo_stream_hz, 1.0, 500.0);
         if !(100..=60_000).contains(&l.heartbeat_timeout_ms) {
             v.fail("link.heartbeat_timeout_ms", "must be 100–60000 ms");
         }
@@ -765,6 +878,15 @@ impl Config {
             60.0,
         );
         v.range("autopilot.land_descent_m_s", ap.land_descent_m_s, 0.1, 5.0);
+        v.range(
+            "autopilot.imu_default_rate_hz",
+            ap.imu_default_rate_hz,
+            1.0,
+            8000.0,
+        );
+        if ap.gcs_system_id == 0 {
+            v.fail("autopilot.gcs_system_id", "must be 1–255");
+        }
         v.range("autopilot.rc_rate_hz", ap.rc_rate_hz, 1.0, 500.0);
         v.range(
             "autopilot.servo_output_rate_hz",
@@ -785,6 +907,8 @@ impl Config {
             ("controller", &c.processes.controller),
             ("actuator", &c.processes.actuator),
             ("sim", &c.processes.sim),
+            ("telemetry", &c.processes.telemetry),
+            ("logger", &c.processes.logger),
         ] {
             if pl.core < -1 || pl.core > 1023 {
                 v.fail(
@@ -795,6 +919,41 @@ impl Config {
             if pl.priority > 99 {
                 v.fail(&format!("processes.{name}.priority"), "must be 0–99");
             }
+        }
+        let t = &c.telemetry;
+        for (key, url, may_be_empty) in [
+            ("telemetry.url", &t.url, false),
+            ("telemetry.simulink_url", &t.simulink_url, true),
+        ] {
+            if !(may_be_empty && url.is_empty()) {
+                if let Err(e) = url.parse::<crate::link::LinkUrl>() {
+                    v.fail(key, &e.to_string());
+                }
+            }
+        }
+        if t.system_id == 0 {
+            v.fail("telemetry.system_id", "must be 1–255");
+        }
+        if t.component_id == 0 {
+            v.fail("telemetry.component_id", "must be 1–255");
+        }
+        v.range("telemetry.heartbeat_hz", t.heartbeat_hz, 0.2, 10.0);
+        for (key, x) in [
+            ("telemetry.attitude_hz", t.attitude_hz),
+            ("telemetry.attitude_target_hz", t.attitude_target_hz),
+            ("telemetry.servo_output_hz", t.servo_output_hz),
+            ("telemetry.highres_imu_hz", t.highres_imu_hz),
+        ] {
+            v.range(key, x, 0.0, 500.0);
+        }
+        v.range("telemetry.simulink_hz", t.simulink_hz, 1.0, 500.0);
+        let lg = &c.logger;
+        v.range("logger.poll_hz", lg.poll_hz, 50.0, 2000.0);
+        if !(4..=4096).contains(&lg.chunk_kib) {
+            v.fail("logger.chunk_kib", "must be 4–4096 KiB");
+        }
+        if !(2..=1024).contains(&lg.queue_chunks) {
+            v.fail("logger.queue_chunks", "must be 2–1024");
         }
         v.problems.extend(c.sim.validate(&c.rc));
         v.problems
@@ -1006,6 +1165,34 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(err.contains("controller.pd.alpha"), "{err}");
+    }
+
+    #[test]
+    fn every_file_in_config_loads() {
+        fn toml_files(dir: &Path, out: &mut Vec<PathBuf>) {
+            for e in std::fs::read_dir(dir).unwrap().flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    toml_files(&p, out);
+                } else if p.extension().is_some_and(|x| x == "toml") {
+                    out.push(p);
+                }
+            }
+        }
+        let mut files = vec![];
+        toml_files(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../config"),
+            &mut files,
+        );
+        assert!(
+            files.iter().any(|f| f.ends_with("companion.toml")),
+            "{files:?}"
+        );
+        for f in &files {
+            if let Err(e) = Config::load(f) {
+                panic!("{}: {e}", f.display());
+            }
+        }
     }
 
     #[test]

@@ -78,7 +78,10 @@ impl Vehicle {
 
 /// (3.2)/(3.10) in quaternion form: `Q̇ = ½ Q ⊙ [0, ω]` (ω in the body frame).
 pub fn attitude_rate(q: &crate::math::Quat, omega: &Vec3) -> crate::math::Quat {
-    let w = crate::math::Quat { eta: 0.0, q: *omega };
+    let w = crate::math::Quat {
+        eta: 0.0,
+        q: *omega,
+    };
     let d = q.mul(&w);
     crate::math::Quat {
         eta: 0.5 * d.eta,

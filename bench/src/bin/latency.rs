@@ -85,6 +85,9 @@ enum Transport {
     IoxEvent,
     /// (b) the real processes with `pipeline.wake = "futex"`.
     IoxFutex,
+    /// (b) the real processes, event wake-ups, the pipeline core kept busy
+    /// by a SCHED_IDLE spinner.
+    IoxKeepAlive,
     /// (c) UNIX domain sockets.
     Uds,
     /// (d) plain function calls in one process.
@@ -96,6 +99,7 @@ impl Transport {
         match self {
             Transport::IoxEvent => "(a) iceoryx2, event wake-ups",
             Transport::IoxFutex => "(b) iceoryx2, futex doorbell wake-ups",
+            Transport::IoxKeepAlive => "(b) iceoryx2, events, core kept busy (SCHED_IDLE spinner)",
             Transport::Uds => "(c) UNIX domain sockets",
             Transport::InProcess => "(d) function calls, one process",
         }
@@ -104,6 +108,7 @@ impl Transport {
         match self {
             Transport::IoxEvent => "iox-event",
             Transport::IoxFutex => "iox-futex",
+            Transport::IoxKeepAlive => "iox-keepalive",
             Transport::Uds => "uds",
             Transport::InProcess => "inproc",
         }
@@ -157,6 +162,10 @@ impl Variant {
 struct RunResult {
     variant: Variant,
     e2e: Histogram<u64>,
+    /// Ingest reception → the command ready for the link (the write excluded).
+    ready: Histogram<u64>,
+    /// The link write of the command (pty here; a UART driver on a vehicle).
+    write: Histogram<u64>,
     hops: [Histogram<u64>; hop::COUNT],
     round_trip: Histogram<u64>,
     jitter: Histogram<u64>,
@@ -270,7 +279,7 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
     let mut iox_sub = None;
     let mut node_keep = None;
     match v.transport {
-        Transport::IoxEvent | Transport::IoxFutex => {
+        Transport::IoxEvent | Transport::IoxFutex | Transport::IoxKeepAlive => {
             let (node, _) =
                 runtime::node::create(&format!("latency-{}", std::process::id())).expect("node");
             iox_sub = Some(
@@ -322,6 +331,8 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
     std::thread::sleep(Duration::from_millis(700));
 
     let hog = v.hog.then(|| Hog::start(runtime::rt::num_cpus_online()));
+    let _keep = (v.transport == Transport::IoxKeepAlive)
+        .then(|| floor::KeepAlive::start(cfg.processes.estimator.core.max(0) as usize));
     let s2 = stop.clone();
     let pty = Arc::new(pty);
     let p2 = pty.clone();
@@ -383,6 +394,8 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
     }
 
     let mut e2e = histogram();
+    let mut ready = histogram();
+    let mut write = histogram();
     let mut hops = [histogram(), histogram(), histogram(), histogram()];
     let mut jitter = histogram();
     let (mut over, mut over_stall) = (0u64, 0u64);
@@ -401,6 +414,8 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
         }
         let l = t.hop_ns[hop::ACTUATOR].saturating_sub(t.rx_ns).max(1);
         let _ = e2e.record(l);
+        let _ = write.record((a.write_ns as u64).max(1));
+        let _ = ready.record(l.saturating_sub(a.write_ns as u64).max(1));
         if l > period {
             over += 1;
             if floor.stalled_during(t.rx_ns, t.hop_ns[hop::ACTUATOR], period) {
@@ -418,6 +433,8 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
     RunResult {
         variant: v,
         e2e,
+        ready,
+        write,
         hops,
         round_trip: src_res.round_trip,
         jitter,
@@ -614,6 +631,31 @@ fn report(
             rp99
         );
     }
+    let _ = writeln!(
+        s,
+        "\n## Without the link write: ingest receives → command ready for the link\n"
+    );
+    let _ = writeln!(s, "The pty write of the command (the tty layer wakes the reader on the other core) is a cost of the pseudo-terminal; a UART driver on the vehicle queues 55 bytes in a few µs.\n");
+    let _ = writeln!(
+        s,
+        "| configuration | ready p50 µs | p90 | p99 | p99.9 | max | link write p50 / p99 µs |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for r in results.iter().chain(long) {
+        let h = &r.ready;
+        let _ = writeln!(
+            s,
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} / {:.1} |",
+            r.variant.label(),
+            us(h, 0.5),
+            us(h, 0.9),
+            us(h, 0.99),
+            us(h, 0.999),
+            h.max() as f64 / 1e3,
+            us(&r.write, 0.5),
+            us(&r.write, 0.99)
+        );
+    }
     let _ = writeln!(s, "\n## Per hop, p50 / p99 µs\n");
     let _ = writeln!(s, "| configuration | link → ingest published | → estimator | → controller | → actuator sent | samples / sent |");
     let _ = writeln!(s, "|---|---|---|---|---|---|");
@@ -758,6 +800,7 @@ fn main() {
             for transport in [
                 Transport::IoxEvent,
                 Transport::IoxFutex,
+                Transport::IoxKeepAlive,
                 Transport::Uds,
                 Transport::InProcess,
             ] {

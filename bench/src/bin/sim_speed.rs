@@ -49,55 +49,65 @@ fn cpu_s(pid: u32) -> f64 {
     ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
 }
 
-/// Runs the sim for `seconds` of simulated time while a minimal companion
-/// answers each IMU sample; returns (wall s, sim CPU s, steps answered).
-fn run_sim(lockstep: bool, seconds: f64) -> (f64, f64, u64) {
-    let dir = std::env::temp_dir().join(format!("quad-simspeed-{}-{lockstep}", std::process::id()));
-    let _ = std::fs::create_dir_all(&dir);
-    let link_file = dir.join("link.url");
-    let _ = std::fs::remove_file(&link_file);
-    let mut cmd = Command::new(quadctl());
-    cmd.args([
-        "process",
-        "sim",
-        "--duration-s",
-        &seconds.to_string(),
-        "--link-file",
-    ])
-    .arg(&link_file)
-    .args([
-        "--set",
-        &format!("pipeline.instance=\"simspeed-{}\"", std::process::id()),
-    ])
-    .stdout(Stdio::null())
-    .stderr(Stdio::null());
-    if lockstep {
-        cmd.arg("--lockstep");
-    }
-    let mut child = cmd.spawn().expect("spawn sim");
-    let pid = child.id();
-    let url = loop {
-        if let Ok(s) = std::fs::read_to_string(&link_file) {
-            if s.ends_with('\n') {
-                break s.lines().next().unwrap().to_string();
+/// A simulated Pixhawk process and a minimal companion on its pty that
+/// answers every HIGHRES_IMU at once with a motor command.
+struct Companion {
+    child: std::process::Child,
+    link: Link,
+    parser: FrameParser,
+    enc: FrameEncoder,
+    config: Config,
+    buf: Box<[u8; 8192]>,
+}
+
+impl Companion {
+    fn start(tag: &str, args: &[&str]) -> Companion {
+        let dir = std::env::temp_dir().join(format!("quad-simspeed-{}-{tag}", std::process::id()));
+        let _ = std::fs::create_dir_all(&dir);
+        let link_file = dir.join("link.url");
+        let _ = std::fs::remove_file(&link_file);
+        let child = Command::new(quadctl())
+            .args(["process", "sim", "--link-file"])
+            .arg(&link_file)
+            .args([
+                "--set",
+                &format!(
+                    "pipeline.instance=\"simspeed-{tag}-{}\"",
+                    std::process::id()
+                ),
+            ])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn sim");
+        let url = loop {
+            if let Ok(s) = std::fs::read_to_string(&link_file) {
+                if s.ends_with('\n') {
+                    break s.lines().next().unwrap().to_string();
+                }
             }
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    };
-    let url: LinkUrl = url.parse().expect("link url");
-    let mut link = Link::open(&url).expect("open the pty");
-    let mut parser = FrameParser::new();
-    let mut enc = FrameEncoder::new(1, 191);
-    let c = Config::default_config();
-    let mut buf = [0u8; 8192];
-    let mut answered = 0u64;
-    let start = Instant::now();
-    let cpu0 = cpu_s(pid);
-    loop {
-        if let Ok(Some(_)) = child.try_wait() {
-            break;
-        }
-        let n = match link.recv(&mut buf, Duration::from_millis(5)) {
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        let url: LinkUrl = url.parse().expect("link url");
+        let mut c = Companion {
+            child,
+            link: Link::open(&url).expect("open the pty"),
+            parser: FrameParser::new(),
+            enc: FrameEncoder::new(1, 191),
+            config: Config::default_config(),
+            buf: Box::new([0u8; 8192]),
+        };
+        // Like ingest: ask for HIGHRES_IMU at the IMU rate (PX4 streams less by default).
+        let rate = c.config.link.imu_stream_hz;
+        let req = messages::set_message_interval(messages::ids::HIGHRES_IMU, rate, 0, 0);
+        let _ = c.link.send(c.enc.encode(&req));
+        c
+    }
+
+    /// Waits up to 5 ms for input and answers it; the number of answers.
+    fn answer(&mut self) -> u64 {
+        let n = match self.link.recv(&mut self.buf[..], Duration::from_millis(5)) {
             Ok(n) => n,
             // The sim closed its side (it finished): wait for it to exit
             // without spinning (a SCHED_FIFO spin would starve it).
@@ -106,13 +116,18 @@ fn run_sim(lockstep: bool, seconds: f64) -> (f64, f64, u64) {
                 0
             }
         };
-        let mut replies = vec![];
-        parser.push(&buf[..n], |_, m| {
+        let mut times = [0u64; 64];
+        let mut k = 0;
+        self.parser.push(&self.buf[..n], |_, m| {
             if let MavMessage::HIGHRES_IMU(d) = m {
-                replies.push(d.time_usec);
+                if k < times.len() {
+                    times[k] = d.time_usec;
+                    k += 1;
+                }
             }
         });
-        for t in replies {
+        let c = &self.config;
+        for &t in &times[..k] {
             let msg = messages::set_actuator_control_target(
                 t,
                 &[c.pwm.disarmed_us; 4],
@@ -121,90 +136,53 @@ fn run_sim(lockstep: bool, seconds: f64) -> (f64, f64, u64) {
                 1,
                 1,
             );
-            let _ = link.send(enc.encode(&msg));
-            answered += 1;
+            let _ = self.link.send(self.enc.encode(&msg));
         }
+        k as u64
     }
-    let wall = start.elapsed().as_secs_f64();
-    // The process is gone; its last CPU reading is lost: measure on a live run.
-    let _ = cpu0;
-    (wall, 0.0, answered)
+
+    fn exited(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(Some(_)))
+    }
 }
 
-/// Real time: sample the sim's CPU time while it runs.
-fn realtime_cpu(seconds: f64, extra: &[&str]) -> (f64, f64) {
-    let dir = std::env::temp_dir().join(format!("quad-simspeed-rt-{}", std::process::id()));
-    let _ = std::fs::create_dir_all(&dir);
-    let link_file = dir.join("link.url");
-    let _ = std::fs::remove_file(&link_file);
-    let mut child = Command::new(quadctl())
-        .args([
-            "process",
-            "sim",
-            "--duration-s",
-            &(seconds + 2.0).to_string(),
-            "--link-file",
-        ])
-        .arg(&link_file)
-        .args([
-            "--set",
-            &format!("pipeline.instance=\"simspeed-rt-{}\"", std::process::id()),
-        ])
-        .args(extra)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn sim");
-    let pid = child.id();
-    let url = loop {
-        if let Ok(s) = std::fs::read_to_string(&link_file) {
-            if s.ends_with('\n') {
-                break s.lines().next().unwrap().to_string();
-            }
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    };
-    let mut link = Link::open(&url.parse().expect("url")).expect("open the pty");
-    let mut parser = FrameParser::new();
-    let mut enc = FrameEncoder::new(1, 191);
-    let c = Config::default_config();
-    let mut buf = [0u8; 8192];
-    // warm up 1 s, then measure `seconds`
-    let warm = Instant::now() + Duration::from_secs(1);
-    let mut measuring: Option<(Instant, f64)> = None;
-    let result;
-    loop {
-        if measuring.is_none() && Instant::now() >= warm {
-            measuring = Some((Instant::now(), cpu_s(pid)));
-        }
-        if let Some((t0, c0)) = measuring {
-            if t0.elapsed().as_secs_f64() >= seconds {
-                result = (t0.elapsed().as_secs_f64(), cpu_s(pid) - c0);
-                break;
-            }
-        }
-        let n = link.recv(&mut buf, Duration::from_millis(5)).unwrap_or(0);
-        let mut replies = vec![];
-        parser.push(&buf[..n], |_, m| {
-            if let MavMessage::HIGHRES_IMU(d) = m {
-                replies.push(d.time_usec);
-            }
-        });
-        for t in replies {
-            let msg = messages::set_actuator_control_target(
-                t,
-                &[c.pwm.disarmed_us; 4],
-                c.pwm.min_us,
-                c.pwm.max_us,
-                1,
-                1,
-            );
-            let _ = link.send(enc.encode(&msg));
-        }
+impl Drop for Companion {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
-    let _ = child.kill();
-    let _ = child.wait();
-    result
+}
+
+/// Lockstep for `seconds` of simulated time: (wall s, steps answered).
+fn lockstep_speed(seconds: f64) -> (f64, u64) {
+    let mut c = Companion::start(
+        "lockstep",
+        &["--lockstep", "--duration-s", &seconds.to_string()],
+    );
+    let start = Instant::now();
+    let mut answered = 0;
+    while !c.exited() {
+        answered += c.answer();
+    }
+    (start.elapsed().as_secs_f64(), answered)
+}
+
+/// Real time: the sim's CPU time over `seconds` after 1 s of warm-up.
+fn realtime_cpu(seconds: f64, extra: &[&str]) -> (f64, f64) {
+    let duration = (seconds + 2.0).to_string();
+    let mut args = vec!["--duration-s", duration.as_str()];
+    args.extend_from_slice(extra);
+    let mut c = Companion::start("rt", &args);
+    let pid = c.child.id();
+    let warm = Instant::now() + Duration::from_secs(1);
+    while Instant::now() < warm {
+        c.answer();
+    }
+    let (t0, c0) = (Instant::now(), cpu_s(pid));
+    while t0.elapsed().as_secs_f64() < seconds {
+        c.answer();
+    }
+    (t0.elapsed().as_secs_f64(), cpu_s(pid) - c0)
 }
 
 fn main() {
@@ -242,7 +220,7 @@ fn main() {
     for w in applied.warnings {
         println!("  note: {w}");
     }
-    let (wall, _, answered) = run_sim(true, args.seconds);
+    let (wall, answered) = lockstep_speed(args.seconds);
     println!(
         "  lockstep, minimal companion:    {:8.1}× real time  (target ≥ 20×; {} steps in {wall:.2} s wall)",
         args.seconds / wall,

@@ -270,7 +270,57 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         })
         .map_err(runtime_err)?;
     }
-    wait_until_wired(&node, &instance, &mut sup, Duration::from_secs(15))?;
+    // The flight log and the ground-station link read the topics; they
+    // start with the pipeline so they see the flight from its first sample.
+    let mut readers = vec![];
+    if config.logger.enabled {
+        readers.push((
+            Role::Logger,
+            vec![
+                "--output".to_string(),
+                run_dir.join("flight.ulg").display().to_string(),
+            ],
+        ));
+    }
+    if config.telemetry.enabled {
+        readers.push((
+            Role::Telemetry,
+            vec![
+                "--save-config".to_string(),
+                run_dir.join("params.toml").display().to_string(),
+                "--logger-status".into(),
+                run_dir.join("logger.status.json").display().to_string(),
+            ],
+        ));
+    }
+    let imu_readers = 1 + readers.len();
+    for (role, extra) in readers {
+        let mut a = vec![
+            "--config".to_string(),
+            cfg.clone(),
+            "--status-file".into(),
+            run_dir
+                .join(format!("{}.status.json", role.name()))
+                .display()
+                .to_string(),
+        ];
+        a.extend(extra);
+        sup.spawn(ChildSpec {
+            role,
+            args: a,
+            log: run_dir.join(format!("{}.log", role.name())),
+            restart: true,
+            program: program(role)?,
+        })
+        .map_err(runtime_err)?;
+    }
+    wait_until_wired(
+        &node,
+        &instance,
+        &mut sup,
+        imu_readers,
+        Duration::from_secs(15),
+    )?;
     if progress {
         eprintln!(
             "flying: {} controller, {} over {url} (run folder {})",
@@ -360,6 +410,13 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
             }
         }
     }
+    if let Some(st) = read_status(&run_dir.join("logger.status.json")) {
+        for key in ["bytes_lost", "imu_gaps"] {
+            if let Some(v) = st.get(key).and_then(|v| v.as_u64()).filter(|v| *v > 0) {
+                s.notes.push(format!("logger {key}: {v}"));
+            }
+        }
+    }
     write_outputs(&run_dir, &rows, &s, args.no_plots)?;
     Ok(FlightResult {
         summary: s,
@@ -393,11 +450,13 @@ fn drain<T: ipc_types::TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) 
     }
 }
 
-/// Waits until every topic has its publisher and its pipeline subscriber.
-fn wait_until_wired(
+/// Waits until every topic has its publisher and its pipeline subscriber
+/// (and the IMU its `imu_readers`: the estimator, logger, telemetry).
+pub(crate) fn wait_until_wired(
     node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
     instance: &str,
     sup: &mut Supervisor,
+    imu_readers: usize,
     timeout: Duration,
 ) -> Result<(), CliError> {
     use ipc_types::connections;
@@ -407,7 +466,7 @@ fn wait_until_wired(
             r.is_ok_and(|(p, s)| p >= 1 && s >= subs)
         };
         // The launcher's own collector is one of the subscribers.
-        let wired = ok(connections::<ImuSample>(node, instance), 1)
+        let wired = ok(connections::<ImuSample>(node, instance), imu_readers)
             && ok(connections::<AttitudeSample>(node, instance), 2)
             && ok(connections::<ControlSample>(node, instance), 2);
         if wired {

@@ -12,6 +12,7 @@ use crate::io::InputError;
 mod calibrate;
 mod calibrate_mag;
 mod estimate;
+pub mod faults;
 pub mod fly;
 mod identify;
 pub mod launch;
@@ -42,6 +43,8 @@ pub enum Command {
     Launch(launch::LaunchArgs),
     /// Calibrate on the vehicle over the live link (Section 4.2, Table 5.1); writes the config.
     Calibrate(calibrate::CalibrateArgs),
+    /// The fault-injection campaign (docs/failsafe.md): kill, cut, corrupt; prints the table.
+    Faults(faults::FaultsArgs),
     /// Run one process of the stack (the launcher starts these).
     #[command(subcommand, hide = true)]
     Process(crate::process::ProcessCommand),
@@ -221,6 +224,7 @@ pub fn main() -> ExitCode {
     };
     let result = match command {
         Command::Fly(a) => fly::run(a),
+        Command::Faults(a) => faults::run(a),
         Command::Compare(a) => fly::compare(a),
         Command::Process(p) => crate::process::run(p),
         Command::Launch(a) => launch::run(a),

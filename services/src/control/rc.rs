@@ -183,6 +183,25 @@ impl RcMapper {
         self.yaw_desired_rad
     }
 
+    /// Resume armed after a restart of the controller while the vehicle is
+    /// armed (the caller has the actuator's word for it): as if the arm
+    /// switch had been seen on, ψ_d from the yaw estimate (kept when not
+    /// finite). The following frames rule as usual: a switch that is off
+    /// disarms, an RC loss runs the loss policy.
+    pub fn resume_armed(&mut self, yaw_estimate_rad: f64) {
+        self.armed = true;
+        if self.arm_channel != 0 {
+            self.switch_prev = Some(true);
+        }
+        if yaw_estimate_rad.is_finite() {
+            self.yaw_desired_rad = wrap_pi(yaw_estimate_rad);
+        }
+        // Resumed in flight: an RC loss now ramps down instead of cutting.
+        self.last_throttle_low = false;
+        self.arm_gesture_s = 0.0;
+        self.disarm_gesture_s = 0.0;
+    }
+
     /// Disarm from outside (actuator failsafe, supervisor). Re-arming then
     /// needs a new switch edge or gesture.
     pub fn disarm(&mut self) -> bool {

@@ -466,6 +466,45 @@ impl AttitudeEstimator {
         &self.settings
     }
 
+    /// New gains (4.18) and prefilter cutoffs while running (live tuning
+    /// from a ground station): Q̂, b̂ and the prefilter outputs are kept, so
+    /// the estimate does not jump; only the dynamics from now on change.
+    pub fn set_gains(
+        &mut self,
+        gains: Gains,
+        accel_cutoff_hz: f64,
+        mag_cutoff_hz: f64,
+    ) -> Result<(), ObserverError> {
+        gains.check()?;
+        for (name, v) in [
+            ("accel_cutoff_hz", accel_cutoff_hz),
+            ("mag_cutoff_hz", mag_cutoff_hz),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ObserverError::Setting(name, format!("{v} must be > 0")));
+            }
+        }
+        // A filter restarted at its current output continues from there.
+        let refilter = |old: &LowPass3, cutoff_hz: f64| {
+            let mut f = LowPass3::new(cutoff_hz);
+            if old.started() {
+                f.update(&old.value(), 0.0);
+            }
+            f
+        };
+        if accel_cutoff_hz != self.settings.accel_cutoff_hz {
+            self.accel_lp = refilter(&self.accel_lp, accel_cutoff_hz);
+        }
+        if mag_cutoff_hz != self.settings.mag_cutoff_hz {
+            self.mag_lp = refilter(&self.mag_lp, mag_cutoff_hz);
+        }
+        self.observer.gains = gains;
+        self.settings.gains = gains;
+        self.settings.accel_cutoff_hz = accel_cutoff_hz;
+        self.settings.mag_cutoff_hz = mag_cutoff_hz;
+        Ok(())
+    }
+
     /// Restarts the observer at `q0`, `b0` and clears the prefilters.
     pub fn reset(&mut self, q0: &Quat, b0: &Vec3) {
         self.observer.reset(q0, b0);

@@ -5,8 +5,8 @@
 //! - `SET_ACTUATOR_CONTROL_TARGET` (PX4 ≤ v1.13 offboard): `controls[i]` in
 //!   [−1, 1] maps linearly onto [PWM_min, PWM_max] of output i (a
 //!   pass-through mixer on the chosen group; docs/deployment.md), or
-//! - `RC_CHANNELS_OVERRIDE` (ArduPilot, SERVOn_FUNCTION = RCINn): `chan_i`
-//!   is the PWM in µs itself.
+//! - `RC_CHANNELS_OVERRIDE` (ArduPilot, SERVO1..4_FUNCTION = RCIN9..RCIN12):
+//!   `chan9..chan12` are the motor PWMs in µs themselves.
 
 use mavlink::dialects::common::*;
 
@@ -240,22 +240,29 @@ pub fn set_actuator_control_target(
     })
 }
 
-/// The ArduPilot RC-passthrough motor command: channels 1–4 = motor PWM,
-/// 5–8 left to the transmitter (65535 = ignore).
+/// The ArduPilot RC-passthrough motor command: channels 9–12 = motor PWM.
 pub fn rc_channels_override(
     pwm_us: &[u16; 4],
     target_system: u8,
     target_component: u8,
 ) -> MavMessage {
+    // Motors on channels 9–12 (SERVO1..4_FUNCTION = RCIN9..RCIN12): when an
+    // override expires, those fall back to receiver channels a transmitter
+    // does not drive (no pulse: the ESCs stop), not to the pilot's sticks
+    // on 1–4. Channels 1–8 are left to the transmitter (65535 = ignore).
     MavMessage::RC_CHANNELS_OVERRIDE(RC_CHANNELS_OVERRIDE_DATA {
-        chan1_raw: pwm_us[0],
-        chan2_raw: pwm_us[1],
-        chan3_raw: pwm_us[2],
-        chan4_raw: pwm_us[3],
+        chan1_raw: u16::MAX,
+        chan2_raw: u16::MAX,
+        chan3_raw: u16::MAX,
+        chan4_raw: u16::MAX,
         chan5_raw: u16::MAX,
         chan6_raw: u16::MAX,
         chan7_raw: u16::MAX,
         chan8_raw: u16::MAX,
+        chan9_raw: pwm_us[0],
+        chan10_raw: pwm_us[1],
+        chan11_raw: pwm_us[2],
+        chan12_raw: pwm_us[3],
         target_system,
         target_component,
         ..Default::default()
@@ -337,6 +344,157 @@ pub mod ids {
     pub const ATTITUDE: u32 = 30;
 }
 
+// ---- Ground station (the telemetry process, docs/ground-station.md) ----
+
+/// The vehicle as a ground station sees it: a quadrotor with a generic
+/// autopilot (QGroundControl then uses its generic firmware plugin: the
+/// parameter editor, attitude instruments and messages work, no PX4- or
+/// ArduPilot-specific assumptions). `failsafe` reports MAV_STATE_CRITICAL.
+pub fn heartbeat_vehicle(armed: bool, failsafe: bool) -> MavMessage {
+    let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
+        | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;
+    if armed {
+        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+        base_mode: base,
+        system_status: if failsafe {
+            MavState::MAV_STATE_CRITICAL
+        } else if armed {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        },
+        mavlink_version: 3,
+    })
+}
+
+/// ATTITUDE: roll, pitch, yaw (2.10) and the body rates, rad and rad/s.
+pub fn attitude(time_boot_ms: u32, euler_rad: &[f64; 3], rate_rad_s: &[f64; 3]) -> MavMessage {
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms,
+        roll: euler_rad[0] as f32,
+        pitch: euler_rad[1] as f32,
+        yaw: euler_rad[2] as f32,
+        rollspeed: rate_rad_s[0] as f32,
+        pitchspeed: rate_rad_s[1] as f32,
+        yawspeed: rate_rad_s[2] as f32,
+    })
+}
+
+/// ATTITUDE_QUATERNION: Q = [η, q] scalar first, body → NED, as MAVLink's
+/// q1..q4 (w, x, y, z).
+pub fn attitude_quaternion(time_boot_ms: u32, q: &[f64; 4], rate_rad_s: &[f64; 3]) -> MavMessage {
+    MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+        time_boot_ms,
+        q1: q[0] as f32,
+        q2: q[1] as f32,
+        q3: q[2] as f32,
+        q4: q[3] as f32,
+        rollspeed: rate_rad_s[0] as f32,
+        pitchspeed: rate_rad_s[1] as f32,
+        yawspeed: rate_rad_s[2] as f32,
+        repr_offset_q: [0.0; 4],
+    })
+}
+
+/// ATTITUDE_TARGET: Q_d and the collective thrust normalised to [0, 1]
+/// (𝒯 / 4bϖ_max²); the body-rate fields are marked ignored.
+pub fn attitude_target(time_boot_ms: u32, q_desired: &[f64; 4], thrust_01: f64) -> MavMessage {
+    MavMessage::ATTITUDE_TARGET(ATTITUDE_TARGET_DATA {
+        time_boot_ms,
+        q: q_desired.map(|v| v as f32),
+        body_roll_rate: 0.0,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
+        thrust: thrust_01.clamp(0.0, 1.0) as f32,
+        type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+    })
+}
+
+/// A MAVLink `param_id`: up to 16 ASCII bytes, NUL-padded (no NUL when 16 long).
+pub fn param_id(name: &str) -> [u8; 16] {
+    let mut id = [0u8; 16];
+    let b = name.as_bytes();
+    let n = b.len().min(16);
+    id[..n].copy_from_slice(&b[..n]);
+    id
+}
+
+/// The name in a received `param_id`.
+pub fn param_id_str(id: &[u8]) -> String {
+    let end = id.iter().position(|&b| b == 0).unwrap_or(id.len());
+    String::from_utf8_lossy(&id[..end]).into_owned()
+}
+
+/// PARAM_VALUE of parameter `index` of `count`, a 32-bit float.
+pub fn param_value(name: &str, value: f32, count: u16, index: u16) -> MavMessage {
+    MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+        param_value: value,
+        param_count: count,
+        param_index: index,
+        param_id: param_id(name).into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    })
+}
+
+pub fn param_set(name: &str, value: f32, target_system: u8, target_component: u8) -> MavMessage {
+    MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system,
+        target_component,
+        param_id: param_id(name).into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+    })
+}
+
+/// STATUSTEXT for any length: MAVLink 2 chunks of 50 bytes sharing `id`
+/// (ground stations join them); one unchunked message (id 0) when it fits.
+pub fn statustext_chunks(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
+    let bytes = text.as_bytes();
+    if bytes.len() <= 50 {
+        return vec![statustext(severity, text)];
+    }
+    // a text of exactly k·50 bytes needs an empty (NUL) chunk to end
+    let chunks = bytes.len() / 50 + 1;
+    (0..chunks)
+        .map(|i| {
+            let mut t = [0u8; 50];
+            let part = &bytes[(i * 50).min(bytes.len())..((i + 1) * 50).min(bytes.len())];
+            t[..part.len()].copy_from_slice(part);
+            MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: t.into(),
+                id,
+                chunk_seq: i as u8,
+            })
+        })
+        .collect()
+}
+
+/// MISSION_COUNT (the vehicle has no mission: `count` 0 ends a ground
+/// station's mission download at once).
+pub fn mission_count(
+    count: u16,
+    mission_type: MavMissionType,
+    target_system: u8,
+    target_component: u8,
+) -> MavMessage {
+    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count,
+        target_system,
+        target_component,
+        mission_type,
+        opaque_id: 0,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -375,5 +533,30 @@ mod tests {
         };
         assert_eq!(c.param1, 105.0);
         assert_eq!(c.param2, 1000.0);
+    }
+
+    #[test]
+    fn long_statustexts_are_chunked_and_param_ids_padded() {
+        let text = "y".repeat(120);
+        let parts = statustext_chunks(MavSeverity::MAV_SEVERITY_WARNING, &text, 7);
+        assert_eq!(parts.len(), 3);
+        let mut joined = String::new();
+        for (i, m) in parts.iter().enumerate() {
+            let MavMessage::STATUSTEXT(d) = m else {
+                unreachable!()
+            };
+            assert_eq!((d.id, d.chunk_seq as usize), (7, i));
+            joined.push_str(&statustext_str(d));
+        }
+        assert_eq!(joined, text);
+        assert_eq!(
+            statustext_chunks(MavSeverity::MAV_SEVERITY_INFO, "short", 1).len(),
+            1
+        );
+        assert_eq!(param_id_str(&param_id("OBS_K1")), "OBS_K1");
+        assert_eq!(
+            param_id_str(&param_id("ABCDEFGHIJKLMNOP")),
+            "ABCDEFGHIJKLMNOP"
+        );
     }
 }

@@ -3,12 +3,18 @@
 //! backend, then publishes what it sent. With no input for
 //! `actuator.input_deadline_ms` it wakes anyway and drives the failsafe of
 //! the [`ActuatorStage`], so the autopilot keeps receiving a bounded, safe
-//! command (and PX4's offboard proof of life).
+//! command (and PX4's offboard proof of life). A read-back FAILSAFE from
+//! ingest (the autopilot's outputs persistently off the commands) is latched:
+//! the stage's failsafe runs until it has disarmed, the pilot has disarmed
+//! too and the outputs no longer call for the failsafe.
 
 use std::time::Duration;
 
 use clap::Args;
-use ipc_types::{hop, ActuatorSample, ControlSample, TopicPublisher, TopicSubscriber};
+use ipc_types::{
+    control_flags, hop, readback_flags, safe_state, ActuatorSample, ControlSample, ReadbackSample,
+    TopicPublisher, TopicSubscriber,
+};
 use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
@@ -41,6 +47,9 @@ pub struct ActuatorStatus {
     pub counters: ActuatorCounters,
     pub receive_errors: u64,
     pub publish_errors: u64,
+    /// Read-back failsafes latched, and whether one holds now.
+    pub readback_failsafes: u64,
+    pub readback_failsafe_active: bool,
 }
 
 struct Sender {
@@ -114,9 +123,18 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
     let (node, _) = runtime::node::create(&format!("actuator-{}", std::process::id()))
         .map_err(|e| CliError::Runtime(e.to_string()))?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
-    let ctl_sub =
-        TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
-    let act_pub = TopicPublisher::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
+    let ctl_sub = TopicSubscriber::<ControlSample>::open_with(
+        &node,
+        &instance,
+        4,
+        config.pipeline.wake.into(),
+    )
+    .map_err(rt)?;
+    let act_pub =
+        TopicPublisher::<ActuatorSample>::open_with(&node, &instance, config.pipeline.wake.into())
+            .map_err(rt)?;
+    let readback_sub =
+        TopicSubscriber::<ReadbackSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let mut stage = ActuatorStage::new(&config);
     let mut sender = Sender {
         link: Link::open(&url).ok(),
@@ -138,14 +156,44 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
     };
     let deadline_ns = stage.deadline_ns();
     let mut last_sent_ns = monotonic_ns();
+    let mut readback_now = 0u32;
+    // Reception (at ingest) of the newest input applied.
+    let mut input_rx_ns = 0u64;
 
     while !runtime::signals::stop_requested() {
         let now = monotonic_ns();
-        let until = last_sent_ns + deadline_ns;
+        // The deadline also runs from the newest input's reception: one
+        // that arrived 19 ms old (its controller died between send and
+        // notify) must not buy another 20 ms.
+        let stale_at = input_rx_ns + deadline_ns;
+        let until = if stale_at > last_sent_ns {
+            (last_sent_ns + deadline_ns).min(stale_at)
+        } else {
+            last_sent_ns + deadline_ns
+        };
         ctl_sub
             .wait(Duration::from_nanos(until.saturating_sub(now)))
             .map_err(rt)?;
+        if let Ok(Some((r, _))) = readback_sub.latest() {
+            readback_now = r.flags;
+            if r.flags & readback_flags::FAILSAFE != 0 && !status.readback_failsafe_active {
+                status.readback_failsafe_active = true;
+                status.readback_failsafes += 1;
+                log("actuator", "read-back failsafe: the autopilot's outputs do not follow the commands; ramping down");
+            }
+        }
         let cmd = match ctl_sub.latest() {
+            Ok(Some((c, _))) if status.readback_failsafe_active => {
+                let cmd = stage.forced_failsafe(&c, monotonic_ns());
+                if stage.state() == safe_state::DISARMED
+                    && c.flags & control_flags::ARMED == 0
+                    && readback_now & readback_flags::FAILSAFE == 0
+                {
+                    status.readback_failsafe_active = false;
+                    log("actuator", "read-back failsafe released: disarmed");
+                }
+                Some(cmd)
+            }
             Ok(Some((c, _))) => Some(stage.process(&c, monotonic_ns())),
             Ok(None) => None,
             Err(e) => {
@@ -158,10 +206,14 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
         };
         let now = monotonic_ns();
         let cmd = match cmd {
-            Some(c) => c,
+            Some(c) => {
+                input_rx_ns = c.sample.trace.rx_ns;
+                c
+            }
             None if now >= until => stage.on_timeout(now),
             None => continue,
         };
+        let before_send = monotonic_ns();
         let sent = sender.send(&cmd, &mut status);
         last_sent_ns = monotonic_ns();
         if sent {
@@ -182,6 +234,7 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
         sample.commands_sent = status.commands_sent;
         sample.send_failures = status.send_failures;
         sample.trace.hop_ns[hop::ACTUATOR] = last_sent_ns;
+        sample.write_ns = (last_sent_ns - before_send).min(u32::MAX as u64) as u32;
         if act_pub.publish(&sample).is_err() {
             status.publish_errors += 1;
         }

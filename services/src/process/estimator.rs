@@ -10,7 +10,7 @@
 use std::time::Duration;
 
 use clap::Args;
-use ipc_types::{hop, AttitudeSample, ImuSample, TopicPublisher, TopicSubscriber};
+use ipc_types::{hop, AttitudeSample, ImuSample, ParamSample, TopicPublisher, TopicSubscriber};
 use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
@@ -47,8 +47,19 @@ pub fn run(args: &EstimatorArgs) -> Result<(), CliError> {
     let (node, _) = runtime::node::create(&format!("estimator-{}", std::process::id()))
         .map_err(|e| CliError::Runtime(e.to_string()))?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
-    let imu_sub = TopicSubscriber::<ImuSample>::open(&node, &instance).map_err(rt)?;
-    let att_pub = TopicPublisher::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
+    let imu_sub = TopicSubscriber::<ImuSample>::open_with(
+        &node,
+        &instance,
+        ipc_types::topics::ESTIMATOR_IMU_QUEUE,
+        config.pipeline.wake.into(),
+    )
+    .map_err(rt)?;
+    let att_pub =
+        TopicPublisher::<AttitudeSample>::open_with(&node, &instance, config.pipeline.wake.into())
+            .map_err(rt)?;
+    // Live observer gains: polled (a shared-memory read), never waited on.
+    let params_sub =
+        TopicSubscriber::<ParamSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let mut stage = EstimatorStage::new(&config).map_err(|e| CliError::Usage(e.to_string()))?;
     let mut status_file = StatusFile::new(args.common.status_file.as_deref());
     let mut status = EstimatorStatus {
@@ -74,6 +85,19 @@ pub fn run(args: &EstimatorArgs) -> Result<(), CliError> {
         if wake.publisher_dead {
             status.publisher_dead_events += 1;
             log("estimator", "the IMU publisher (ingest) died");
+        }
+        if let Ok(Some((p, _))) = params_sub.latest() {
+            match stage.apply_params(&p) {
+                Ok(true) => log(
+                    "estimator",
+                    &format!("parameters revision {} applied", p.revision),
+                ),
+                Ok(false) => {}
+                Err(e) => log(
+                    "estimator",
+                    &format!("parameters revision {} refused: {e}", p.revision),
+                ),
+            }
         }
         let mut got = false;
         loop {

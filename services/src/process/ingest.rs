@@ -4,12 +4,17 @@
 //! companion HEARTBEAT at 1 Hz, stream requests (SET_MESSAGE_INTERVAL) until
 //! the IMU arrives at the configured rate, TIMESYNC for the autopilot's clock
 //! offset, and a reconnect when the autopilot falls silent or the device
-//! goes away.
+//! goes away. Read-back: it compares SERVO_OUTPUT_RAW with the commands the
+//! actuator published ([`ReadbackMonitor`]) and publishes the verdict as a
+//! [`ReadbackSample`] (without a wake-up: the actuator polls it each cycle).
 
 use std::time::Duration;
 
 use clap::Args;
-use ipc_types::{ImuSample, RcSample, TopicPublisher};
+use ipc_types::{
+    readback_flags, ActuatorSample, ImuSample, RcSample, ReadbackSample, TopicPublisher,
+    TopicSubscriber,
+};
 use mavlink::dialects::common::MavMessage;
 use serde::Serialize;
 
@@ -20,6 +25,7 @@ use crate::link::messages::{self, ids};
 use crate::link::{Link, LinkUrl};
 use crate::runtime::{self, monotonic_ns};
 use crate::stages::ingest::{IngestCounters, IngestStage};
+use crate::stages::readback::{widen_time_us, ReadbackCounters, ReadbackMonitor};
 
 #[derive(Debug, Clone, Args)]
 pub struct IngestArgs {
@@ -46,6 +52,9 @@ pub struct IngestStatus {
     pub counters: IngestCounters,
     pub parser: ParserStats,
     pub last_servo_output_us: [u16; 8],
+    pub readback: ReadbackCounters,
+    /// The last verdict's [`readback_flags`].
+    pub readback_flags: u32,
     pub autopilot_messages: Vec<String>,
 }
 
@@ -76,8 +85,14 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
         log("ingest", &format!("removed {removed} dead node(s)"));
     }
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
-    let imu_pub = TopicPublisher::<ImuSample>::open(&node, &instance).map_err(rt)?;
+    let wake = config.pipeline.wake.into();
+    let imu_pub = TopicPublisher::<ImuSample>::open_with(&node, &instance, wake).map_err(rt)?;
     let rc_pub = TopicPublisher::<RcSample>::open(&node, &instance).map_err(rt)?;
+    let readback_pub = TopicPublisher::<ReadbackSample>::open(&node, &instance).map_err(rt)?;
+    let act_sub =
+        TopicSubscriber::<ActuatorSample>::open_with_buffer(&node, &instance, 128).map_err(rt)?;
+    let mut readback = ReadbackMonitor::new(&config);
+    let mut latest_imu_time_us = 0u64;
     let mut stage =
         IngestStage::new(&config).map_err(|e| CliError::Usage(format!("calibration: {e}")))?;
     let mut status_file = StatusFile::new(args.common.status_file.as_deref());
@@ -104,6 +119,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
             }
         };
         parser.reset();
+        readback.reset();
         status.connected = true;
         status.imu_rate_hz = 0.0;
         let opened_ns = monotonic_ns();
@@ -130,11 +146,13 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 status.counters = stage.counters;
                 status.parser = parser.stats();
                 status_file.write(now, &status);
-                if now - last_hb_ns > hb_timeout_ns {
-                    log("ingest", "no autopilot HEARTBEAT: reconnecting");
-                    status.reconnects += 1;
-                    continue 'connect;
-                }
+            }
+            // Checked every wake-up (at least every 100 ms), not only at the
+            // 1 Hz housekeeping: a sub-second timeout must mean what it says.
+            if now.saturating_sub(last_hb_ns) > hb_timeout_ns {
+                log("ingest", "no autopilot HEARTBEAT: reconnecting");
+                status.reconnects += 1;
+                continue 'connect;
             }
             // Ask for the streams until they arrive at the configured rate.
             if now >= next_stream_request
@@ -155,6 +173,12 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                     ts,
                     tc,
                 )));
+                let _ = link.send(encoder.encode(&messages::set_message_interval(
+                    ids::SERVO_OUTPUT_RAW,
+                    config.link.servo_stream_hz,
+                    ts,
+                    tc,
+                )));
             }
 
             let wait = Duration::from_nanos(next_housekeeping.saturating_sub(now).min(100_000_000));
@@ -170,9 +194,15 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 continue;
             }
             let rx_ns = monotonic_ns();
+            // The commands sent so far, before the outputs that answer them.
+            let _ = act_sub.drain_events();
+            while let Ok(Some(a)) = act_sub.receive() {
+                readback.command(a.trace.sensor_time_us, latest_imu_time_us, a.pwm_us);
+            }
             parser.push(&buf[..n], |h, msg| match msg {
                 MavMessage::HIGHRES_IMU(d) => {
                     let f = messages::read_highres_imu(&d);
+                    latest_imu_time_us = latest_imu_time_us.max(f.time_usec);
                     if let Some(s) = stage.imu(&f, rx_ns, monotonic_ns()) {
                         rate_window.1 += 1;
                         if imu_pub.publish(&s).is_err() {
@@ -214,7 +244,16 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                     status.clock_offset_us = Some((t.tc1 as f64 - mid_ns) / 1e3);
                 }
                 MavMessage::SERVO_OUTPUT_RAW(d) => {
-                    status.last_servo_output_us = messages::read_servo_output_raw(&d);
+                    let outputs = messages::read_servo_output_raw(&d);
+                    status.last_servo_output_us = outputs;
+                    let t = widen_time_us(d.time_usec, latest_imu_time_us);
+                    let v = readback.check(t, &outputs, rx_ns);
+                    note_readback(status.readback_flags, &v);
+                    status.readback_flags = v.flags;
+                    status.readback = readback.counters;
+                    if readback_pub.publish_silent(&v).is_err() {
+                        status.publish_errors += 1;
+                    }
                 }
                 MavMessage::STATUSTEXT(d) => {
                     let text = messages::statustext_str(&d);
@@ -241,4 +280,33 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
     status.parser = parser.stats();
     status_file.write(monotonic_ns(), &status);
     Ok(())
+}
+
+/// Logs the read-back's transitions (at most a few lines per episode).
+fn note_readback(previous_flags: u32, v: &ReadbackSample) {
+    let rose = |f: u32| v.flags & f != 0 && previous_flags & f == 0;
+    let detail = || {
+        format!(
+            "outputs {:?} µs, commanded {:?}…{:?} µs, off by {} µs for {} ms",
+            &v.outputs_us[..4],
+            v.commanded_min_us,
+            v.commanded_max_us,
+            v.max_error_us,
+            v.mismatch_us / 1000
+        )
+    };
+    if rose(readback_flags::FAILSAFE) {
+        log("ingest", &format!("read-back FAILSAFE: the autopilot's outputs do not follow the commands ({}); the actuator ramps down", detail()));
+    } else if rose(readback_flags::WARNING) {
+        log(
+            "ingest",
+            &format!(
+                "read-back warning: SERVO_OUTPUT_RAW differs from the commands ({})",
+                detail()
+            ),
+        );
+    } else if v.flags & readback_flags::MATCH != 0 && previous_flags & readback_flags::WARNING != 0
+    {
+        log("ingest", "read-back: the outputs match the commands again");
+    }
 }

@@ -7,8 +7,10 @@ pub mod common;
 pub mod controller;
 pub mod estimator;
 pub mod ingest;
+pub mod logger;
 pub mod sim;
 pub mod supervisor;
+pub mod telemetry;
 
 use clap::Subcommand;
 
@@ -26,6 +28,10 @@ pub enum ProcessCommand {
     Controller(controller::ControllerArgs),
     /// ControlSample → mixer, PWM (5.5), motor command to the autopilot
     Actuator(actuator::ActuatorArgs),
+    /// MAVLink to a ground station: streams, events, live parameters
+    Telemetry(telemetry::TelemetryArgs),
+    /// Every sample of the flight into a ULog file
+    Logger(logger::LoggerArgs),
 }
 
 pub fn run(cmd: &ProcessCommand) -> Result<(), CliError> {
@@ -35,6 +41,8 @@ pub fn run(cmd: &ProcessCommand) -> Result<(), CliError> {
         ProcessCommand::Estimator(a) => estimator::run(a),
         ProcessCommand::Controller(a) => controller::run(a),
         ProcessCommand::Actuator(a) => actuator::run(a),
+        ProcessCommand::Telemetry(a) => telemetry::run(a),
+        ProcessCommand::Logger(a) => logger::run(a),
     }
 }
 

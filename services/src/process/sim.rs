@@ -121,7 +121,7 @@ pub enum SimControl {
     /// A calibration turntable turns the grounded, disarmed vehicle
     /// (`crate::sim::Turntable`).
     Turntable {
-        yaw_rate_deg_s: f64,
+        pitch_rate_deg_s: f64,
         roll_rate_deg_s: f64,
         duration_s: f64,
     },
@@ -397,11 +397,12 @@ impl Endpoint {
                     self.status.commands_ignored += 1;
                     return None;
                 }
+                // SERVO1..4_FUNCTION = RCIN9..RCIN12 (messages::rc_channels_override).
                 for (p, v) in self.pwm_cmd.iter_mut().zip([
-                    d.chan1_raw,
-                    d.chan2_raw,
-                    d.chan3_raw,
-                    d.chan4_raw,
+                    d.chan9_raw,
+                    d.chan10_raw,
+                    d.chan11_raw,
+                    d.chan12_raw,
                 ]) {
                     // 0 = release, 65535 = ignore (ArduPilot): keep the previous value.
                     if v != 0 && v != u16::MAX {
@@ -614,6 +615,11 @@ fn truth_sample(
 /// and reported; the simulation goes on.
 struct TruthLog {
     out: Option<std::io::BufWriter<std::fs::File>>,
+    /// The row being formatted (reused: no allocation per step).
+    line: String,
+    /// Rows in the writer's buffer, not on the file yet: lost as well when
+    /// the flush that would write them fails.
+    pending: u64,
     lost: u64,
 }
 
@@ -633,7 +639,12 @@ impl TruthLog {
                 Some(w)
             }
         };
-        Ok(Self { out, lost: 0 })
+        Ok(Self {
+            out,
+            line: String::with_capacity(512),
+            pending: 0,
+            lost: 0,
+        })
     }
 
     fn row(&mut self, sim: &Simulator, time_usec: u64, pwm: &[u16; 4], armed: bool, lost: bool) {
@@ -646,8 +657,8 @@ impl TruthLog {
         let t = sim.truth();
         let q = t.attitude;
         let e = t.euler_rad.map(f64::to_degrees);
-        let r = writeln!(
-            w,
+        self.line.clear();
+        let _ = std::fmt::Write::write_fmt(&mut self.line, format_args!(
             "{:.6},{},{:.7},{:.7},{:.7},{:.7},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.2},{:.2},{:.2},{:.2},{},{},{},{},{},{},{}",
             sim.time_s(),
             time_usec,
@@ -678,22 +689,32 @@ impl TruthLog {
             t.on_ground as u8,
             armed as u8,
             lost as u8
-        );
-        if r.is_err() {
-            log(
-                "sim",
-                "truth log write failed (disk full?): logging stopped, flight goes on",
-            );
-            self.out = None;
-            self.lost = 1;
+        ));
+        self.line.push('\n');
+        // One write per row: a row is either whole in the buffer or lost.
+        let flushes = w.buffer().len() + self.line.len() > w.capacity();
+        match w.write_all(self.line.as_bytes()) {
+            Ok(()) => self.pending = if flushes { 1 } else { self.pending + 1 },
+            Err(_) => {
+                log(
+                    "sim",
+                    "truth log write failed (disk full?): logging stopped, flight goes on",
+                );
+                self.out = None;
+                // this row and every buffered one the failed flush did not write
+                self.lost = self.pending + 1;
+                self.pending = 0;
+            }
         }
     }
 
     fn finish(&mut self) {
         if let Some(w) = &mut self.out {
             if w.flush().is_err() {
-                self.lost += 1;
+                log("sim", "truth log: the last rows could not be written");
+                self.lost += self.pending;
             }
+            self.pending = 0;
         }
     }
 }
@@ -1211,12 +1232,12 @@ fn handle_control(
                 }
             }
             SimControl::Turntable {
-                yaw_rate_deg_s,
+                pitch_rate_deg_s,
                 roll_rate_deg_s,
                 duration_s,
             } => {
                 if let Err(e) = sim.start_turntable(
-                    yaw_rate_deg_s.to_radians(),
+                    pitch_rate_deg_s.to_radians(),
                     roll_rate_deg_s.to_radians(),
                     duration_s,
                 ) {

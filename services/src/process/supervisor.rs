@@ -25,6 +25,10 @@ pub enum Role {
     Estimator,
     Controller,
     Actuator,
+    /// The ground-station link (optional, `[telemetry] enabled`).
+    Telemetry,
+    /// The ULog flight log (optional, `[logger] enabled`).
+    Logger,
 }
 
 impl Role {
@@ -50,6 +54,8 @@ impl Role {
             Role::Estimator => "estimator",
             Role::Controller => "controller",
             Role::Actuator => "actuator",
+            Role::Telemetry => "telemetry",
+            Role::Logger => "logger",
         }
     }
 }
@@ -105,6 +111,8 @@ struct Slot {
     restart_at_ns: Option<u64>,
     backoff_ns: u64,
     exited: bool,
+    /// When the running child started (its uptime resets the backoff).
+    started_ns: u64,
 }
 
 pub struct Supervisor {
@@ -118,6 +126,10 @@ pub struct Supervisor {
 
 const BACKOFF_FIRST_NS: u64 = 50_000_000;
 const BACKOFF_MAX_NS: u64 = 2_000_000_000;
+/// A child that ran this long before it died was healthy: its restart
+/// backoff starts over (otherwise every later crash of a long flight waits
+/// the maximum, while the actuator ramps the motors down).
+const BACKOFF_RESET_AFTER_NS: u64 = 1_000_000_000;
 
 impl Supervisor {
     pub fn new() -> std::io::Result<Self> {
@@ -143,6 +155,16 @@ impl Supervisor {
                 c
             }
         };
+        // A child must not outlive the launcher (even a SIGKILLed one):
+        // the kernel sends it SIGTERM when its parent dies.
+        // SAFETY: prctl is async-signal-safe; nothing else runs in the child.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
         cmd.args(&spec.args)
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
@@ -166,6 +188,7 @@ impl Supervisor {
             restart_at_ns: None,
             backoff_ns: BACKOFF_FIRST_NS,
             exited: false,
+            started_ns: monotonic_ns(),
         });
         Ok(pid)
     }
@@ -192,6 +215,21 @@ impl Supervisor {
             .sum()
     }
 
+    /// Turns the restart of `role` off (it stays down after an exit, e.g. to
+    /// let the autopilot's own failsafe act) or back on (a child that is
+    /// down now starts at the next `poll`).
+    pub fn set_restart(&mut self, role: Role, restart: bool) {
+        let now = monotonic_ns();
+        for s in self.slots.iter_mut().filter(|s| s.spec.role == role) {
+            s.spec.restart = restart;
+            if !restart {
+                s.restart_at_ns = None;
+            } else if s.child.is_none() && s.restart_at_ns.is_none() {
+                s.restart_at_ns = Some(now);
+            }
+        }
+    }
+
     /// Reaps exited children and restarts those due. Call often (each
     /// supervisor tick); never blocks.
     pub fn poll(&mut self) {
@@ -215,6 +253,9 @@ impl Supervisor {
                         signal: status.signal(),
                     },
                 });
+                if now.saturating_sub(slot.started_ns) >= BACKOFF_RESET_AFTER_NS {
+                    slot.backoff_ns = BACKOFF_FIRST_NS;
+                }
                 if slot.spec.restart && !self.stopping {
                     slot.restart_at_ns = Some(now + slot.backoff_ns);
                     slot.backoff_ns = (slot.backoff_ns * 2).min(BACKOFF_MAX_NS);
@@ -253,6 +294,7 @@ impl Supervisor {
                             },
                         });
                         slot.child = Some(child);
+                        slot.started_ns = now;
                     }
                     Err(e) => {
                         let slot = &mut self.slots[i];

@@ -1,5 +1,6 @@
-//! What a flight leaves behind: the summary ([`summary`]) and the plots
-//! ([`plots`]).
+//! What a flight leaves behind: the summary ([`summary`]), the plots
+//! ([`plots`]) and the ULog flight log format ([`ulog`]).
 
 pub mod plots;
 pub mod summary;
+pub mod ulog;

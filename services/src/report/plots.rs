@@ -1,6 +1,7 @@
 //! PNG plots in the style of the thesis figures: estimated vs reference
 //! roll, pitch and yaw (Figs. 6.2/6.3, with the true attitude the thesis
-//! could not measure), the motor PWM, and a latency histogram.
+//! could not measure), the motor PWM, the estimation plot of Fig. 4.2, and
+//! a latency histogram.
 
 use std::path::Path;
 
@@ -56,16 +57,21 @@ pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
                 1 => BLUE,
                 _ => RGBColor(90, 90, 90),
             };
+            let value = |r: &Row| match which {
+                0 => r.reference_deg[i],
+                1 => r.estimate_deg[i],
+                _ => r.truth_deg[i],
+            };
+            // The log of a real flight has no true attitude (NaN).
+            if !rows.iter().any(|r| value(r).is_finite()) {
+                continue;
+            }
             chart
                 .draw_series(LineSeries::new(
-                    rows.iter().step_by(step).map(|r| {
-                        let v = match which {
-                            0 => r.reference_deg[i],
-                            1 => r.estimate_deg[i],
-                            _ => r.truth_deg[i],
-                        };
-                        (r.t_s, v)
-                    }),
+                    rows.iter()
+                        .step_by(step)
+                        .filter(|r| value(r).is_finite())
+                        .map(|r| (r.t_s, value(r))),
                     c.stroke_width(if which == 2 { 1 } else { 2 }),
                 ))
                 .map_err(err)?
@@ -124,6 +130,94 @@ pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
         .position(SeriesLabelPosition::UpperRight)
         .draw()
         .map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Fig. 4.2: estimated (and, from a simulator, true) roll, pitch and yaw,
+/// and the angle between estimate and truth, against time.
+pub fn estimation_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
+    if rows.is_empty() {
+        return Err("no samples to plot".into());
+    }
+    let root = BitMapBackend::new(path, (1400, 1300)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (top, rest) = root.split_vertically(40);
+    top.titled(title, ("sans-serif", 26)).map_err(err)?;
+    let panels = rest.split_evenly((4, 1));
+    let t0 = rows.first().map_or(0.0, |r| r.t_s);
+    let t1 = rows.last().map_or(1.0, |r| r.t_s).max(t0 + 1e-3);
+    let step = (rows.len() / 4000).max(1);
+    let names = [
+        "roll (deg)",
+        "pitch (deg)",
+        "yaw (deg)",
+        "|estimate − true| (deg)",
+    ];
+    for (i, area) in panels.iter().enumerate() {
+        type Pick = fn(&Row, usize) -> f64;
+        let series: Vec<(&str, RGBColor, Pick)> = if i < 3 {
+            vec![
+                ("estimated", BLUE, |r: &Row, i: usize| r.estimate_deg[i]),
+                ("true", RGBColor(90, 90, 90), |r: &Row, i: usize| {
+                    r.truth_deg[i]
+                }),
+            ]
+        } else {
+            vec![("error", RED, |r: &Row, _| r.estimator_angle_deg)]
+        };
+        let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+        for r in rows.iter().step_by(step) {
+            for (_, _, pick) in &series {
+                let v = pick(r, i);
+                if v.is_finite() {
+                    lo = lo.min(v);
+                    hi = hi.max(v);
+                }
+            }
+        }
+        if lo > hi {
+            (lo, hi) = (0.0, 1.0);
+        }
+        let pad = ((hi - lo) * 0.1).max(0.5);
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(t0..t1, (lo - pad)..(hi + pad))
+            .map_err(err)?;
+        let mut mesh = chart.configure_mesh();
+        mesh.y_desc(names[i]);
+        if i == 3 {
+            mesh.x_desc("time (s)");
+        }
+        mesh.draw().map_err(err)?;
+        for (label, c, pick) in series {
+            if !rows.iter().any(|r| pick(r, i).is_finite()) {
+                continue;
+            }
+            chart
+                .draw_series(LineSeries::new(
+                    rows.iter()
+                        .step_by(step)
+                        .filter(|r| pick(r, i).is_finite())
+                        .map(|r| (r.t_s, pick(r, i))),
+                    c.stroke_width(2),
+                ))
+                .map_err(err)?
+                .label(label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+    }
     root.present().map_err(err)?;
     Ok(())
 }

@@ -39,10 +39,10 @@ pub use plant::{PlantParams, PlantState};
 pub use transmitter::{Axis, Phase, PhaseKind, Script, Sticks, RC_CHANNELS};
 
 use crate::config::Config;
+use crate::control::PwmMap;
 use crate::math::{Quat, Vec3};
 use crate::model::Vehicle;
 use faults::{FaultEffects, FaultSet};
-use motors::Esc;
 use noise::{rng_for, stream, GaussMarkov};
 use plant::Plant;
 use sensors::{Imu, Magnetometer};
@@ -72,6 +72,36 @@ pub struct ImuReading {
     pub gyro_fresh: bool,
     pub accel_fresh: bool,
     pub mag_fresh: bool,
+}
+
+/// A calibration turntable (a two-axis gimbal) turning the grounded,
+/// disarmed vehicle through attitudes that cover the sphere, so the
+/// magnetometer sees the field from every direction (Section 4.2: "at least
+/// 1000 samples … rotated about all axes"): the outer axis is horizontal
+/// (the field is mostly vertical: turning about the vertical would leave it
+/// unseen along body x), pitch at `pitch_rate_rad_s`, the inner axis the
+/// turned body x, roll at `roll_rate_rad_s`:
+/// `Q(τ) = R_z(ψ₀) ⊗ R_y(a τ) ⊗ R_x(b τ)`, `ω_B = R_x(b τ)ᵀ [0, a, 0] + [b, 0, 0]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Turntable {
+    pub pitch_rate_rad_s: f64,
+    pub roll_rate_rad_s: f64,
+    pub start_s: f64,
+    pub end_s: f64,
+    pub initial_yaw_rad: f64,
+}
+
+impl Turntable {
+    /// Attitude and body rate at simulation time `t_s`.
+    pub fn pose(&self, t_s: f64) -> (Quat, Vec3) {
+        let tau = (t_s - self.start_s).max(0.0);
+        let (a, b) = (self.pitch_rate_rad_s, self.roll_rate_rad_s);
+        let qz = Quat::from_axis_angle(Vec3::z(), self.initial_yaw_rad);
+        let qy = Quat::from_axis_angle(Vec3::y(), a * tau);
+        let qx = Quat::from_axis_angle(Vec3::x(), b * tau);
+        let omega = qx.rotate_inverse(&Vec3::new(0.0, a, 0.0)) + Vec3::new(b, 0.0, 0.0);
+        (qz.mul(&qy).mul(&qx), omega)
+    }
 }
 
 /// The true state after the last step.
@@ -108,7 +138,8 @@ pub struct Truth {
 #[derive(Debug, Clone)]
 pub struct Simulator {
     vehicle: Vehicle,
-    esc: Esc,
+    /// The ESC input: the inverse of (5.5), shared with the actuator's map.
+    esc: PwmMap,
     plant: Plant,
     imu: Imu,
     mag: Magnetometer,
@@ -132,6 +163,7 @@ pub struct Simulator {
     last: [Vec3; 3],
     frozen: [Option<Vec3>; 3],
     truth: Truth,
+    turntable: Option<Turntable>,
 }
 
 impl Simulator {
@@ -157,7 +189,7 @@ impl Simulator {
         let dt = 1.0 / s.imu.rate_hz;
         let mut sim = Self {
             vehicle,
-            esc: Esc::new(&c.pwm, c.vehicle.motor_max_rad_s),
+            esc: PwmMap::new(&c.pwm, &vehicle),
             plant,
             imu: Imu::new(&s.imu, s.seed, hover),
             mag: Magnetometer::new(&s.mag, s.seed),
@@ -199,6 +231,7 @@ impl Simulator {
                 accel_bias_m_s2: Vec3::zeros(),
                 mag_body_gauss: Vec3::zeros(),
             },
+            turntable: None,
         };
         sim.update_truth(&FaultEffects::default());
         sim.reset_last_readings();
@@ -220,7 +253,7 @@ impl Simulator {
     /// model.rs) through the inverse of (5.5); disarmed stops the motors.
     pub fn set_pwm(&mut self, pwm_us: [u16; 4], armed: bool) {
         self.cmd_rad_s = if armed {
-            pwm_us.map(|p| self.esc.speed_rad_s(p))
+            self.esc.from_pwm(&pwm_us)
         } else {
             [0.0; 4]
         };
@@ -254,6 +287,19 @@ impl Simulator {
         }
         self.samples += 1;
         let t1 = self.time_s();
+        if let Some(tt) = self.turntable {
+            if t1 < tt.end_s && self.plant.state().on_ground {
+                let (q, w) = tt.pose(t1);
+                self.plant.set_supported_attitude(q, w);
+            } else {
+                // Off the turntable: set down level at the heading reached.
+                let yaw = self.plant.state().attitude.to_euler()[2];
+                let mut s = *self.plant.state();
+                s.attitude = Quat::from_euler(0.0, 0.0, yaw);
+                self.plant.set_state(s);
+                self.turntable = None;
+            }
+        }
         let e = self.faults.effects_at(t1);
         self.update_truth(&e);
 
@@ -388,7 +434,7 @@ impl Simulator {
     }
 
     /// The ESC map (for PWM ↔ speed conversions in tests and tools).
-    pub fn esc(&self) -> &Esc {
+    pub fn esc(&self) -> &PwmMap {
         &self.esc
     }
 
@@ -430,6 +476,46 @@ impl Simulator {
             duration_s,
             effect,
         })
+    }
+
+    /// Puts the grounded vehicle on a calibration [`Turntable`] from now for
+    /// `duration_s`. Refused while the motors turn or in the air.
+    pub fn start_turntable(
+        &mut self,
+        pitch_rate_rad_s: f64,
+        roll_rate_rad_s: f64,
+        duration_s: f64,
+    ) -> Result<(), SimError> {
+        let s = self.plant.state();
+        if !s.on_ground || s.motor_rad_s.iter().any(|m| *m > 1.0) {
+            return Err(SimError::Fault(
+                "the turntable needs the vehicle on the ground with the motors stopped".into(),
+            ));
+        }
+        let ok = |x: f64| x.is_finite() && x.abs() <= 20.0;
+        let valid = ok(pitch_rate_rad_s)
+            && ok(roll_rate_rad_s)
+            && duration_s.is_finite()
+            && duration_s > 0.0;
+        if !valid {
+            return Err(SimError::Fault(
+                "turntable rates must be finite and at most 20 rad/s, the duration finite and > 0"
+                    .into(),
+            ));
+        }
+        let t = self.time_s();
+        self.turntable = Some(Turntable {
+            pitch_rate_rad_s,
+            roll_rate_rad_s,
+            start_s: t,
+            end_s: t + duration_s,
+            initial_yaw_rad: s.attitude.to_euler()[2],
+        });
+        Ok(())
+    }
+
+    pub fn turntable(&self) -> Option<&Turntable> {
+        self.turntable.as_ref()
     }
 
     /// Removes every fault, scheduled or active.

@@ -164,6 +164,17 @@ impl Plant {
         self.state = s;
     }
 
+    /// Held by a calibration turntable: position at rest on the ground, but
+    /// any attitude and body rate (a landed state would be put level).
+    pub fn set_supported_attitude(&mut self, attitude: Quat, omega_rad_s: Vec3) {
+        let s = &mut self.state;
+        s.attitude = attitude.normalized();
+        s.omega_rad_s = omega_rad_s;
+        s.position_ned_m.z = 0.0;
+        s.velocity_ned_m_s = Vec3::zeros();
+        s.on_ground = true;
+    }
+
     /// Thrust (3.7), torque (3.4)–(3.6) and the body-frame aerodynamic force
     /// for the rotor speeds `m` at attitude `q` and velocity `v` in the wind.
     #[inline]

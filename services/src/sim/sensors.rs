@@ -110,22 +110,8 @@ pub fn adc(x: &Vec3, lsb: f64, range: f64) -> Vec3 {
     })
 }
 
-/// D of (4.11) from the scale errors ε and misalignments δ.
-pub fn distortion_matrix(scale: &[f64; 3], misalignment_rad: &[f64; 3]) -> Mat3 {
-    let [ex, ey, ez] = *scale;
-    let [dx, dy, dz] = *misalignment_rad;
-    Mat3::new(
-        ex,
-        0.0,
-        0.0,
-        ey * dx.sin(),
-        ey * dx.cos(),
-        0.0,
-        ez * dy.sin() * dz.cos(),
-        ez * dz.sin(),
-        ez * dy.cos() * dz.cos(),
-    )
-}
+// D of (4.11): the one formula, shared with the calibration that inverts it.
+pub use crate::estimation::calibration::distortion_matrix;
 
 /// Spin direction seen in the body frame (motors 1, 2 counter-clockwise
 /// from above, model.rs), for the sense of the imbalance vector.

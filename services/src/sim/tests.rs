@@ -340,7 +340,7 @@ fn same_seed_same_run_other_seed_other_run() {
         for k in 0..3000 {
             let p = s
                 .esc()
-                .pwm_us(hover * (1.05 + 0.02 * ((k / 100) % 3) as f64));
+                .pulse_us(hover * (1.05 + 0.02 * ((k / 100) % 3) as f64));
             s.set_pwm([p, p + 3, p, p - 2], k > 200);
             out.push((
                 s.step_to_next_imu(),
@@ -419,7 +419,7 @@ impl IdealAttitudeHold {
             a + b * tau.x + b * tau.y - k * tau.z,
             a - b * tau.x - b * tau.y - k * tau.z,
         ];
-        (sq.map(|x| s.esc().pwm_us(x.max(0.0).sqrt())), armed)
+        (sq.map(|x| s.esc().pulse_us(x.max(0.0).sqrt())), armed)
     }
 }
 
@@ -524,7 +524,7 @@ fn step_cost() {
     let hover = s.vehicle().hover_speed_rad_s();
     s.set_state(PlantState::in_air(10.0, hover));
     let n = 200_000u32;
-    let pwm = s.esc().pwm_us(hover);
+    let pwm = s.esc().pulse_us(hover);
     let t0 = std::time::Instant::now();
     let mut acc = 0.0;
     for k in 0..n {
@@ -551,4 +551,67 @@ fn step_cost() {
         c.sim.physics_substeps,
         1e6 / step_ns
     );
+}
+
+#[test]
+fn turntable_turns_the_grounded_vehicle_through_every_field_direction() {
+    let mut c = Config::default_config();
+    c.sim.mag.rate_hz = 500.0;
+    let mut s = Simulator::new(&c).unwrap();
+    s.step_to_next_imu();
+    s.start_turntable(4.7, 11.3, 3.0).unwrap();
+    let m_i = Vec3::from(c.sim.mag.field_ned_gauss);
+    let mut prev = s.truth().attitude;
+    let mut octants = [0u32; 8];
+    let mut extent = [(0.0f64, 0.0f64); 3];
+    let dt = 1.0 / s.imu_rate_hz();
+    for _ in 0..2900 {
+        let r = s.step_to_next_imu();
+        let t = *s.truth();
+        assert!(t.on_ground && t.position_ned_m == Vec3::zeros());
+        // ω_B is the rate of the attitude: Q(k) ≈ Q(k−1) ⊙ exp(ω dt / 2)
+        let predicted = prev.integrate_body_rate(&t.omega_rad_s, dt);
+        assert!(
+            predicted.mul(&t.attitude.inverse()).angle() < 1e-3,
+            "{:?}",
+            t.omega_rad_s
+        );
+        prev = t.attitude;
+        // the accelerometer sees gravity in the turned body frame (behind by
+        // the 30 Hz filter's delay: ≈ 0.1 rad at the roll rate)
+        let g_b = t.attitude.rotate_inverse(&Vec3::new(0.0, 0.0, -9.81));
+        assert!(
+            (Vec3::from(r.accel_m_s2) - g_b).norm() < 1.5,
+            "{:?} vs {g_b:?}",
+            r.accel_m_s2
+        );
+        let b = t.mag_body_gauss / m_i.norm();
+        octants
+            [(b.x > 0.0) as usize | ((b.y > 0.0) as usize) << 1 | ((b.z > 0.0) as usize) << 2] += 1;
+        for (i, e) in extent.iter_mut().enumerate() {
+            *e = (e.0.min(b[i]), e.1.max(b[i]));
+        }
+    }
+    assert!(
+        octants.iter().all(|&n| n > 80),
+        "every octant of directions is visited: {octants:?}"
+    );
+    // every body axis sees the field (nearly) head-on, both ways
+    assert!(
+        extent.iter().all(|&(lo, hi)| lo < -0.9 && hi > 0.9),
+        "{extent:?}"
+    );
+    // after the duration it is set down level and at rest
+    for _ in 0..200 {
+        s.step_to_next_imu();
+    }
+    assert!(s.turntable().is_none());
+    let e = s.truth().euler_rad;
+    assert!(e[0].abs() < 1e-9 && e[1].abs() < 1e-9 && s.truth().omega_rad_s == Vec3::zeros());
+    // refused while the motors turn
+    s.set_pwm([1500; 4], true);
+    for _ in 0..100 {
+        s.step_to_next_imu();
+    }
+    assert!(s.start_turntable(1.0, 1.0, 1.0).is_err());
 }

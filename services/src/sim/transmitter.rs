@@ -381,7 +381,11 @@ mod tests {
                 .position(|p| matches!(p.kind, PhaseKind::Step { axis: a, .. } if a == axis))
                 .unwrap_or_else(|| panic!("no {axis:?} step"));
             for (j, want) in [(i, 20.0), (i + 1, -20.0)] {
-                let PhaseKind::Step { target_deg, axis: a } = ph[j].kind else {
+                let PhaseKind::Step {
+                    target_deg,
+                    axis: a,
+                } = ph[j].kind
+                else {
                     panic!("phase {} is not a step", ph[j].name)
                 };
                 assert_eq!(a, axis);

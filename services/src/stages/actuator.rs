@@ -38,6 +38,8 @@ pub struct ActuatorCounters {
     pub failsafe_disarms: u64,
     pub recoveries: u64,
     pub saturated: u64,
+    /// Inputs overridden by an external failsafe (the read-back's).
+    pub forced_failsafe_inputs: u64,
 }
 
 /// A motor command ready for the link.
@@ -150,6 +152,24 @@ impl ActuatorStage {
         self.command(pwm, mix.motor_rad_s, mix.flags, c.trace)
     }
 
+    /// An input while an external failsafe holds (ingest's read-back found
+    /// the autopilot's outputs persistently off the commands): the input is
+    /// not applied, the failsafe runs (HOLD → RAMP_DOWN → DISARMED) as for a
+    /// stale input; a disarmed input still allows re-arming afterwards.
+    pub fn forced_failsafe(&mut self, c: &ControlSample, now_ns: u64) -> MotorCommand {
+        self.counters.inputs += 1;
+        self.counters.forced_failsafe_inputs += 1;
+        if c.flags & control_flags::ARMED == 0 {
+            self.saw_disarmed = true;
+        }
+        // The command answers this input (lockstep matches its time), even
+        // while it repeats the last good pulses.
+        let mut cmd = self.failsafe(now_ns, c.trace);
+        cmd.sensor_time_us = c.trace.sensor_time_us;
+        cmd.sample.trace = c.trace;
+        cmd
+    }
+
     /// No input arrived within the deadline.
     pub fn on_timeout(&mut self, now_ns: u64) -> MotorCommand {
         self.counters.timeouts += 1;
@@ -230,7 +250,7 @@ impl ActuatorStage {
                 motor_rad_s,
                 pwm_us: pwm,
                 safe_state: self.state,
-                _reserved: 0,
+                write_ns: 0,
                 commands_sent: 0,
                 send_failures: 0,
             },
@@ -259,6 +279,39 @@ mod tests {
     fn in_range(c: &Config, p: &[u16; 4]) -> bool {
         p.iter()
             .all(|&x| x >= c.pwm.disarmed_us.min(c.pwm.min_us) && x <= c.pwm.max_us)
+    }
+
+    #[test]
+    fn forced_failsafe_ramps_down_and_needs_a_disarm_to_rearm() {
+        let c = Config::default_config();
+        let mut s = ActuatorStage::new(&c);
+        let ms = 1_000_000u64;
+        let hover = Vehicle::from_config(&c.vehicle).weight_n();
+        let good = s.process(&control(0, true, hover), 0);
+        // fresh, valid, armed inputs: still the failsafe runs
+        let h = s.forced_failsafe(&control(ms, true, hover), ms);
+        assert_eq!((s.state(), h.pwm_us), (safe_state::HOLD, good.pwm_us));
+        assert_eq!(
+            h.sensor_time_us,
+            ms / 1000,
+            "the command answers the input it overrides"
+        );
+        s.forced_failsafe(
+            &control(ms + (c.actuator.hold_ms as u64 + 1) * ms, true, hover),
+            ms + (c.actuator.hold_ms as u64 + 1) * ms,
+        );
+        assert_eq!(s.state(), safe_state::RAMP_DOWN);
+        let d = s.forced_failsafe(&control(10_000 * ms, true, hover), 10_000 * ms);
+        assert_eq!(
+            (s.state(), d.pwm_us),
+            (safe_state::DISARMED, [c.pwm.disarmed_us; 4])
+        );
+        assert_eq!(s.counters.forced_failsafe_inputs, 3);
+        // the pilot disarms (still forced), then re-arms normally
+        s.forced_failsafe(&control(10_001 * ms, false, 0.0), 10_001 * ms);
+        let back = s.process(&control(10_002 * ms, true, hover), 10_002 * ms);
+        assert_eq!(s.state(), safe_state::NOMINAL);
+        assert!(back.pwm_us.iter().all(|&p| p > c.pwm.min_us));
     }
 
     #[test]

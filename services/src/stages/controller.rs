@@ -5,8 +5,8 @@
 //! only armed, airborne and on a valid, non-degraded estimate.
 
 use ipc_types::{
-    attitude_status, control_flags, rc_flags, AttitudeSample, ControlSample, RcSample,
-    LAYOUT_VERSION,
+    actuator_flags, attitude_status, control_flags, rc_flags, safe_state, ActuatorSample,
+    AttitudeSample, ControlSample, ParamSample, RcSample, LAYOUT_VERSION,
 };
 use serde::Serialize;
 
@@ -32,6 +32,11 @@ pub struct ControllerCounters {
     pub disarms: u64,
     pub arm_refused: u64,
     pub saturated_cycles: u64,
+    /// Live parameter samples that changed the law, and those refused.
+    pub param_updates: u64,
+    pub param_refused: u64,
+    /// Restarts that resumed the arm state the actuator reported.
+    pub resumed_armed: u64,
 }
 
 pub struct ControllerStage {
@@ -44,6 +49,9 @@ pub struct ControllerStage {
     last_rc: Option<RcSample>,
     last_sensor_us: Option<u64>,
     saturated: bool,
+    /// The configuration the live parameters are applied to.
+    config: Config,
+    params_revision: Option<u64>,
     pub counters: ControllerCounters,
 }
 
@@ -60,8 +68,96 @@ impl ControllerStage {
             last_rc: None,
             last_sensor_us: None,
             saturated: false,
+            config: c.clone(),
+            params_revision: None,
             counters: ControllerCounters::default(),
         }
+    }
+
+    /// Applies live parameters (from the telemetry process), validated like
+    /// the configuration. A new kind builds the new law (its integrators
+    /// start at zero); new gains of the running law are set in place, so its
+    /// integrators and derivative memory carry on (bumpless). Not a
+    /// per-sample step: called only when a sample arrives. Returns whether
+    /// the law changed.
+    pub fn apply_params(&mut self, p: &ParamSample) -> Result<bool, String> {
+        let next = match crate::params::apply_sample(&self.config, p) {
+            Ok(n) => n,
+            Err(e) => {
+                self.counters.param_refused += 1;
+                return Err(e);
+            }
+        };
+        self.params_revision = Some(p.revision);
+        let changed = next.controller != self.config.controller;
+        let c = &next.controller;
+        if c.kind != self.config.controller.kind {
+            self.law = AttitudeController::from_config(c);
+        } else if changed {
+            let limit = Vec3::from(c.torque_limit_nm);
+            match &mut self.law {
+                AttitudeController::PdLike(l) => {
+                    l.alpha = c.pd.alpha;
+                    l.gamma1 = Vec3::from(c.pd.gamma1);
+                    l.torque_limit_nm = limit;
+                }
+                AttitudeController::PidLike(l) => {
+                    l.alpha = c.pid.alpha;
+                    l.gamma1 = Vec3::from(c.pid.gamma1);
+                    l.k1 = c.pid.k1;
+                    l.k2 = c.pid.k2;
+                    l.integral_limit_nm = c.pid.integral_limit_nm;
+                    l.torque_limit_nm = limit;
+                }
+                AttitudeController::Nested(l) => {
+                    let n = &c.nested;
+                    l.k = n.k;
+                    l.gamma = n.gamma;
+                    l.kp = n.kp;
+                    l.kd = n.kd;
+                    l.derivative_time_constant_s =
+                        1.0 / (core::f64::consts::TAU * n.derivative_cutoff_hz);
+                    l.integral_limit_rad_s = n.integral_limit_rad_s;
+                    l.rate_limit_rad_s = n.rate_limit_rad_s;
+                    l.torque_limit_nm = limit;
+                }
+            }
+        }
+        if changed {
+            self.counters.param_updates += 1;
+        }
+        self.config = next;
+        Ok(changed)
+    }
+
+    /// Revision of the last live-parameter sample applied (None: the
+    /// configuration's values).
+    pub fn params_revision(&self) -> Option<u64> {
+        self.params_revision
+    }
+
+    /// A controller (re)started while the actuator reports the vehicle
+    /// armed resumes armed: in flight, one that came up disarmed would
+    /// command the motors off, since arming needs the switch's off → on edge
+    /// and the switch is already on. The evidence is the actuator's last
+    /// output (ARMED and not failsafe-DISARMED); the RC still rules from the
+    /// next frame on (a switch that is off disarms). Returns whether it resumed.
+    pub fn resume_from_actuator(&mut self, a: &ActuatorSample, att: &AttitudeSample) -> bool {
+        if self.rc.armed()
+            || a.flags & actuator_flags::ARMED == 0
+            || a.safe_state == safe_state::DISARMED
+        {
+            return false;
+        }
+        let yaw = if att.status & attitude_status::VALID != 0 {
+            att.euler_rad[2]
+        } else {
+            f64::NAN
+        };
+        self.rc.resume_armed(yaw);
+        self.law.reset();
+        self.counters.resumed_armed += 1;
+        true
     }
 
     /// Keeps the newest RC frame (frames arrive at ~50 Hz; the attitude at 1 kHz).
@@ -279,6 +375,91 @@ mod tests {
         let out = s.process(&a, 0);
         assert_ne!(out.flags & control_flags::INPUT_INVALID, 0);
         assert_eq!(out.torque_nm, [0.0; 3]);
+    }
+
+    #[test]
+    fn live_gains_reach_the_law_and_bad_ones_are_refused() {
+        let c = Config::default_config();
+        let mut s = ControllerStage::new(&c);
+        let ok = attitude_status::VALID;
+        s.on_rc(&rc(1000, false, 971));
+        s.process(&att(1000, Quat::IDENTITY, ok), 0);
+        s.on_rc(&rc(2000, true, 971));
+        s.process(&att(2000, Quat::IDENTITY, ok), 0);
+        let tilt = Quat::from_euler(0.17, 0.0, 0.0);
+        s.on_rc(&rc(3000, true, 1532));
+        let before = s.process(&att(3000, tilt, ok), 0).torque_nm[0];
+        // (6.10) at rest: τ = −α q_e, so doubling α doubles the torque
+        let tuned = crate::params::set(&c, "ATT_PD_ALPHA", 9.0).unwrap();
+        let p = crate::params::to_sample(&tuned, 1, 0);
+        assert_eq!(s.apply_params(&p), Ok(true));
+        assert_eq!(s.params_revision(), Some(1));
+        let after = s.process(&att(4000, tilt, ok), 0).torque_nm[0];
+        assert!((after / before - 2.0).abs() < 1e-9, "{before} → {after}");
+        // the same values again change nothing
+        assert_eq!(s.apply_params(&p), Ok(false));
+        // a new kind switches the law
+        let pid = crate::params::set(&tuned, "ATT_CTRL_KIND", 1.0).unwrap();
+        assert_eq!(
+            s.apply_params(&crate::params::to_sample(&pid, 2, 0)),
+            Ok(true)
+        );
+        let out = s.process(&att(5000, tilt, ok), 0);
+        assert_eq!(out.controller_id, ipc_types::controller_id::PID_LIKE);
+        // out of range: refused, the law stays
+        let mut bad = crate::params::to_sample(&pid, 3, 0);
+        bad.pid_alpha = -1.0;
+        let e = s.apply_params(&bad).unwrap_err();
+        assert!(e.contains("controller.pid.alpha"), "{e}");
+        assert_eq!(s.counters.param_refused, 1);
+        assert_eq!(s.params_revision(), Some(2));
+    }
+
+    #[test]
+    fn a_restart_in_flight_resumes_the_arm_state_the_actuator_reports() {
+        let c = Config::default_config();
+        let ok = attitude_status::VALID;
+        let hover = rc(5000, true, 1532);
+        let actuator = |flags: u32, state: u32| ActuatorSample {
+            layout_version: LAYOUT_VERSION,
+            flags,
+            safe_state: state,
+            ..ActuatorSample::default()
+        };
+        let level = att(5000, Quat::from_euler(0.0, 0.0, 0.4), ok);
+        // Without the actuator's word the switch (already on) does not arm:
+        // the motors would be commanded off in flight.
+        let mut fresh = ControllerStage::new(&c);
+        fresh.on_rc(&hover);
+        assert_eq!(fresh.process(&level, 0).flags & control_flags::ARMED, 0);
+        // The actuator holds (armed, failsafe HOLD): resume armed, ψ_d from the estimate.
+        let mut s = ControllerStage::new(&c);
+        s.on_rc(&hover);
+        let holding = actuator(
+            actuator_flags::ARMED | actuator_flags::FAILSAFE,
+            safe_state::HOLD,
+        );
+        assert!(s.resume_from_actuator(&holding, &level));
+        let out = s.process(&att(6000, Quat::from_euler(0.0, 0.0, 0.4), ok), 0);
+        assert_ne!(out.flags & control_flags::ARMED, 0);
+        assert!(out.thrust_n > 10.0, "hover thrust: {}", out.thrust_n);
+        assert!((out.euler_desired_rad[2] - 0.4).abs() < 1e-6);
+        assert_eq!((s.counters.resumed_armed, s.counters.arms), (1, 0));
+        // The RC still rules: the switch off disarms at the next frame.
+        s.on_rc(&rc(7000, false, 1532));
+        assert_eq!(
+            s.process(&att(7000, Quat::IDENTITY, ok), 0).flags & control_flags::ARMED,
+            0
+        );
+        // A disarmed or failsafe-disarmed actuator is no reason to arm.
+        for a in [
+            actuator(0, safe_state::NOMINAL),
+            actuator(actuator_flags::FAILSAFE, safe_state::DISARMED),
+        ] {
+            let mut s = ControllerStage::new(&c);
+            s.on_rc(&hover);
+            assert!(!s.resume_from_actuator(&a, &level));
+        }
     }
 
     #[test]

@@ -3,12 +3,16 @@
 //! autopilot's timestamps), plus the watchdog step that propagates on the
 //! last gyro when a sample misses its deadline.
 
-use ipc_types::{attitude_status, imu_valid, AttitudeSample, ImuSample, Trace, LAYOUT_VERSION};
+use ipc_types::{
+    attitude_status, imu_valid, AttitudeSample, ImuSample, ParamSample, Trace, LAYOUT_VERSION,
+};
 use serde::Serialize;
 
 use crate::config::Config;
 use crate::estimation::initial::initial_attitude;
-use crate::estimation::observer::{AttitudeEstimator, Estimate, MagInput, ObserverError};
+use crate::estimation::observer::{
+    AttitudeEstimator, Estimate, Gains, MagInput, ObserverError, ObserverSettings,
+};
 use crate::math::{Quat, Vec3};
 
 /// After (re)initialisation the estimate is flagged CONVERGING this long.
@@ -26,6 +30,8 @@ pub struct EstimatorCounters {
     pub missed_deadlines: u64,
     pub max_missed_in_row: u32,
     pub initialisations: u64,
+    /// Live parameter samples that changed the observer.
+    pub param_updates: u64,
 }
 
 pub struct EstimatorStage {
@@ -46,6 +52,8 @@ pub struct EstimatorStage {
     last_trace: Trace,
     last_gyro: Vec3,
     rate_hz: f64,
+    /// The configuration the live parameters are applied to.
+    config: Config,
     pub counters: EstimatorCounters,
 }
 
@@ -74,8 +82,32 @@ impl EstimatorStage {
             last_trace: Trace::default(),
             last_gyro: Vec3::zeros(),
             rate_hz: c.pipeline.imu_rate_hz,
+            config: c.clone(),
             counters: EstimatorCounters::default(),
         })
+    }
+
+    /// Applies live observer gains and prefilter cutoffs (from the
+    /// telemetry process), validated like the configuration; Q̂ and b̂ are
+    /// kept. Called only when a sample arrives. Returns whether the
+    /// observer changed.
+    pub fn apply_params(&mut self, p: &ParamSample) -> Result<bool, String> {
+        let next = crate::params::apply_sample(&self.config, p)?;
+        let changed = next.observer != self.config.observer;
+        if changed {
+            let s = ObserverSettings::from_config(&next.observer, next.vehicle.gravity_m_s2);
+            self.est
+                .set_gains(s.gains, s.accel_cutoff_hz, s.mag_cutoff_hz)
+                .map_err(|e| e.to_string())?;
+            self.counters.param_updates += 1;
+        }
+        self.config = next;
+        Ok(changed)
+    }
+
+    /// The observer gains in use.
+    pub fn gains(&self) -> Gains {
+        self.est.settings().gains
     }
 
     /// Whether the first usable sample has set the initial attitude.
@@ -275,6 +307,41 @@ mod tests {
         assert_eq!(last.unwrap().status & attitude_status::VALID, 0);
         let back = s.process(&imu(100_000, [0.0; 3])).unwrap();
         assert_ne!(back.status & attitude_status::VALID, 0);
+    }
+
+    #[test]
+    fn live_observer_gains_keep_the_state() {
+        let c = Config::default_config();
+        let mut s = EstimatorStage::new(&c).unwrap();
+        let mut twin = EstimatorStage::new(&c).unwrap();
+        for k in 1..500 {
+            s.process(&imu(1000 * k, [0.0, 0.0, 0.2]));
+            twin.process(&imu(1000 * k, [0.0, 0.0, 0.2]));
+        }
+        let tuned = crate::params::set(&c, "OBS_K1", 1.6).unwrap();
+        let tuned = crate::params::set(&tuned, "OBS_ACC_CUT", 20.0).unwrap();
+        assert_eq!(
+            s.apply_params(&crate::params::to_sample(&tuned, 1, 0)),
+            Ok(true)
+        );
+        assert_eq!(s.gains().k1, 1.6);
+        assert_eq!(s.est.settings().accel_cutoff_hz, 20.0);
+        // the next step starts from the same state: Q̂ moves by one step only
+        let a = s.process(&imu(500_000, [0.0, 0.0, 0.2])).unwrap();
+        let b = twin.process(&imu(500_000, [0.0, 0.0, 0.2])).unwrap();
+        let d = Quat::from_array(a.q).inverse().mul(&Quat::from_array(b.q));
+        assert!(d.angle() < 1e-4, "{}", d.angle());
+        // a controller-only change leaves the observer alone
+        let ctl = crate::params::set(&tuned, "ATT_PD_ALPHA", 5.0).unwrap();
+        assert_eq!(
+            s.apply_params(&crate::params::to_sample(&ctl, 2, 0)),
+            Ok(false)
+        );
+        // k3 ≤ k4 is refused (Section 4.1)
+        let mut bad = crate::params::to_sample(&ctl, 3, 0);
+        bad.observer_k[3] = 0.05;
+        assert!(s.apply_params(&bad).unwrap_err().contains("observer.k3"));
+        assert_eq!(s.gains().k4, 0.01);
     }
 
     #[test]

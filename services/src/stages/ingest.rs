@@ -57,6 +57,13 @@ fn finite_within(v: &[f32; 3], limit: f64) -> bool {
         .all(|x| x.is_finite() && (*x as f64).abs() <= limit)
 }
 
+/// The calibrated value too: a published valid field is within the limit
+/// the estimator applies (a raw reading at the edge of the range can leave it
+/// after the bias or (4.17)).
+fn within(v: &Vec3, limit: f64) -> bool {
+    v.iter().all(|x| x.is_finite() && x.abs() <= limit)
+}
+
 fn vec3(v: &[f32; 3]) -> Vec3 {
     Vec3::new(v[0] as f64, v[1] as f64, v[2] as f64)
 }
@@ -112,7 +119,8 @@ impl IngestStage {
             ..ImuSample::default()
         };
         if f.fields_updated & fields::GYRO == fields::GYRO {
-            if !finite_within(&f.gyro_rad_s, self.gyro_limit) {
+            let g = vec3(&f.gyro_rad_s) - self.gyro_bias;
+            if !finite_within(&f.gyro_rad_s, self.gyro_limit) || !within(&g, self.gyro_limit) {
                 self.counters.gyro_invalid += 1;
             } else {
                 if f.gyro_rad_s == self.last_gyro {
@@ -125,22 +133,24 @@ impl IngestStage {
                     self.counters.gyro_stuck += 1;
                 } else {
                     valid |= imu_valid::GYRO;
-                    s.gyro_rad_s = (vec3(&f.gyro_rad_s) - self.gyro_bias).into();
+                    s.gyro_rad_s = g.into();
                 }
             }
         }
         if f.fields_updated & fields::ACCEL == fields::ACCEL {
-            if finite_within(&f.accel_m_s2, self.accel_limit) {
+            let a = vec3(&f.accel_m_s2) - self.accel_bias;
+            if finite_within(&f.accel_m_s2, self.accel_limit) && within(&a, self.accel_limit) {
                 valid |= imu_valid::ACCEL;
-                s.accel_m_s2 = (vec3(&f.accel_m_s2) - self.accel_bias).into();
+                s.accel_m_s2 = a.into();
             } else {
                 self.counters.accel_invalid += 1;
             }
         }
         if f.fields_updated & fields::MAG == fields::MAG {
-            if finite_within(&f.mag_gauss, self.mag_limit) {
+            let m = self.mag.apply(&vec3(&f.mag_gauss));
+            if finite_within(&f.mag_gauss, self.mag_limit) && within(&m, self.mag_limit) {
                 valid |= imu_valid::MAG | imu_valid::MAG_FRESH;
-                s.mag_gauss = self.mag.apply(&vec3(&f.mag_gauss)).into();
+                s.mag_gauss = m.into();
             } else {
                 self.counters.mag_invalid += 1;
             }
@@ -274,6 +284,22 @@ mod tests {
             .chain(&out.accel_m_s2)
             .chain(&out.mag_gauss)
             .all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn a_field_valid_after_calibration_only_is_published_valid() {
+        // Raw 3.9 G is inside the 4 G range, but (4.17) scales it beyond:
+        // the estimator would refuse it, so ingest marks it invalid.
+        let mut s = stage();
+        let mut f = fields_at(1000, [0.0; 3]);
+        f.mag_gauss = [3.9, 0.0, 0.0];
+        let out = s.imu(&f, 0, 0).unwrap();
+        assert_eq!(out.valid & imu_valid::MAG, 0);
+        assert_eq!(s.counters.mag_invalid, 1);
+        // the bias moves a gyro reading at the limit past it
+        let mut f = fields_at(2000, [0.0; 3]);
+        f.gyro_rad_s = [-34.899, 0.0, 0.0];
+        assert_eq!(s.imu(&f, 0, 0).unwrap().valid & imu_valid::GYRO, 0);
     }
 
     #[test]

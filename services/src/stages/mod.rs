@@ -10,8 +10,10 @@
 //! | [`estimator`] | `ImuSample` | `AttitudeSample` |
 //! | [`controller`] | `AttitudeSample`, `RcSample` | `ControlSample` |
 //! | [`actuator`] | `ControlSample` | motor command, `ActuatorSample` |
+//! | [`readback`] | SERVO_OUTPUT_RAW, `ActuatorSample` | `ReadbackSample` |
 
 pub mod actuator;
 pub mod controller;
 pub mod estimator;
 pub mod ingest;
+pub mod readback;

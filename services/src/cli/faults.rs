@@ -1,0 +1,108 @@
+//! `quadctl faults`: the fault-injection campaign of docs/failsafe.md —
+//! kill -9 of every pipeline process, link outages and corruption, bad IMU
+//! data, a magnetometer disturbance, a full log disk, refused
+//! configurations and layouts, stale shared memory — and its table:
+//! fault, trials, detected, time-to-safe (p50 / max), recovered, data lost,
+//! with the targets beside it. Exit status 1 when a target is missed.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use super::CliError;
+use crate::config::Config;
+use crate::faults::campaign::{self, Part};
+use crate::faults::Options;
+
+#[derive(Debug, Clone, Args)]
+pub struct FaultsArgs {
+    /// Configuration file the flights start from [default: the built-in config/default.toml]
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// kill -9 trials per pipeline process
+    #[arg(long, default_value_t = 20)]
+    pub kill_trials: usize,
+    /// 200 ms link outages
+    #[arg(long, default_value_t = 5)]
+    pub outage_trials: usize,
+    /// Seed of the kill order and phases (and of the crafted frames)
+    #[arg(long, default_value_t = 6)]
+    pub seed: u64,
+    /// Where the run folders go
+    #[arg(long, default_value = "runs/faults")]
+    pub runs_dir: PathBuf,
+    /// Also print every trial
+    #[arg(long)]
+    pub verbose: bool,
+    /// Print the report as JSON on stdout (the table goes to stderr)
+    #[arg(long)]
+    pub json: bool,
+    /// Run only these parts [default: all]
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub only: Vec<Part>,
+}
+
+pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
+    let base = match &args.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default_config(),
+    };
+    let problems = base.validate();
+    if !problems.is_empty() {
+        return Err(CliError::Usage(problems.join("\n")));
+    }
+    let exe = std::env::current_exe().map_err(|e| CliError::Runtime(e.to_string()))?;
+    let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
+        .to_string()
+        .replace([':', '-'], "");
+    let dir = args.runs_dir.join(stamp);
+    let o = Options {
+        exe,
+        dir: dir.clone(),
+        base,
+        seed: args.seed,
+        kill_trials: args.kill_trials,
+        outage_trials: args.outage_trials,
+        progress: true,
+    };
+    let start = std::time::Instant::now();
+    let parts = if args.only.is_empty() {
+        Part::ALL.to_vec()
+    } else {
+        args.only.clone()
+    };
+    let report = campaign::run(&o, &parts).map_err(|e| CliError::Runtime(e.to_string()))?;
+    let table = report.to_table();
+    if args.verbose {
+        for t in &report.trials {
+            eprintln!(
+                "{:<36} {} {}",
+                t.fault,
+                if t.passed() { "ok  " } else { "FAIL" },
+                t.detail
+            );
+        }
+    }
+    if args.json {
+        eprintln!("{table}");
+        println!(
+            "{}",
+            serde_json::to_string(&report).map_err(|e| CliError::Runtime(e.to_string()))?
+        );
+    } else {
+        println!("{table}");
+        for f in report.failures() {
+            println!("missed: {f}");
+        }
+    }
+    eprintln!(
+        "campaign: {:.0} s, run folders under {}",
+        start.elapsed().as_secs_f64(),
+        dir.display()
+    );
+    if report.passed() {
+        Ok(())
+    } else {
+        Err(CliError::Runtime("fault campaign: targets missed".into()))
+    }
+}

@@ -1,0 +1,316 @@
+//! `quadctl plot <log>`: the thesis's figures from a flight log — the
+//! estimation plot of Fig. 4.2 (estimated and true roll, pitch, yaw, and
+//! the estimator's error), the tracking plots of Figs. 6.2, 6.3 and
+//! 6.9–6.13 (estimated vs reference attitude, motor PWM) and a latency
+//! histogram — and `quadctl export <log> --csv <dir>` (one CSV per topic).
+//!
+//! A log is a ULog file written by the logger, or a run folder
+//! `runs/<ts>/` (its `flight.ulg`, else the launcher's `flight.csv`).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+
+use super::CliError;
+use crate::math::Quat;
+use crate::report::plots;
+use crate::report::summary::Row;
+use crate::report::ulog::{self, TopicData, UlogFile};
+
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// flight.ulg, or a run folder (runs/<ts>/)
+    pub log: PathBuf,
+    /// Folder for the PNGs [default: the log's folder]
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Plot from this time on, s since the log's start (e.g. one step of Fig. 6.3)
+    #[arg(long)]
+    pub from_s: Option<f64>,
+    /// Plot up to this time, s since the log's start
+    #[arg(long)]
+    pub to_s: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// A ULog file (flight.ulg) or a run folder holding one
+    pub log: PathBuf,
+    /// Write `<stem>_<topic>_<instance>.csv` for every topic here
+    #[arg(long)]
+    pub csv: PathBuf,
+}
+
+fn usage(e: impl std::fmt::Display) -> CliError {
+    CliError::Usage(e.to_string())
+}
+
+/// The ULog file a log argument names.
+fn ulog_path(log: &Path) -> Option<PathBuf> {
+    if log.is_dir() {
+        let p = log.join("flight.ulg");
+        p.is_file().then_some(p)
+    } else {
+        Some(log.to_path_buf())
+    }
+}
+
+fn col<'a>(t: &'a TopicData, name: &str) -> Result<&'a [f64], String> {
+    t.column(name)
+        .ok_or_else(|| format!("topic {} has no field {name}", t.name))
+}
+
+fn cols<'a, const N: usize>(t: &'a TopicData, name: &str) -> Result<[&'a [f64]; N], String> {
+    let mut out: [&[f64]; N] = [&[]; N];
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = col(t, &format!("{name}[{i}]"))?;
+    }
+    Ok(out)
+}
+
+/// Rows of the figures from a log written by the logger: the control
+/// samples joined with the attitude, truth (NaN without a simulator) and
+/// actuator samples of the same IMU sample; time from the log's start.
+pub fn rows_from_ulog(log: &UlogFile) -> Result<Vec<Row>, String> {
+    let need = |n: &str| {
+        log.topic(n)
+            .ok_or_else(|| format!("the log has no {n} topic (not written by quadctl's logger?)"))
+    };
+    let (att, ctl) = (need("attitude")?, need("control")?);
+    let base = log.start_timestamp_us as f64;
+    let deg = |v: f64| v.to_degrees();
+
+    let a_seq = col(att, "imu_seq")?;
+    let a_q: [&[f64]; 4] = cols(att, "q")?;
+    let a_e: [&[f64]; 3] = cols(att, "euler_rad")?;
+    let estimate: HashMap<u64, usize> = a_seq
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (*s as u64, i))
+        .collect();
+
+    let truth = match log.topic("truth") {
+        Some(t) => {
+            let seq = col(t, "imu_seq")?;
+            Some((
+                seq.iter()
+                    .enumerate()
+                    .map(|(i, s)| (*s as u64, i))
+                    .collect::<HashMap<_, _>>(),
+                cols::<4>(t, "q")?,
+                cols::<3>(t, "euler_rad")?,
+            ))
+        }
+        None => None,
+    };
+    let actuator = match log.topic("actuator") {
+        Some(t) => {
+            let seq = col(t, "imu_seq")?;
+            Some((
+                seq.iter()
+                    .enumerate()
+                    .map(|(i, s)| (*s as u64, i))
+                    .collect::<HashMap<_, _>>(),
+                cols::<4>(t, "pwm_us")?,
+                col(t, "hop_latency_us[3]")?,
+            ))
+        }
+        None => None,
+    };
+
+    let c_t = col(ctl, "timestamp")?;
+    let c_seq = col(ctl, "imu_seq")?;
+    let c_flags = col(ctl, "flags")?;
+    let c_e: [&[f64]; 3] = cols(ctl, "euler_desired_rad")?;
+    let mut rows = Vec::with_capacity(ctl.len());
+    for i in 0..ctl.len() {
+        let seq = c_seq[i] as u64;
+        let Some(&a) = estimate.get(&seq) else {
+            continue;
+        };
+        let q_est = Quat::new(a_q[0][a], a_q[1][a], a_q[2][a], a_q[3][a]);
+        let (truth_deg, angle) = match truth
+            .as_ref()
+            .and_then(|(m, q, e)| m.get(&seq).map(|&j| (j, q, e)))
+        {
+            Some((j, q, e)) => {
+                let q_true = Quat::new(q[0][j], q[1][j], q[2][j], q[3][j]);
+                (
+                    [deg(e[0][j]), deg(e[1][j]), deg(e[2][j])],
+                    q_est.inverse().mul(&q_true).angle().to_degrees(),
+                )
+            }
+            None => ([f64::NAN; 3], f64::NAN),
+        };
+        let (pwm_us, latency_ns) = match actuator
+            .as_ref()
+            .and_then(|(m, p, l)| m.get(&seq).map(|&j| (j, p, l)))
+        {
+            Some((j, p, l)) => (
+                [
+                    p[0][j] as u16,
+                    p[1][j] as u16,
+                    p[2][j] as u16,
+                    p[3][j] as u16,
+                ],
+                l[j].is_finite().then(|| (l[j] * 1e3) as u64),
+            ),
+            None => ([0; 4], None),
+        };
+        rows.push(Row {
+            t_s: (c_t[i] - base) * 1e-6,
+            reference_deg: [deg(c_e[0][i]), deg(c_e[1][i]), deg(c_e[2][i])],
+            estimate_deg: [deg(a_e[0][a]), deg(a_e[1][a]), deg(a_e[2][a])],
+            truth_deg,
+            estimator_angle_deg: angle,
+            pwm_us,
+            armed: (c_flags[i] as u32) & ipc_types::control_flags::ARMED != 0,
+            latency_ns,
+        });
+    }
+    rows.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    rows.dedup_by(|a, b| a.t_s == b.t_s);
+    Ok(rows)
+}
+
+/// Rows from the launcher's `flight.csv` (no latencies: the column may be empty).
+fn rows_from_flight_csv(path: &Path) -> Result<Vec<Row>, CliError> {
+    let names = [
+        "t_s",
+        "roll_ref_deg",
+        "pitch_ref_deg",
+        "yaw_ref_deg",
+        "roll_est_deg",
+        "pitch_est_deg",
+        "yaw_est_deg",
+        "roll_true_deg",
+        "pitch_true_deg",
+        "yaw_true_deg",
+        "estimator_err_deg",
+        "pwm1",
+        "pwm2",
+        "pwm3",
+        "pwm4",
+        "armed",
+    ];
+    let t = crate::io::read_columns(path, &names, &[], &[])?;
+    Ok(t.rows
+        .iter()
+        .map(|r| Row {
+            t_s: r[0],
+            reference_deg: [r[1], r[2], r[3]],
+            estimate_deg: [r[4], r[5], r[6]],
+            truth_deg: [r[7], r[8], r[9]],
+            estimator_angle_deg: r[10],
+            pwm_us: [r[11] as u16, r[12] as u16, r[13] as u16, r[14] as u16],
+            armed: r[15] != 0.0,
+            latency_ns: None,
+        })
+        .collect())
+}
+
+/// Loads the rows a log argument names, and a label for the titles.
+pub fn load_rows(log: &Path) -> Result<(Vec<Row>, String), CliError> {
+    if let Some(p) = ulog_path(log) {
+        let file = ulog::read(&p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+        let rows = rows_from_ulog(&file).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+        let label = file.info.get("sys_mcu").map_or("flight".to_string(), |s| {
+            s.replace("companion computer, ", "")
+        });
+        return Ok((rows, label));
+    }
+    let csv = log.join("flight.csv");
+    if csv.is_file() {
+        return Ok((rows_from_flight_csv(&csv)?, "flight".into()));
+    }
+    Err(usage(format!(
+        "{}: no flight.ulg or flight.csv in this folder",
+        log.display()
+    )))
+}
+
+pub fn plot(args: &PlotArgs) -> Result<(), CliError> {
+    let (mut rows, label) = load_rows(&args.log)?;
+    let from = args.from_s.unwrap_or(f64::NEG_INFINITY);
+    let to = args.to_s.unwrap_or(f64::INFINITY);
+    if from.is_nan() || to.is_nan() || from >= to {
+        return Err(usage(format!("--from-s {from} must be before --to-s {to}")));
+    }
+    rows.retain(|r| r.t_s >= from && r.t_s <= to);
+    if rows.is_empty() {
+        return Err(usage(
+            "no samples in the log (or in the --from-s/--to-s window)",
+        ));
+    }
+    let out = match &args.out {
+        Some(o) => o.clone(),
+        None if args.log.is_dir() => args.log.clone(),
+        None => args
+            .log
+            .parent()
+            .map_or(PathBuf::from("."), Path::to_path_buf),
+    };
+    std::fs::create_dir_all(&out)
+        .map_err(|e| CliError::Runtime(format!("{}: {e}", out.display())))?;
+    let figures = [
+        (
+            "estimation.png",
+            plots::estimation_figure(
+                &rows,
+                &format!("Estimated vs true attitude (Fig. 4.2), {label}"),
+                &out.join("estimation.png"),
+            ),
+        ),
+        (
+            "attitude.png",
+            plots::attitude_figure(
+                &rows,
+                &format!("{label}: estimated vs reference attitude, motor PWM (Figs. 6.2, 6.3, 6.9-6.13)"),
+                &out.join("attitude.png"),
+            ),
+        ),
+    ];
+    for (name, r) in figures {
+        match r {
+            Ok(()) => println!("{}", out.join(name).display()),
+            Err(e) => return Err(CliError::Runtime(format!("{name}: {e}"))),
+        }
+    }
+    let lat: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| r.latency_ns)
+        .map(|l| l as f64 / 1e3)
+        .collect();
+    if lat.is_empty() {
+        eprintln!("quadctl plot: no latencies in this log: latency.png skipped");
+    } else {
+        plots::latency_figure(
+            &lat,
+            "IMU received → motor command sent",
+            &out.join("latency.png"),
+        )
+        .map_err(|e| CliError::Runtime(format!("latency.png: {e}")))?;
+        println!("{}", out.join("latency.png").display());
+    }
+    Ok(())
+}
+
+pub fn export(args: &ExportArgs) -> Result<(), CliError> {
+    let p = ulog_path(&args.log).ok_or_else(|| {
+        usage(format!(
+            "{}: no flight.ulg in this folder",
+            args.log.display()
+        ))
+    })?;
+    let file = ulog::read(&p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+    let stem = p
+        .file_stem()
+        .map_or("flight".into(), |s| s.to_string_lossy().into_owned());
+    let files = ulog::export_csv(&file, &args.csv, &stem)
+        .map_err(|e| CliError::Runtime(format!("{}: {e}", args.csv.display())))?;
+    for f in files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}

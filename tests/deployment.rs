@@ -1,0 +1,983 @@
+//! Companion-computer deployment against the simulated Pixhawk over a
+//! pseudo-terminal — the code path of a real serial port: `quadctl launch`'s
+//! preflight (passing, with the IMU stream negotiated up from the sim's
+//! PX4-like 50 Hz default, and each failure with exit status 2), the
+//! supervised pipeline through a link outage and a USB unplug, both output
+//! backends flying, ArduPilot's SYSID_MYGCS check, the read-back's warning
+//! and failsafe, and `quadctl calibrate gyro|accel|mag|rc|esc`.
+//!
+//! Every test starts real processes under its own instance name and kills
+//! their whole process group when it ends (also on failure).
+
+mod common;
+
+use std::os::unix::net::UnixDatagram;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{instance, quadctl, run_quadctl, scratch, wait_file};
+use serde_json::Value;
+use services::config::Config;
+
+/// A process started in its own process group; the group (the process and
+/// whatever it spawned) gets SIGTERM, then SIGKILL, when the guard drops.
+struct Group {
+    child: Option<std::process::Child>,
+}
+
+impl Group {
+    fn spawn(cmd: &mut Command) -> Group {
+        cmd.process_group(0);
+        Group {
+            child: Some(cmd.spawn().expect("spawn")),
+        }
+    }
+
+    fn pid(&self) -> i32 {
+        self.child.as_ref().map_or(0, |c| c.id() as i32)
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: kill takes no pointers; the group is our child's.
+        unsafe { libc::kill(-self.pid(), sig) };
+    }
+
+    fn signal_leader(&self, sig: i32) {
+        // SAFETY: as in `signal`.
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+
+    /// Waits for the leader to exit, up to `timeout`.
+    fn wait(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let start = Instant::now();
+        let c = self.child.as_mut()?;
+        while start.elapsed() < timeout {
+            if let Ok(Some(s)) = c.try_wait() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+}
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        if self.child.is_some() {
+            self.signal(libc::SIGTERM);
+            let _ = self.wait(Duration::from_secs(2));
+            self.signal(libc::SIGKILL);
+            if let Some(mut c) = self.child.take() {
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+fn workspace() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The simulated Pixhawk alone, real time, behind a stable device symlink.
+struct Sim {
+    _group: Group,
+    dir: PathBuf,
+    device: PathBuf,
+}
+
+impl Sim {
+    fn start(dir: &Path, name: &str, sets: &[&str]) -> Sim {
+        let device = dir.join("ttyPX4");
+        let link_file = dir.join("sim.url");
+        let _ = std::fs::remove_file(&link_file);
+        let mut cmd = Command::new(quadctl());
+        cmd.args(["process", "sim", "--duration-s", "120"])
+            .arg("--set")
+            // Its own instance: the sim's truth topic is not the pipeline's.
+            .arg(format!("pipeline.instance=\"{}-sim\"", instance(name)))
+            .args([
+                "--set",
+                "processes.sim.priority=0",
+                "--set",
+                "processes.sim.core=-1",
+            ])
+            .arg("--link-file")
+            .arg(&link_file)
+            .arg("--control-socket")
+            .arg(dir.join("sim.sock"))
+            .arg("--device-link")
+            .arg(&device)
+            .arg("--status-file")
+            .arg(dir.join("sim.status.json"))
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join("sim.log")).unwrap());
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        let group = Group::spawn(&mut cmd);
+        wait_file(&link_file, Duration::from_secs(10));
+        Sim {
+            _group: group,
+            dir: dir.to_path_buf(),
+            device,
+        }
+    }
+
+    fn url(&self) -> String {
+        format!("serial:{}:921600", self.device.display())
+    }
+
+    fn control(&self, json: &str) {
+        let s = UnixDatagram::unbound().unwrap();
+        s.send_to(json.as_bytes(), self.dir.join("sim.sock"))
+            .expect("sim control socket");
+    }
+
+    fn status(&self) -> Value {
+        status(&self.dir.join("sim.status.json"))
+    }
+}
+
+fn status(path: &Path) -> Value {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(Value::Null)
+}
+
+fn num(v: &Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for p in path {
+        x = &x[*p];
+    }
+    x.as_f64().unwrap_or(f64::NAN)
+}
+
+/// Polls `f` until it holds or `timeout` passes.
+fn eventually(timeout: Duration, what: &str, mut f: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !f() {
+        assert!(
+            start.elapsed() < timeout,
+            "timed out after {timeout:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A vehicle overlay of config/companion.toml: this test's instance, the
+/// sim's device, calibrated values, unpinned, normal scheduling.
+fn vehicle_config(dir: &Path, name: &str, url: &str, extra: &str) -> PathBuf {
+    let p = dir.join("vehicle.toml");
+    let text = format!(
+        r#"base = "{companion}"
+[pipeline]
+instance = "{inst}"
+[link]
+url = "{url}"
+heartbeat_timeout_ms = 1200
+[calibration]
+gyro_bias_rad_s = [0.0031, -0.0019, 0.0011]
+accel_bias_m_s2 = [0.051, -0.039, 0.081]
+mag_scale = [0.7216, 0.6997, 0.8478]
+mag_misalignment_rad = [-0.0437, -0.0106, 0.0066]
+mag_offset = [-0.0032, -0.0351, 0.0392]
+[rc]
+roll = {{ min_us = 969 }}
+[pwm]
+max_us = 2061
+[processes.ingest]
+core = -1
+priority = 0
+[processes.estimator]
+core = -1
+priority = 0
+[processes.controller]
+core = -1
+priority = 0
+[processes.actuator]
+core = -1
+priority = 0
+{extra}"#,
+        companion = workspace().join("config/companion.toml").display(),
+        inst = instance(name),
+    );
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn preflight(dir: &Path, config: &Path, sets: &[&str]) -> Output {
+    let mut args = vec!["launch", "--preflight-only", "--config"];
+    let c = config.display().to_string();
+    args.push(&c);
+    for s in sets {
+        args.push("--set");
+        args.push(s);
+    }
+    run_quadctl(&args, dir, Duration::from_secs(30))
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Asserts exit status 2 and a FAIL line for `check` mentioning `reason`.
+fn assert_fails(o: &Output, check: &str, reason: &str) {
+    let t = text(o);
+    assert_eq!(o.status.code(), Some(2), "exit status 2 expected:\n{t}");
+    let line = t
+        .lines()
+        .find(|l| l.contains("FAIL"))
+        .unwrap_or_else(|| panic!("no FAIL line:\n{t}"));
+    assert!(
+        line.contains(check) && line.contains(reason),
+        "FAIL {check} … {reason} expected:\n{t}"
+    );
+    assert!(t.contains(&format!("preflight failed: {check}")), "{t}");
+    assert!(!t.contains("preflight passed"), "{t}");
+}
+
+/// The number after `key` in `line`, e.g. "HIGHRES_IMU 1000 Hz" → 1000.
+fn number_after(line: &str, key: &str) -> f64 {
+    let rest = &line[line
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} not in {line:?}"))
+        + key.len()..];
+    rest.split_whitespace().next().unwrap().parse().unwrap()
+}
+
+// ---------------------------------------------------------------- preflight
+
+#[test]
+fn preflight_passes_and_negotiates_the_imu_rate_up_from_the_default() {
+    let dir = scratch("dep-preflight-ok");
+    // The sim streams HIGHRES_IMU at a PX4-like 50 Hz until asked.
+    let sim = Sim::start(
+        &dir,
+        "dep-preflight-ok",
+        &["autopilot.imu_default_rate_hz=50.0"],
+    );
+    // Root (or LimitRTPRIO) shows the real-time probe passing.
+    let prio = if services::runtime::rt::realtime_permitted(80) {
+        "80"
+    } else {
+        "0"
+    };
+    let cfg = vehicle_config(&dir, "dep-preflight-ok", &sim.url(), "");
+    let set = format!("processes.ingest.priority={prio}");
+    let o = preflight(&dir, &cfg, &[&set]);
+    let t = text(&o);
+    println!("{t}");
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("preflight passed"), "{t}");
+    for check in [
+        "link URL",
+        "CPU cores",
+        "calibration",
+        "shared memory",
+        "device",
+        "heartbeat",
+        "streams",
+        "link budget",
+        "timesync",
+    ] {
+        assert!(
+            t.lines().any(|l| l.contains(check) && !l.contains("FAIL")),
+            "{check} missing:\n{t}"
+        );
+    }
+    let streams = t.lines().find(|l| l.contains("HIGHRES_IMU")).unwrap();
+    let after = number_after(streams, "HIGHRES_IMU");
+    let before = number_after(streams, "(");
+    assert!(
+        (40.0..=60.0).contains(&before),
+        "the default stream runs at ~50 Hz before the request: {streams}"
+    );
+    assert!(
+        after >= 900.0,
+        "SET_MESSAGE_INTERVAL brought it to the configured 1 kHz: {streams}"
+    );
+    assert!(streams.contains("accepted"), "{streams}");
+    assert!(t.contains("PX4 (system 1, component 1), disarmed"), "{t}");
+}
+
+#[test]
+fn preflight_fails_without_device_heartbeat_cores_calibration_or_link() {
+    let dir = scratch("dep-preflight-fail");
+    let name = "dep-preflight-fail";
+    // No device at that path.
+    let missing = format!("serial:{}/ttyNONE:921600", dir.display());
+    let cfg = vehicle_config(&dir, name, &missing, "");
+    assert_fails(&preflight(&dir, &cfg, &[]), "device", "No such file");
+
+    // A device nobody answers on: a pseudo-terminal whose other side is silent.
+    let silent = services::link::pty::Pty::open().unwrap();
+    let url = format!("serial:{}:921600", silent.path().display());
+    let cfg = vehicle_config(&dir, name, &url, "");
+    let start = Instant::now();
+    assert_fails(
+        &preflight(&dir, &cfg, &["link.heartbeat_timeout_ms=300"]),
+        "heartbeat",
+        "no autopilot HEARTBEAT within 0.3 s",
+    );
+    assert!(start.elapsed() < Duration::from_secs(10));
+
+    // A core the machine does not have.
+    assert_fails(
+        &preflight(&dir, &cfg, &["processes.estimator.core=1000"]),
+        "CPU cores",
+        "processes.estimator.core = 1000",
+    );
+
+    // The shipped companion.toml: never calibrated.
+    let uncalibrated = dir.join("uncalibrated.toml");
+    std::fs::write(
+        &uncalibrated,
+        format!(
+            "base = \"{}\"\n[pipeline]\ninstance = \"{}\"\n[link]\nurl = \"{url}\"\n[processes.ingest]\ncore = -1\npriority = 0\n\
+             [processes.estimator]\ncore = -1\npriority = 0\n[processes.controller]\ncore = -1\npriority = 0\n\
+             [processes.actuator]\ncore = -1\npriority = 0\n",
+            workspace().join("config/companion.toml").display(),
+            instance(name)
+        ),
+    )
+    .unwrap();
+    let o = preflight(&dir, &uncalibrated, &[]);
+    assert_fails(
+        &o,
+        "calibration",
+        "calibration.gyro_bias_rad_s (quadctl calibrate gyro)",
+    );
+    let t = text(&o);
+    for what in ["accel", "mag", "rc", "esc"] {
+        assert!(
+            t.contains(&format!("quadctl calibrate {what}")),
+            "{what}: {t}"
+        );
+    }
+
+    // The launcher-only "sim" link.
+    assert_fails(
+        &preflight(&dir, &cfg, &["link.url=\"sim\""]),
+        "link URL",
+        "simulated Pixhawk",
+    );
+}
+
+#[test]
+fn preflight_fails_when_real_time_is_not_permitted() {
+    let dir = scratch("dep-preflight-rt");
+    let cfg = vehicle_config(&dir, "dep-preflight-rt", "serial:/dev/null:921600", "");
+    // SAFETY: geteuid takes nothing.
+    let root = unsafe { libc::geteuid() } == 0;
+    // Drop to `nobody` (no CAP_SYS_NICE) with RLIMIT_RTPRIO 0: what a plain
+    // user gets without the unit's LimitRTPRIO.
+    let mut cmd = Command::new("prlimit");
+    cmd.arg("--rtprio=0:0");
+    if root {
+        cmd.args([
+            "setpriv",
+            "--reuid=65534",
+            "--regid=65534",
+            "--clear-groups",
+            "--inh-caps=-all",
+        ]);
+    }
+    let o = cmd
+        .arg(quadctl())
+        .args(["launch", "--preflight-only", "--config"])
+        .arg(&cfg)
+        .args(["--set", "processes.controller.priority=80"])
+        .current_dir(&dir)
+        .output()
+        .expect("prlimit/setpriv (util-linux) run quadctl");
+    assert_fails(&o, "real time", "SCHED_FIFO 80 refused");
+    assert!(text(&o).contains("LimitRTPRIO"), "{}", text(&o));
+}
+
+#[test]
+fn preflight_refuses_a_live_instance_and_cleans_a_dead_one() {
+    let dir = scratch("dep-preflight-shm");
+    let name = "dep-preflight-shm";
+    let cfg = vehicle_config(
+        &dir,
+        name,
+        &format!("serial:{}/none:921600", dir.display()),
+        "",
+    );
+    // One pipeline process of this instance, alive.
+    let mut est = Group::spawn(
+        Command::new(quadctl())
+            .args(["process", "estimator", "--config"])
+            .arg(&cfg)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let pid = est.pid();
+    eventually(Duration::from_secs(10), "the estimator's services", || {
+        !services::cli::link_session::instance_in_use(&instance(name))
+            .live_nodes
+            .is_empty()
+    });
+    let o = preflight(&dir, &cfg, &[]);
+    assert_fails(&o, "shared memory", &format!("estimator-{pid}"));
+    // Killed: its node is dead; the preflight removes it and goes on (to the
+    // missing device).
+    est.signal(libc::SIGKILL);
+    est.wait(Duration::from_secs(5));
+    let o = preflight(&dir, &cfg, &[]);
+    let t = text(&o);
+    let shm = t
+        .lines()
+        .find(|l| l.contains("shared memory"))
+        .unwrap_or_else(|| panic!("{t}"));
+    assert!(shm.contains("ok"), "{t}");
+    // Its resources are gone (removed by the preflight, or by any other
+    // iceoryx2 process that started meanwhile: each cleans dead nodes).
+    let left = services::cli::link_session::instance_in_use(&instance(name));
+    assert_eq!(
+        (left.live_nodes.len(), left.dead_nodes, left.services),
+        (0, 0, 0),
+        "{shm}"
+    );
+    assert_fails(&o, "device", "No such file");
+}
+
+#[test]
+fn preflight_fails_when_the_imu_stream_is_too_slow_or_the_autopilot_is_the_wrong_one() {
+    let dir = scratch("dep-preflight-rate");
+    let name = "dep-preflight-rate";
+    // PX4 with IMU_INTEG_RATE 250: HIGHRES_IMU never exceeds the sensor rate.
+    let sim = Sim::start(
+        &dir,
+        name,
+        &["sim.imu.rate_hz=250.0", "sim.physics_substeps=4"],
+    );
+    let cfg = vehicle_config(&dir, name, &sim.url(), "");
+    let o = preflight(&dir, &cfg, &[]);
+    assert_fails(&o, "streams", "the estimator needs 1000 Hz");
+    let t = text(&o);
+    let line = t.lines().find(|l| l.contains("FAIL")).unwrap();
+    let hz = number_after(line, "HIGHRES_IMU");
+    assert!((200.0..=260.0).contains(&hz), "{line}");
+    assert!(line.contains("IMU_INTEG_RATE"), "{line}");
+    drop(sim);
+
+    // An ArduPilot vehicle with the PX4 backend configured.
+    let dir = scratch("dep-preflight-ap");
+    let sim = Sim::start(
+        &dir,
+        "dep-preflight-ap",
+        &["actuator.backend=\"ardupilot_rc_override\""],
+    );
+    let cfg = vehicle_config(&dir, "dep-preflight-ap", &sim.url(), "");
+    assert_fails(
+        &preflight(&dir, &cfg, &[]),
+        "heartbeat",
+        "does not drive ArduPilot",
+    );
+}
+
+// ---------------------------------------------------------------- launch
+
+#[test]
+fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
+    let dir = scratch("dep-launch");
+    let name = "dep-launch";
+    let sim = Sim::start(&dir, name, &[]);
+    let cfg = vehicle_config(&dir, name, &sim.url(), "");
+    let run = dir.join("run");
+    let out = std::fs::File::create(dir.join("launch.out")).unwrap();
+    let mut launch = Group::spawn(
+        Command::new(quadctl())
+            .args(["launch", "--status-interval-s", "0.5", "--config"])
+            .arg(&cfg)
+            .arg("--run-dir")
+            .arg(&run)
+            .current_dir(&dir)
+            .stdout(out.try_clone().unwrap())
+            .stderr(out),
+    );
+    let ingest = || status(&run.join("ingest.status.json"));
+    let actuator = || status(&run.join("actuator.status.json"));
+    // Up: ingest asked for 1 kHz (the sim starts at 50 Hz) and the motor
+    // commands reach the sim.
+    eventually(Duration::from_secs(20), "the pipeline at 1 kHz", || {
+        num(&ingest(), &["imu_rate_hz"]) >= 900.0 && num(&actuator(), &["commands_sent"]) > 500.0
+    });
+    assert!(num(&ingest(), &["stream_requests"]) >= 1.0);
+    let received = |s: &Sim| num(&s.status(), &["commands_received"]);
+    let before = received(&sim);
+    eventually(Duration::from_secs(5), "commands at the sim", || {
+        received(&sim) > before
+    });
+
+    // The autopilot falls silent longer than link.heartbeat_timeout_ms.
+    sim.control(r#"{"cmd":"link_outage","duration_ms":2500}"#);
+    eventually(
+        Duration::from_secs(10),
+        "a reconnect after the outage",
+        || num(&ingest(), &["reconnects"]) >= 1.0,
+    );
+    let imu = || num(&ingest(), &["counters", "imu_received"]);
+    let n = imu();
+    eventually(
+        Duration::from_secs(10),
+        "IMU samples after the outage",
+        || imu() > n + 500.0,
+    );
+
+    // The USB cable: the device goes away (hang-up, path gone) and comes back
+    // as a new pty behind the same path, its streams at their defaults.
+    let reconnects = num(&ingest(), &["reconnects"]);
+    let requests = num(&ingest(), &["stream_requests"]);
+    sim.control(r#"{"cmd":"unplug","duration_ms":1500}"#);
+    eventually(Duration::from_secs(5), "the unplug seen", || {
+        num(&ingest(), &["reconnects"]) > reconnects
+    });
+    eventually(Duration::from_secs(5), "the sim unplugged", || {
+        num(&sim.status(), &["unplugs"]) >= 1.0
+    });
+    let before = received(&sim);
+    eventually(Duration::from_secs(15), "commands after the replug", || {
+        received(&sim) > before + 200.0
+    });
+    eventually(Duration::from_secs(10), "1 kHz negotiated again", || {
+        num(&ingest(), &["imu_rate_hz"]) >= 900.0 && num(&ingest(), &["stream_requests"]) > requests
+    });
+    assert!(
+        num(&actuator(), &["link_reopens"]) >= 1.0,
+        "the actuator reopened the device: {}",
+        actuator()
+    );
+
+    // SIGTERM: the launcher stops its children and exits 0.
+    launch.signal_leader(libc::SIGTERM);
+    let st = launch
+        .wait(Duration::from_secs(10))
+        .expect("launch stops on SIGTERM");
+    let t = std::fs::read_to_string(dir.join("launch.out")).unwrap();
+    assert!(st.success(), "{t}");
+    for expect in [
+        "preflight passed",
+        "ingest started",
+        "link DISCONNECTED",
+        "link connected, IMU",
+        "stopped after",
+    ] {
+        assert!(t.contains(expect), "{expect:?} missing:\n{t}");
+    }
+    assert!(!t.contains("restarted"), "no process crashed:\n{t}");
+}
+
+// ---------------------------------------------------------------- backends
+
+/// Flies `--lockstep` for `duration_s` with `sets`; returns the run folder.
+fn fly(dir: &Path, duration_s: &str, sets: &[&str]) -> PathBuf {
+    let mut args = vec![
+        "fly",
+        "--lockstep",
+        "--quiet",
+        "--no-plots",
+        "--json",
+        "--runs-dir",
+        "runs",
+        "--duration-s",
+        duration_s,
+    ];
+    for s in sets {
+        args.push("--set");
+        args.push(s);
+    }
+    let o = run_quadctl(&args, dir, Duration::from_secs(120));
+    assert!(o.status.success(), "quadctl fly failed:\n{}", text(&o));
+    std::fs::read_dir(dir.join("runs"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path()
+}
+
+/// Highest altitude in truth.csv, m.
+fn max_altitude_m(run: &Path) -> f64 {
+    let t = std::fs::read_to_string(run.join("truth.csv")).unwrap();
+    let mut lines = t.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "p_d").unwrap();
+    lines
+        .filter_map(|l| l.split(',').nth(col)?.parse::<f64>().ok())
+        .map(|d| -d)
+        .fold(f64::MIN, f64::max)
+}
+
+fn check_flight(run: &Path, backend: &str) {
+    let alt = max_altitude_m(run);
+    assert!(alt > 1.0, "{backend}: took off (max altitude {alt:.2} m)");
+    let sim = status(&run.join("sim.status.json"));
+    assert_eq!(num(&sim, &["commands_ignored"]), 0.0, "{backend}: {sim}");
+    assert!(
+        num(&sim, &["commands_received"]) > 5000.0,
+        "{backend}: {sim}"
+    );
+    assert_eq!(
+        num(&sim, &["offboard_loss_events"]),
+        0.0,
+        "{backend}: {sim}"
+    );
+    // The read-back follows the flight without a false alarm.
+    let ingest = status(&run.join("ingest.status.json"));
+    assert!(
+        num(&ingest, &["readback", "matched"]) > 300.0,
+        "{backend}: {ingest}"
+    );
+    assert_eq!(
+        num(&ingest, &["readback", "warnings"]),
+        0.0,
+        "{backend}: {ingest}"
+    );
+}
+
+#[test]
+fn both_output_backends_fly_against_the_sim() {
+    let dir = scratch("dep-px4");
+    check_flight(&fly(&dir, "9", &[]), "px4_actuator_target");
+    // ArduPilot: RC override from the GCS id (SYSID_MYGCS = 255).
+    let dir = scratch("dep-ardupilot");
+    let run = fly(
+        &dir,
+        "9",
+        &[
+            "actuator.backend=\"ardupilot_rc_override\"",
+            "link.system_id=255",
+        ],
+    );
+    check_flight(&run, "ardupilot_rc_override");
+    assert_eq!(
+        num(
+            &status(&run.join("sim.status.json")),
+            &["overrides_refused_sysid"]
+        ),
+        0.0
+    );
+}
+
+#[test]
+fn ardupilot_takes_rc_override_only_from_sysid_mygcs() {
+    use services::link::frame::{FrameEncoder, FrameParser};
+    use services::link::{messages, Link};
+    let dir = scratch("dep-mygcs");
+    let sim = Sim::start(
+        &dir,
+        "dep-mygcs",
+        &[
+            "actuator.backend=\"ardupilot_rc_override\"",
+            "autopilot.gcs_system_id=255",
+        ],
+    );
+    let mut link = Link::open(&sim.url().parse().unwrap()).unwrap();
+    // It introduces itself as ArduPilot.
+    let mut parser = FrameParser::new();
+    let mut buf = [0u8; 4096];
+    let mut autopilot = None;
+    let start = Instant::now();
+    while autopilot.is_none() && start.elapsed() < Duration::from_secs(5) {
+        let n = link.recv(&mut buf, Duration::from_millis(100)).unwrap();
+        parser.push(&buf[..n], |_, m| {
+            if let messages::MavMessage::HEARTBEAT(h) = m {
+                autopilot = Some(h.autopilot);
+            }
+        });
+    }
+    assert_eq!(
+        autopilot,
+        Some(mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA)
+    );
+    let cmd = messages::rc_channels_override(&[1100, 1100, 1100, 1100], 1, 1);
+    for (sysid, count) in [(1u8, 20), (255u8, 30)] {
+        let mut enc = FrameEncoder::new(sysid, 191);
+        for _ in 0..count {
+            link.send(enc.encode(&cmd)).unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    eventually(Duration::from_secs(5), "the sim's counters", || {
+        num(&sim.status(), &["commands_received"]) >= 30.0
+    });
+    let s = sim.status();
+    assert_eq!(num(&s, &["overrides_refused_sysid"]), 20.0, "{s}");
+    assert_eq!(num(&s, &["commands_received"]), 30.0, "{s}");
+}
+
+// ---------------------------------------------------------------- read-back
+
+#[test]
+fn readback_warns_then_fails_safe_when_the_outputs_differ_from_the_commands() {
+    let dir = scratch("dep-readback");
+    let mut child = Group::spawn(
+        Command::new(quadctl())
+            // The actuator's hold and ramp run on the wall clock, which a
+            // lockstep flight outruns: a short ramp reaches DISARMED in time.
+            .args([
+                "fly",
+                "--lockstep",
+                "--quiet",
+                "--no-plots",
+                "--json",
+                "--runs-dir",
+                "runs",
+                "--duration-s",
+                "7",
+            ])
+            .args(["--set", "actuator.ramp_down_s=0.2"])
+            .current_dir(&dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let mut sock = None;
+    eventually(Duration::from_secs(20), "the sim's control socket", || {
+        sock = std::fs::read_dir(dir.join("runs"))
+            .ok()
+            .and_then(|mut d| d.next())
+            .and_then(|e| e.ok())
+            .map(|e| e.path().join("sim.sock"))
+            .filter(|p| p.exists());
+        sock.is_some()
+    });
+    let run = sock.as_ref().unwrap().parent().unwrap().to_path_buf();
+    // Output 1 runs 150 µs above the command whenever armed (from 2 s).
+    UnixDatagram::unbound()
+        .unwrap()
+        .send_to(
+            br#"{"cmd":"output_fault","motor":1,"offset_us":150,"duration_ms":1e9}"#,
+            sock.unwrap(),
+        )
+        .unwrap();
+    assert!(child
+        .wait(Duration::from_secs(120))
+        .expect("the flight ends")
+        .success());
+    let ingest = status(&run.join("ingest.status.json"));
+    assert!(num(&ingest, &["readback", "warnings"]) >= 1.0, "{ingest}");
+    assert!(num(&ingest, &["readback", "failsafes"]) >= 1.0, "{ingest}");
+    assert!(
+        num(&ingest, &["readback", "max_error_us"]) >= 140.0,
+        "{ingest}"
+    );
+    let log = std::fs::read_to_string(run.join("ingest.log")).unwrap();
+    let warn = log
+        .find("read-back warning")
+        .unwrap_or_else(|| panic!("{log}"));
+    let fail = log
+        .find("read-back FAILSAFE")
+        .unwrap_or_else(|| panic!("{log}"));
+    assert!(warn < fail, "the warning comes first:\n{log}");
+    // The actuator took the failsafe: ramped down and disarmed within the 7 s.
+    let act = status(&run.join("actuator.status.json"));
+    assert!(num(&act, &["readback_failsafes"]) >= 1.0, "{act}");
+    assert!(
+        num(&act, &["counters", "forced_failsafe_inputs"]) > 100.0,
+        "{act}"
+    );
+    assert!(num(&act, &["counters", "ramp_downs"]) >= 1.0, "{act}");
+    assert_eq!(
+        num(&act, &["safe_state"]),
+        ipc_types::safe_state::DISARMED as f64,
+        "{act}"
+    );
+    // and what it commanded at the end is the disarmed pulse on every motor
+    let flight = std::fs::read_to_string(run.join("flight.csv")).unwrap();
+    let last: Vec<&str> = flight.lines().last().unwrap().split(',').collect();
+    assert_eq!(
+        &last[11..15],
+        &["971"; 4],
+        "{}",
+        flight.lines().last().unwrap()
+    );
+}
+
+// ---------------------------------------------------------------- calibrate
+
+fn calibrate(dir: &Path, what: &str, cfg: &Path, extra: &[&str]) -> Output {
+    let c = cfg.display().to_string();
+    let mut args = vec!["calibrate", what, "--config", &c];
+    args.extend_from_slice(extra);
+    run_quadctl(&args, dir, Duration::from_secs(60))
+}
+
+/// A script that never arms: the vehicle rests level on the ground.
+const REST: &str = r#"{t_s=0.0, name="rest", ramp_s=0.0, armed=false, mode_us=1000, roll_us=1513, pitch_us=1500, yaw_us=1516, throttle_us=971, pilot=false, altitude_m=0.0}"#;
+
+#[test]
+fn calibrate_gyro_and_accel_recover_the_sims_biases_at_rest() {
+    let dir = scratch("dep-cal-rest");
+    let name = "dep-cal-rest";
+    let keyframes = format!("sim.script.keyframes=[{REST}]");
+    // Constant biases (no random walk): the truth is the configured value.
+    let sim = Sim::start(
+        &dir,
+        name,
+        &[
+            &keyframes,
+            "sim.imu.gyro_bias_walk_rad_s_rt_s=0.0",
+            "sim.imu.accel_bias_walk_m_s2_rt_s=0.0",
+        ],
+    );
+    let cfg = vehicle_config(&dir, name, &sim.url(), "");
+    for what in ["gyro", "accel"] {
+        let o = calibrate(&dir, what, &cfg, &["--duration-s", "3"]);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(
+            text(&o).contains(&format!("wrote calibration.{what}")),
+            "{}",
+            text(&o)
+        );
+    }
+    let c = Config::load(&cfg).unwrap();
+    let truth = Config::default_config().sim.imu;
+    for i in 0..3 {
+        // 3 s of BMI055 noise (0.014 °/s/√Hz, 150 µg/√Hz): σ of the mean
+        // ≈ 1e-4 rad/s and 9e-4 m/s²; the bounds are 5 σ.
+        let g = c.calibration.gyro_bias_rad_s[i] - truth.gyro_bias_rad_s[i];
+        assert!(
+            g.abs() < 5e-4,
+            "gyro axis {i}: {:?} vs {:?}",
+            c.calibration.gyro_bias_rad_s,
+            truth.gyro_bias_rad_s
+        );
+        let a = c.calibration.accel_bias_m_s2[i] - truth.accel_bias_m_s2[i];
+        assert!(
+            a.abs() < 4.5e-3,
+            "accel axis {i}: {:?} vs {:?}",
+            c.calibration.accel_bias_m_s2,
+            truth.accel_bias_m_s2
+        );
+    }
+    // the overlay's other keys and comments survive
+    let text_now = std::fs::read_to_string(&cfg).unwrap();
+    assert!(
+        text_now.contains("base = ") && text_now.contains("mag_scale = [0.7216"),
+        "{text_now}"
+    );
+
+    // A vehicle that moves is refused (and nothing is written).
+    sim.control(
+        r#"{"cmd":"turntable","pitch_rate_deg_s":30.0,"roll_rate_deg_s":40.0,"duration_s":20.0}"#,
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    let o = calibrate(&dir, "gyro", &cfg, &["--duration-s", "1"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("the vehicle moved"), "{}", text(&o));
+    assert_eq!(
+        Config::load(&cfg).unwrap().calibration.gyro_bias_rad_s,
+        c.calibration.gyro_bias_rad_s
+    );
+}
+
+#[test]
+fn calibrate_mag_on_the_turntable_recovers_4_16() {
+    let dir = scratch("dep-cal-mag");
+    let name = "dep-cal-mag";
+    let keyframes = format!("sim.script.keyframes=[{REST}]");
+    // 500 Hz magnetometer: 1000 samples in 2 s.
+    let sim = Sim::start(&dir, name, &[&keyframes, "sim.mag.rate_hz=500.0"]);
+    let cfg = vehicle_config(&dir, name, &sim.url(), "");
+    // At rest the samples span nothing: the fit refuses.
+    let o = calibrate(&dir, "mag", &cfg, &[]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("rotate the vehicle"), "{}", text(&o));
+    // On the turntable: pitch 270 °/s, roll 650 °/s about the turned x axis.
+    sim.control(
+        r#"{"cmd":"turntable","pitch_rate_deg_s":270.0,"roll_rate_deg_s":650.0,"duration_s":20.0}"#,
+    );
+    let o = calibrate(&dir, "mag", &cfg, &["--samples", "1500"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let c = Config::load(&cfg).unwrap().calibration;
+    let (eps, delta, rho) = (
+        [0.7215, 0.6998, 0.8479],
+        [-0.0438, -0.0106, 0.0065],
+        [-0.0033, -0.0350, 0.0393],
+    );
+    for i in 0..3 {
+        assert!(
+            (c.mag_scale[i] - eps[i]).abs() < 3e-3,
+            "ε: {:?}",
+            c.mag_scale
+        );
+        assert!(
+            (c.mag_misalignment_rad[i] - delta[i]).abs() < 4e-3,
+            "δ: {:?}",
+            c.mag_misalignment_rad
+        );
+        assert!(
+            (c.mag_offset[i] - rho[i]).abs() < 2e-3,
+            "ϱ: {:?}",
+            c.mag_offset
+        );
+    }
+}
+
+/// Keyframe `name` at `t_s`: all sticks at (roll, pitch, yaw, throttle).
+fn keyframe(t_s: f64, name: &str, s: [u16; 4]) -> String {
+    format!(
+        "{{t_s={t_s:.1}, name=\"{name}\", ramp_s=0.3, armed=false, mode_us=1000, roll_us={}, pitch_us={}, yaw_us={}, throttle_us={}, pilot=false, altitude_m=0.0}}",
+        s[0], s[1], s[2], s[3]
+    )
+}
+
+#[test]
+fn calibrate_rc_and_esc_record_table_5_1_from_the_sticks() {
+    let dir = scratch("dep-cal-rc");
+    let name = "dep-cal-rc";
+    // The transmitter of Table 5.1 (the sim's [rc]); the pilot sweeps every
+    // stick at 3–5 s (for rc) and the throttle at 11–13 s (for esc).
+    let centre = [1513, 1500, 1516, 971];
+    let frames = [
+        keyframe(0.0, "rest", centre),
+        keyframe(3.0, "low", [968, 955, 968, 971]),
+        keyframe(4.0, "high", [2062, 2045, 2062, 2062]),
+        keyframe(5.0, "centre", centre),
+        keyframe(11.0, "throttle_up", [1513, 1500, 1516, 2062]),
+        keyframe(12.0, "throttle_down", centre),
+    ];
+    let keyframes = format!("sim.script.keyframes=[{}]", frames.join(", "));
+    let sim = Sim::start(&dir, name, &[&keyframes, "sim.script.end_s=60.0"]);
+    // This vehicle's file starts with another transmitter's values.
+    let cfg = vehicle_config(
+        &dir,
+        name,
+        &sim.url(),
+        "[rc.pitch]\nmin_us = 1000\ntrim_us = 1500\nmax_us = 2000\n",
+    );
+    let o = calibrate(&dir, "rc", &cfg, &["--duration-s", "6.5"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let c = Config::load(&cfg).unwrap();
+    let r = &c.rc;
+    let got = |ch: &services::config::RcChannel| (ch.min_us, ch.trim_us, ch.max_us);
+    assert_eq!(got(&r.pitch), (955, 1500, 2045), "{}", text(&o));
+    assert_eq!(got(&r.roll), (968, 1513, 2062));
+    assert_eq!(got(&r.throttle), (971, 971, 2062));
+    assert_eq!(got(&r.yaw), (968, 1516, 2062));
+    // the channel assignment is untouched
+    assert_eq!((r.pitch.channel, r.roll.channel), (1, 2));
+
+    // ESC range from the throttle's endpoints (wait for the second sweep).
+    eventually(Duration::from_secs(20), "the sim at 8 s", || {
+        num(&sim.status(), &["sim_time_s"]) > 8.0
+    });
+    let o = calibrate(&dir, "esc", &cfg, &["--duration-s", "6"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("PWM_MAIN_MIN") && text(&o).contains("ESC_CALIBRATION"),
+        "{}",
+        text(&o)
+    );
+    let p = Config::load(&cfg).unwrap().pwm;
+    assert_eq!((p.min_us, p.max_us, p.disarmed_us), (971, 2062, 971));
+}

@@ -1,0 +1,214 @@
+//! Fault injection without real-time timing (docs/failsafe.md): bad IMU
+//! data from the simulated Pixhawk (lockstep, deterministic) and crafted
+//! frames on a pty (NaN, ±Inf, huge, stuck, time backwards, sequence gaps),
+//! a magnetometer disturbance against a clean flight, the truth log on a
+//! full disk, refusals at start (out-of-range gain, unknown key, a topic of
+//! another layout or version), a zero-length deadline wait, and the
+//! supervisor's backoff. Each runs the same library code as `quadctl faults`.
+
+mod common;
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use common::{quadctl, scratch};
+use services::faults::{campaign, checks, crafted, Options, Report};
+use services::process::supervisor::Role;
+
+fn options(name: &str) -> Options {
+    Options::ci(quadctl(), scratch(name))
+}
+
+fn check(r: &Report, what: &str) {
+    let table = r.to_table();
+    eprintln!("{what}\n{table}");
+    assert!(
+        r.passed(),
+        "{what}: targets missed:\n{}\n\n{table}",
+        r.failures().join("\n")
+    );
+    assert!(!r.trials.is_empty());
+}
+
+fn row(r: &Report, fault: &str) -> services::faults::Row {
+    r.rows()
+        .into_iter()
+        .find(|x| x.fault == fault)
+        .unwrap_or_else(|| panic!("no row {fault:?} in\n{}", r.to_table()))
+}
+
+#[test]
+fn imu_faults_of_the_simulated_pixhawk_are_rejected_counted_and_the_attitude_stays_sane() {
+    let r = campaign::sensor_flight(&options("faults-sensors")).expect("sensor flight");
+    check(&r, "sensor faults (lockstep)");
+    // Each window's samples lost their valid bit at ingest and the
+    // estimator flagged running without that sensor.
+    for (fault, min_lost) in [
+        ("IMU: gyro NaN", 200),
+        ("IMU: accel NaN", 300),
+        ("IMU: gyro dropout", 50),
+        ("IMU: accel dropout", 300),
+        // 300 ms frozen: all but the first STUCK_SAMPLES refused
+        ("IMU: gyro frozen", 300 - 50),
+    ] {
+        let x = row(&r, fault);
+        assert!(x.lost >= min_lost, "{fault}: {x:?}");
+    }
+    assert!(row(&r, "IMU: gyro spikes 100 rad/s").lost > 5);
+    assert!(row(&r, "IMU: mag spikes 50 G").lost > 0);
+    // The frozen gyro is refused after STUCK_SAMPLES equal readings.
+    let frozen = row(&r, "IMU: gyro frozen");
+    assert!(frozen.safe_max_ms.unwrap() <= 50.0, "{frozen:?}");
+}
+
+#[test]
+fn crafted_frames_are_rejected_and_counted_exactly() {
+    let o = options("faults-crafted");
+    let out = crafted::run(&o).expect("crafted frames");
+    assert!(
+        out.mismatches.is_empty(),
+        "{}\ningest: {}\nestimator: {}",
+        out.mismatches.join("\n"),
+        out.ingest,
+        out.estimator
+    );
+    check(&out.report, "crafted HIGHRES_IMU frames");
+    let e = out.expected;
+    // The script really has every kind of bad input.
+    assert!(e.gyro_invalid >= 20 && e.accel_invalid >= 20 && e.mag_invalid >= 20);
+    assert!(e.imu_time_rejected >= 10 && e.imu_time_gaps >= 3 && e.sequence_gaps >= 10);
+    assert!(e.gyro_stuck >= 5 && e.corrupted >= 5 && e.garbage_bytes >= 100);
+    assert_eq!(out.imu.len() as u64, e.imu_published());
+}
+
+#[test]
+fn a_magnetometer_disturbance_moves_yaw_but_not_roll_or_pitch() {
+    // (4.5): the magnetometer's correction acts only about û_B.
+    let r = campaign::mag_flights(&options("faults-mag")).expect("mag flights");
+    check(&r, "magnetometer disturbance");
+}
+
+#[test]
+fn a_full_log_disk_costs_rows_not_the_flight_and_every_row_is_counted() {
+    let r = campaign::disk_full_flight(&options("faults-disk"), std::path::Path::new("/dev/full"))
+        .expect("disk-full flight");
+    check(&r, "truth log on /dev/full");
+    let t = &r.trials[0];
+    assert!(t.lost >= 8000, "{t:?}");
+}
+
+#[test]
+fn processes_refuse_a_bad_config_or_a_foreign_layout_with_a_clear_message() {
+    // The issue's own example, verbatim.
+    let dir = scratch("faults-refuse-cmd");
+    let out = common::run_quadctl(
+        &["process", "controller", "--set", "controller.pd.alpha=-1"],
+        &dir,
+        Duration::from_secs(30),
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("controller.pd.alpha"), "{stderr}");
+    // Every pipeline process, each bad input; foreign layouts and versions.
+    let r = checks::refusals(&options("faults-refusals")).expect("refusals");
+    check(&r, "refusals");
+    assert_eq!(row(&r, "config: out-of-range gain, unknown key").trials, 16);
+    assert_eq!(row(&r, "topic: foreign sample layout").trials, 4);
+    assert!(row(&r, "topic: foreign layout version").lost > 0);
+}
+
+#[test]
+fn a_wait_on_a_deadline_already_due_returns_at_once() {
+    // iceoryx2's own timed_wait maps a zero timeout to SO_RCVTIMEO 0, which
+    // blocks until the next sample: the estimator's watchdog and the
+    // actuator's failsafe wait on deadlines that can be due.
+    use ipc_types::{ControlSample, TopicSubscriber};
+    let (node, _) =
+        services::runtime::node::create(&format!("it-zero-wait-{}", std::process::id()))
+            .expect("node");
+    let inst = common::instance("zero-wait");
+    let sub = TopicSubscriber::<ControlSample>::open(&node, &inst).expect("subscriber");
+    let _publ = ipc_types::TopicPublisher::<ControlSample>::open(&node, &inst).expect("publisher");
+    for timeout in [
+        Duration::ZERO,
+        Duration::from_nanos(300),
+        Duration::from_micros(1500),
+    ] {
+        let t = Instant::now();
+        sub.wait(timeout).expect("wait");
+        let took = t.elapsed();
+        assert!(
+            took < timeout + Duration::from_millis(50),
+            "wait({timeout:?}) took {took:?}"
+        );
+    }
+    // And the timeout is precise (poll's high-resolution timer, not the
+    // 4 ms tick of a socket timeout): the median of 1.5 ms waits is < 3 ms.
+    let mut v: Vec<Duration> = (0..15)
+        .map(|_| {
+            let t = Instant::now();
+            sub.wait(Duration::from_micros(1500)).expect("wait");
+            t.elapsed()
+        })
+        .collect();
+    v.sort();
+    assert!(v[7] < Duration::from_millis(3), "{v:?}");
+}
+
+#[test]
+fn the_supervisor_backs_off_a_crash_loop_and_starts_over_after_a_healthy_run() {
+    use services::process::supervisor::{ChildSpec, EventKind, Supervisor};
+    let dir = scratch("faults-backoff");
+    let mut sup = Supervisor::new().expect("supervisor");
+    let spec = |role, script: &str| ChildSpec {
+        role,
+        args: vec!["-c".into(), script.into()],
+        log: dir.join("child.log"),
+        restart: true,
+        program: Some(PathBuf::from("/bin/sh")),
+    };
+    // Dies at once, over and over: 50, 100, 200 ms between restarts.
+    sup.spawn(spec(Role::Ingest, "exit 3")).unwrap();
+    // Runs 1.2 s (healthy), then dies: each restart comes after 50 ms.
+    sup.spawn(spec(Role::Controller, "sleep 1.2; exit 4"))
+        .unwrap();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_millis(4000) {
+        sup.poll();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    sup.stop_all(Duration::from_millis(500));
+    let gaps = |role: Role| -> Vec<f64> {
+        let mut exit = None;
+        let mut v = vec![];
+        for e in sup.events.iter().filter(|e| e.role == role) {
+            match e.what {
+                EventKind::Exited { .. } => exit = Some(e.t_ns),
+                EventKind::Restarted { .. } => {
+                    if let Some(x) = exit.take() {
+                        v.push((e.t_ns - x) as f64 / 1e6);
+                    }
+                }
+                _ => {}
+            }
+        }
+        v
+    };
+    let crash = gaps(Role::Ingest);
+    assert!(crash.len() >= 4, "{crash:?}");
+    for (k, g) in crash.iter().take(4).enumerate() {
+        let want = 50.0 * 2f64.powi(k as i32);
+        assert!(
+            (want..want + 40.0).contains(g),
+            "restart {k}: {g:.0} ms, {crash:?}"
+        );
+    }
+    let healthy = gaps(Role::Controller);
+    assert!(healthy.len() >= 2, "{healthy:?}");
+    for g in &healthy {
+        assert!(
+            (50.0..90.0).contains(g),
+            "a healthy child restarts after 50 ms: {healthy:?}"
+        );
+    }
+}

@@ -1,0 +1,75 @@
+//! Real-time fault injection (docs/failsafe.md): kill -9 of each pipeline
+//! process at random phases of the 1 kHz cycle, 20 trials each, then the
+//! actuator killed for good (the autopilot's offboard-loss failsafe lands);
+//! link outages of 200 ms and 2 s, corrupted, truncated and random bytes;
+//! the shared memory of a killed run. Each flight checks the campaign's
+//! targets: every trial detected, the safe command within the deadline +
+//! 5 ms (a trial overlapping a measured machine stall is reported as such),
+//! every motor command inside [PWM_min, PWM_max], recovered, no panic, no
+//! silent loss. The flights run one at a time (they share the pipeline core).
+
+mod common;
+
+use std::sync::Mutex;
+
+use common::{quadctl, scratch};
+use services::faults::stall::{StallDetector, DEFAULT_THRESHOLD_NS};
+use services::faults::{campaign, checks, Options, Report};
+
+static REAL_TIME: Mutex<()> = Mutex::new(());
+
+fn check(r: &Report, what: &str) {
+    let table = r.to_table();
+    eprintln!("{what}\n{table}");
+    assert!(
+        r.passed(),
+        "{what}: targets missed:\n{}\n\n{table}",
+        r.failures().join("\n")
+    );
+}
+
+fn trials(r: &Report, fault: &str) -> usize {
+    r.trials.iter().filter(|t| t.fault == fault).count()
+}
+
+#[test]
+fn kill_9_of_every_process_keeps_the_motors_bounded_and_the_flight_recovers() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let o = Options::ci(quadctl(), scratch("faults-kill"));
+    let det = StallDetector::start(DEFAULT_THRESHOLD_NS);
+    let r = campaign::kill_flight(&o, &det).expect("kill flight");
+    check(&r, "kill -9");
+    for role in ["ingest", "estimator", "controller", "actuator"] {
+        assert!(trials(&r, &format!("kill -9 {role}")) >= 20, "{role}");
+    }
+    assert_eq!(trials(&r, "kill -9 actuator, no restart"), 1);
+    assert!(r.commands_checked > 10_000 && r.applied_rows_checked > 10_000);
+}
+
+#[test]
+fn link_outages_and_corrupted_bytes_fail_safe_and_the_link_comes_back() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let o = Options::ci(quadctl(), scratch("faults-link"));
+    let det = StallDetector::start(DEFAULT_THRESHOLD_NS);
+    let r = campaign::link_flight(&o, &det).expect("link flight");
+    check(&r, "link faults");
+    assert_eq!(trials(&r, "link outage 200 ms"), o.outage_trials);
+    assert_eq!(trials(&r, "link outage 2000 ms"), 1);
+    let corrupt = r
+        .trials
+        .iter()
+        .find(|t| t.fault == "link: corrupted bytes 5 %")
+        .expect("corruption trial");
+    assert!(
+        corrupt.lost > 0,
+        "frames were lost and counted: {corrupt:?}"
+    );
+}
+
+#[test]
+fn the_shared_memory_of_a_killed_run_is_cleaned_by_the_next_start() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let o = Options::ci(quadctl(), scratch("faults-stale"));
+    let r = checks::stale_shared_memory(&o).expect("stale shared memory");
+    check(&r, "stale shared memory");
+}
