@@ -605,12 +605,16 @@ fn report(
     for r in results.iter().chain(long) {
         let h = &r.e2e;
         let (rp50, rp99) = match baseline(r) {
-            Some(b) => (us(h, 0.5) / us(&b.e2e, 0.5), us(h, 0.99) / us(&b.e2e, 0.99)),
-            None => (f64::NAN, f64::NAN),
+            Some(b) => (
+                format!("{:.2}", us(h, 0.5) / us(&b.e2e, 0.5)),
+                format!("{:.2}", us(h, 0.99) / us(&b.e2e, 0.99)),
+            ),
+            // the quick run has no socket baseline under this placement/load
+            None => ("—".to_string(), "—".to_string()),
         };
         let _ = writeln!(
             s,
-            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} / {:.0} | {:.1} | {} ({}) | {} | {} | {:.1} | {:.0} | {:.2} | {:.2} |",
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} / {:.0} | {:.1} | {} ({}) | {} | {} | {:.1} | {:.0} | {} | {} |",
             r.variant.label(),
             us(h, 0.5),
             us(h, 0.9),

@@ -812,11 +812,13 @@ fn sensor_cases() -> Vec<SensorCase> {
     v
 }
 
+/// The bit a valid new reading of the sensor sets (the magnetometer's held
+/// value between its 100 Hz readings carries MAG without MAG_FRESH).
 fn valid_bit(s: SensorKind) -> u32 {
     match s {
         SensorKind::Gyro => imu_valid::GYRO,
         SensorKind::Accel => imu_valid::ACCEL,
-        SensorKind::Mag => imu_valid::MAG,
+        SensorKind::Mag => imu_valid::MAG_FRESH,
     }
 }
 
@@ -914,9 +916,9 @@ pub fn sensor_flight(o: &Options) -> Result<Report, FlightError> {
             .filter(|a| (from..to).contains(&a.trace.sensor_time_us))
             .collect();
         let is_mag = k.sensor == SensorKind::Mag;
-        // Mag samples are fresh at 100 Hz only (the others never carry the
-        // bit): the check is that none in the window does, where the same
-        // span before it had some.
+        // Mag samples are fresh at 100 Hz only (the others carry the held
+        // value without MAG_FRESH): the check is that none in the window is
+        // fresh, where the same span before it had some.
         let baseline = in_window(from.saturating_sub(to - from), from)
             .iter()
             .filter(|s| s.valid & bit != 0)

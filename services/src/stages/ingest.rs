@@ -46,6 +46,11 @@ pub struct IngestStage {
     stick_channels: [u8; 4],
     last_time_us: Option<u64>,
     last_gyro: [f32; 3],
+    /// The last valid calibrated magnetometer reading: a magnetometer slower
+    /// than the IMU (PX4 marks it in `fields_updated` only when fresh) is
+    /// republished with MAG but not MAG_FRESH, so the estimator can hold it
+    /// for `observer.mag_max_age_s` instead of dropping the correction.
+    last_mag: Option<[f64; 3]>,
     same_gyro: u32,
     imu_seq: u64,
     rc_seq: u64,
@@ -90,6 +95,7 @@ impl IngestStage {
             ],
             last_time_us: None,
             last_gyro: [f32::NAN; 3],
+            last_mag: None,
             same_gyro: 0,
             imu_seq: 0,
             rc_seq: 0,
@@ -151,9 +157,14 @@ impl IngestStage {
             if finite_within(&f.mag_gauss, self.mag_limit) && within(&m, self.mag_limit) {
                 valid |= imu_valid::MAG | imu_valid::MAG_FRESH;
                 s.mag_gauss = m.into();
+                self.last_mag = Some(s.mag_gauss);
             } else {
                 self.counters.mag_invalid += 1;
+                self.last_mag = None;
             }
+        } else if let Some(m) = self.last_mag {
+            valid |= imu_valid::MAG;
+            s.mag_gauss = m;
         }
         s.valid = valid;
         s.trace = Trace {
@@ -244,6 +255,25 @@ mod tests {
             temperature_c: 25.0,
             fields_updated: fields::ACCEL | fields::GYRO | fields::MAG,
         }
+    }
+
+    #[test]
+    fn a_slow_magnetometer_is_held_between_fresh_readings_until_one_is_bad() {
+        let mut s = stage();
+        let fresh = s.imu(&fields_at(1000, [0.0; 3]), 0, 0).unwrap();
+        let mut f = fields_at(2000, [0.0; 3]);
+        f.fields_updated = fields::ACCEL | fields::GYRO;
+        let held = s.imu(&f, 0, 0).unwrap();
+        assert_eq!(
+            held.valid & (imu_valid::MAG | imu_valid::MAG_FRESH),
+            imu_valid::MAG
+        );
+        assert_eq!(held.mag_gauss, fresh.mag_gauss);
+        let mut bad = fields_at(3000, [0.0; 3]);
+        bad.mag_gauss = [f32::NAN; 3];
+        assert_eq!(s.imu(&bad, 0, 0).unwrap().valid & imu_valid::MAG, 0);
+        f.time_usec = 4000;
+        assert_eq!(s.imu(&f, 0, 0).unwrap().valid & imu_valid::MAG, 0);
     }
 
     #[test]
