@@ -79,14 +79,24 @@ fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
 
     let steps = s["steps"].as_array().unwrap();
     assert_eq!(steps.len(), 4, "two doublets (roll, pitch): {steps:?}");
+    let mut previous_target = 0.0;
     for st in steps {
         // The estimate (what the controller tracks) ends the step near the
-        // reference: within 35 % of the 20° step for every law (the PID-like
-        // law of (6.13) pulls back to its starting attitude through ∫ω).
+        // reference: within 35 % of the swing for every law (20° from level,
+        // 40° for a reversal). The PID-like law of (6.13) pulls back towards
+        // its starting attitude through ∫ω, in proportion to the swing.
+        let target = f(&st["target_deg"]);
+        let swing = if st["name"].as_str().unwrap().ends_with("_step") {
+            target
+        } else {
+            target - previous_target
+        }
+        .abs();
+        previous_target = target;
         let err = f(&st["steady_err_deg"]);
         assert!(
-            err < 7.0,
-            "{kind}: step {} ends {err:.2}° from the reference",
+            err < 0.35 * swing,
+            "{kind}: step {} ({swing:.0}° swing) ends {err:.2}° from the reference",
             st["name"]
         );
         // and the true attitude went the right way and did not run away

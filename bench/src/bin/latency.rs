@@ -780,15 +780,10 @@ fn main() {
         None => Config::default_config(),
     };
     let seconds = args.seconds.unwrap_or(if args.quick { 2.0 } else { 3.0 });
-    let dir = args.out.clone().unwrap_or_else(|| {
-        let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
-            .to_string()
-            .replace([':', '-'], "")
-            .replace('T', "-")
-            .trim_end_matches('Z')
-            .to_string();
-        PathBuf::from("bench/reports").join(stamp)
-    });
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("bench/reports").join(services::runtime::run_stamp()));
     std::fs::create_dir_all(&dir).expect("report dir");
 
     eprintln!("machine floor…");

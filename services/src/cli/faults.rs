@@ -52,10 +52,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
         return Err(CliError::Usage(problems.join("\n")));
     }
     let exe = std::env::current_exe().map_err(|e| CliError::Runtime(e.to_string()))?;
-    let stamp = humantime::format_rfc3339_seconds(std::time::SystemTime::now())
-        .to_string()
-        .replace([':', '-'], "");
-    let dir = args.runs_dir.join(stamp);
+    let dir = args.runs_dir.join(crate::runtime::run_stamp());
     let o = Options {
         exe,
         dir: dir.clone(),

@@ -19,7 +19,7 @@ use ipc_types::{
 use super::CliError;
 use crate::config::{Config, ControllerKind, SimTransport};
 use crate::process::common::read_status;
-use crate::process::supervisor::{wait_for_file, ChildSpec, Role, Supervisor};
+use crate::process::supervisor::{wait_for_sim_urls, ChildSpec, Role, Supervisor};
 use crate::report::plots;
 use crate::report::summary::{self, FlightRecord, LatencyHistograms, Summary};
 use crate::runtime::{self, monotonic_ns};
@@ -95,17 +95,6 @@ pub struct FlightResult {
     pub run_dir: PathBuf,
 }
 
-fn timestamp() -> String {
-    let now = std::time::SystemTime::now();
-    // 2026-12-12T07:20:16Z → 20261212-072016
-    humantime::format_rfc3339_seconds(now)
-        .to_string()
-        .replace(['-', ':'], "")
-        .replace('T', "-")
-        .trim_end_matches('Z')
-        .to_string()
-}
-
 fn runtime_err(e: impl std::fmt::Display) -> CliError {
     CliError::Runtime(e.to_string())
 }
@@ -164,7 +153,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         .map_err(runtime_err)?
         .script()
         .clone();
-    let run_dir = unique_dir(&args.runs_dir.join(timestamp()))?;
+    let run_dir = unique_dir(&args.runs_dir.join(crate::runtime::run_stamp()))?;
     let cfg_path = run_dir.join("config.toml");
     std::fs::write(&cfg_path, toml::to_string(&config).map_err(runtime_err)?)
         .map_err(runtime_err)?;
@@ -217,15 +206,13 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         program: program(Role::Sim)?,
     })
     .map_err(runtime_err)?;
-    let urls = wait_for_file(&link_file, Duration::from_secs(10)).ok_or_else(|| {
-        CliError::Runtime(format!(
-            "the simulated Pixhawk did not start (see {})",
-            run_dir.join("sim.log").display()
-        ))
-    })?;
-    let mut lines = urls.lines();
-    let url = lines.next().unwrap_or_default().to_string();
-    let command_url = lines.next().unwrap_or_default().to_string();
+    let (url, command_url) =
+        wait_for_sim_urls(&link_file, Duration::from_secs(10)).ok_or_else(|| {
+            CliError::Runtime(format!(
+                "the simulated Pixhawk did not start (see {})",
+                run_dir.join("sim.log").display()
+            ))
+        })?;
 
     // Collect everything from the start.
     let (node, _) =

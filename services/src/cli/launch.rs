@@ -634,15 +634,6 @@ fn check_timesync(session: &mut Session) -> Result<(), CliError> {
     }
 }
 
-fn timestamp() -> String {
-    humantime::format_rfc3339_seconds(std::time::SystemTime::now())
-        .to_string()
-        .replace(['-', ':'], "")
-        .replace('T', "-")
-        .trim_end_matches('Z')
-        .to_string()
-}
-
 fn runtime_err(e: impl std::fmt::Display) -> CliError {
     CliError::Runtime(e.to_string())
 }
@@ -681,10 +672,9 @@ pub fn run(args: &LaunchArgs) -> Result<(), CliError> {
 
 /// Starts the pipeline set and keeps it running until SIGINT/SIGTERM.
 fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
-    let run_dir = args
-        .run_dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(format!("launch-{}", timestamp())));
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("launch-{}", crate::runtime::run_stamp()))
+    });
     std::fs::create_dir_all(&run_dir)
         .map_err(|e| runtime_err(format!("{}: {e}", run_dir.display())))?;
     let cfg_path = run_dir.join("config.toml");

@@ -19,7 +19,7 @@ use crate::config::Config;
 use crate::process::common::read_status;
 use crate::process::sim::SimControl;
 use crate::process::supervisor::{
-    wait_for_file, ChildSpec, EventKind, Role, Supervisor, SupervisorEvent,
+    wait_for_sim_urls, ChildSpec, EventKind, Role, Supervisor, SupervisorEvent,
 };
 use crate::runtime::{self, monotonic_ns};
 
@@ -187,15 +187,13 @@ impl Flight {
             program: Some(spec.exe.clone()),
         })
         .map_err(io("spawn sim"))?;
-        let urls = wait_for_file(&link_file, Duration::from_secs(20)).ok_or_else(|| {
-            FlightError::Start(format!(
-                "the simulated Pixhawk did not start (see {})",
-                dir.join("sim.log").display()
-            ))
-        })?;
-        let mut lines = urls.lines();
-        let url = lines.next().unwrap_or_default().to_string();
-        let command_url = lines.next().unwrap_or_default().to_string();
+        let (url, command_url) = wait_for_sim_urls(&link_file, Duration::from_secs(20))
+            .ok_or_else(|| {
+                FlightError::Start(format!(
+                    "the simulated Pixhawk did not start (see {})",
+                    dir.join("sim.log").display()
+                ))
+            })?;
 
         static FLIGHTS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let k = FLIGHTS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);

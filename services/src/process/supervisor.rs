@@ -157,11 +157,21 @@ impl Supervisor {
         };
         // A child must not outlive the launcher (even a SIGKILLed one):
         // the kernel sends it SIGTERM when its parent dies.
-        // SAFETY: prctl is async-signal-safe; nothing else runs in the child.
+        // SAFETY: prctl and close_range are async-signal-safe; nothing else
+        // runs in the child.
         unsafe {
             use std::os::unix::process::CommandExt;
             cmd.pre_exec(|| {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                // iceoryx2 opens its listener sockets without CLOEXEC: without
+                // this every child would hold the supervisor's listeners.
+                // Marks (not closes) fds ≥ 3: std's exec-error pipe stays.
+                libc::syscall(
+                    libc::SYS_close_range,
+                    3u32,
+                    u32::MAX,
+                    libc::CLOSE_RANGE_CLOEXEC,
+                );
                 Ok(())
             });
         }
@@ -372,4 +382,14 @@ pub fn wait_for_file(path: &Path, timeout: Duration) -> Option<String> {
         std::thread::sleep(Duration::from_millis(5));
     }
     None
+}
+
+/// The simulated Pixhawk's `--link-file`: the link URL the pipeline opens
+/// and the command URL (empty where commands share the link), one a line.
+pub fn wait_for_sim_urls(path: &Path, timeout: Duration) -> Option<(String, String)> {
+    let text = wait_for_file(path, timeout)?;
+    let mut lines = text.lines();
+    let url = lines.next().unwrap_or_default().to_string();
+    let command_url = lines.next().unwrap_or_default().to_string();
+    Some((url, command_url))
 }

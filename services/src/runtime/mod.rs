@@ -8,3 +8,13 @@ pub mod signals;
 pub mod ticker;
 
 pub use ipc_types::monotonic_ns;
+
+/// The name of a run folder: UTC now as `20261212-072016`.
+pub fn run_stamp() -> String {
+    humantime::format_rfc3339_seconds(std::time::SystemTime::now())
+        .to_string()
+        .replace(['-', ':'], "")
+        .replace('T', "-")
+        .trim_end_matches('Z')
+        .to_string()
+}
