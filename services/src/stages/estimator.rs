@@ -25,6 +25,9 @@ pub struct EstimatorCounters {
     pub rejected: u64,
     /// Samples whose time did not advance past what was already integrated.
     pub time_rejected: u64,
+    /// Late samples that replaced the watchdog's extrapolation over their
+    /// time (the state went back to the last real sample and took them).
+    pub late_replayed: u64,
     /// Gaps longer than `estimator.max_dt_s` (integrated only up to it).
     pub long_gaps: u64,
     pub missed_deadlines: u64,
@@ -51,6 +54,10 @@ pub struct EstimatorStage {
     missed_in_row: u32,
     last_trace: Trace,
     last_gyro: Vec3,
+    /// The state at the last real sample while watchdog steps extrapolate
+    /// past it: a sample that was only late replaces the extrapolation
+    /// instead of being refused (a copy of plain data, no allocation).
+    checkpoint: Option<(AttitudeEstimator, u64)>,
     rate_hz: f64,
     /// The configuration the live parameters are applied to.
     config: Config,
@@ -81,6 +88,7 @@ impl EstimatorStage {
             missed_in_row: 0,
             last_trace: Trace::default(),
             last_gyro: Vec3::zeros(),
+            checkpoint: None,
             rate_hz: c.pipeline.imu_rate_hz,
             config: c.clone(),
             counters: EstimatorCounters::default(),
@@ -152,10 +160,21 @@ impl EstimatorStage {
         }
 
         if t_us <= self.integrated_until_us {
-            // Already integrated up to here by watchdog steps, or time went back.
-            self.counters.time_rejected += 1;
-            return None;
+            match &self.checkpoint {
+                // Late, not lost: undo the extrapolation and take it.
+                Some((est, until)) if t_us > *until => {
+                    self.est = est.clone();
+                    self.integrated_until_us = *until;
+                    self.counters.late_replayed += 1;
+                }
+                // Time went back, or a repeat of what was integrated.
+                _ => {
+                    self.counters.time_rejected += 1;
+                    return None;
+                }
+            }
         }
+        self.checkpoint = None;
         let mut dt = (t_us - self.integrated_until_us) as f64 * 1e-6;
         let mut extra = 0;
         if dt > self.max_dt_s {
@@ -197,6 +216,9 @@ impl EstimatorStage {
             return None;
         }
         self.counters.missed_deadlines += 1;
+        if self.missed_in_row == 0 {
+            self.checkpoint = Some((self.est.clone(), self.integrated_until_us));
+        }
         self.missed_in_row += 1;
         self.counters.max_missed_in_row = self.counters.max_missed_in_row.max(self.missed_in_row);
         let dt = self.period_us * 1e-6;
@@ -294,6 +316,29 @@ mod tests {
         assert_eq!(s.counters.missed_deadlines, 2);
         // a sample older than what was integrated is refused
         assert!(s.process(&imu(6500, [0.0; 3])).is_none());
+    }
+
+    #[test]
+    fn a_late_sample_replaces_the_extrapolation_instead_of_being_lost() {
+        let mut s = stage();
+        let mut twin = stage();
+        for k in 1..5 {
+            s.process(&imu(1000 * k, [0.0, 0.0, 1.0]));
+            twin.process(&imu(1000 * k, [0.0, 0.0, 1.0]));
+        }
+        // the 5 ms sample comes after the deadline: extrapolated on 1 rad/s
+        s.on_missed_deadline().unwrap();
+        // ... but it says the rotation stopped; then the 6 ms one is on time
+        let late = s.process(&imu(5000, [0.0; 3])).unwrap();
+        assert!((late.dt_s - 0.001).abs() < 1e-9, "{}", late.dt_s);
+        assert_eq!((s.counters.late_replayed, s.counters.time_rejected), (1, 0));
+        twin.process(&imu(5000, [0.0; 3]));
+        let a = s.process(&imu(6000, [0.0; 3])).unwrap();
+        let b = twin.process(&imu(6000, [0.0; 3])).unwrap();
+        assert_eq!(a.q, b.q, "as if it had come on time");
+        // a repeat of an integrated time is still refused
+        assert!(s.process(&imu(6000, [0.0; 3])).is_none());
+        assert_eq!(s.counters.time_rejected, 1);
     }
 
     #[test]
