@@ -11,23 +11,12 @@ mod common;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use common::{quadctl, scratch};
+use common::{check, quadctl, scratch};
 use services::faults::{campaign, checks, crafted, Options, Report};
 use services::process::supervisor::Role;
 
 fn options(name: &str) -> Options {
     Options::ci(quadctl(), scratch(name))
-}
-
-fn check(r: &Report, what: &str) {
-    let table = r.to_table();
-    eprintln!("{what}\n{table}");
-    assert!(
-        r.passed(),
-        "{what}: targets missed:\n{}\n\n{table}",
-        r.failures().join("\n")
-    );
-    assert!(!r.trials.is_empty());
 }
 
 fn row(r: &Report, fault: &str) -> services::faults::Row {

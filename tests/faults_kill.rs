@@ -12,21 +12,11 @@ mod common;
 
 use std::sync::Mutex;
 
-use common::{quadctl, scratch};
+use common::{check, quadctl, scratch};
 use services::faults::stall::{StallDetector, DEFAULT_THRESHOLD_NS};
 use services::faults::{campaign, checks, Options, Report};
 
 static REAL_TIME: Mutex<()> = Mutex::new(());
-
-fn check(r: &Report, what: &str) {
-    let table = r.to_table();
-    eprintln!("{what}\n{table}");
-    assert!(
-        r.passed(),
-        "{what}: targets missed:\n{}\n\n{table}",
-        r.failures().join("\n")
-    );
-}
 
 fn trials(r: &Report, fault: &str) -> usize {
     r.trials.iter().filter(|t| t.fault == fault).count()

@@ -101,3 +101,16 @@ pub fn wait_file(path: &Path, timeout: Duration) -> String {
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// Prints a fault campaign's table and fails, naming every missed target,
+/// unless it ran trials and met them all.
+pub fn check(r: &services::faults::Report, what: &str) {
+    let table = r.to_table();
+    eprintln!("{what}\n{table}");
+    assert!(
+        r.passed(),
+        "{what}: targets missed:\n{}\n\n{table}",
+        r.failures().join("\n")
+    );
+    assert!(!r.trials.is_empty(), "{what}: no trials");
+}

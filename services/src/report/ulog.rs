@@ -535,8 +535,8 @@ impl<S: Storage> ChunkWriter<S> {
 /// A parse failure, naming the byte offset.
 #[derive(Debug, thiserror::Error)]
 pub enum UlogError {
-    #[error("{path}: {source}")]
-    Read { path: String, source: io::Error },
+    #[error("{source}")]
+    Read { source: io::Error },
     #[error("not a ULog file (bad magic)")]
     Magic,
     #[error("byte {offset}: {message}")]
@@ -594,10 +594,8 @@ impl UlogFile {
 }
 
 pub fn read(path: &Path) -> Result<UlogFile, UlogError> {
-    let bytes = std::fs::read(path).map_err(|source| UlogError::Read {
-        path: path.display().to_string(),
-        source,
-    })?;
+    // The caller names the file (every error of a read is about it).
+    let bytes = std::fs::read(path).map_err(|source| UlogError::Read { source })?;
     parse(&bytes)
 }
 
