@@ -238,6 +238,7 @@ impl Drop for Children {
 }
 
 fn spawn(cmd: &mut Command, name: &str, out: &mut Children) {
+    runtime::node::keep_descriptors_private(cmd);
     let child = cmd
         .stdin(Stdio::null())
         .stdout(Stdio::null())

@@ -69,6 +69,14 @@ fn cols<'a, const N: usize>(t: &'a TopicData, name: &str) -> Result<[&'a [f64]; 
     Ok(out)
 }
 
+/// Row index of each IMU sequence number in a topic's `imu_seq` column.
+fn by_imu_seq(seq: &[f64]) -> HashMap<u64, usize> {
+    seq.iter()
+        .enumerate()
+        .map(|(i, s)| (*s as u64, i))
+        .collect()
+}
+
 /// Rows of the figures from a log written by the logger: the control
 /// samples joined with the attitude, truth (NaN without a simulator) and
 /// actuator samples of the same IMU sample; time from the log's start.
@@ -84,20 +92,13 @@ pub fn rows_from_ulog(log: &UlogFile) -> Result<Vec<Row>, String> {
     let a_seq = col(att, "imu_seq")?;
     let a_q: [&[f64]; 4] = cols(att, "q")?;
     let a_e: [&[f64]; 3] = cols(att, "euler_rad")?;
-    let estimate: HashMap<u64, usize> = a_seq
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (*s as u64, i))
-        .collect();
+    let estimate = by_imu_seq(a_seq);
 
     let truth = match log.topic("truth") {
         Some(t) => {
             let seq = col(t, "imu_seq")?;
             Some((
-                seq.iter()
-                    .enumerate()
-                    .map(|(i, s)| (*s as u64, i))
-                    .collect::<HashMap<_, _>>(),
+                by_imu_seq(seq),
                 cols::<4>(t, "q")?,
                 cols::<3>(t, "euler_rad")?,
             ))
@@ -108,10 +109,7 @@ pub fn rows_from_ulog(log: &UlogFile) -> Result<Vec<Row>, String> {
         Some(t) => {
             let seq = col(t, "imu_seq")?;
             Some((
-                seq.iter()
-                    .enumerate()
-                    .map(|(i, s)| (*s as u64, i))
-                    .collect::<HashMap<_, _>>(),
+                by_imu_seq(seq),
                 cols::<4>(t, "pwm_us")?,
                 col(t, "hop_latency_us[3]")?,
             ))

@@ -157,24 +157,15 @@ impl Supervisor {
         };
         // A child must not outlive the launcher (even a SIGKILLed one):
         // the kernel sends it SIGTERM when its parent dies.
-        // SAFETY: prctl and close_range are async-signal-safe; nothing else
-        // runs in the child.
+        // SAFETY: prctl is async-signal-safe; nothing else runs in the child.
         unsafe {
             use std::os::unix::process::CommandExt;
             cmd.pre_exec(|| {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                // iceoryx2 opens its listener sockets without CLOEXEC: without
-                // this every child would hold the supervisor's listeners.
-                // Marks (not closes) fds ≥ 3: std's exec-error pipe stays.
-                libc::syscall(
-                    libc::SYS_close_range,
-                    3u32,
-                    u32::MAX,
-                    libc::CLOSE_RANGE_CLOEXEC,
-                );
                 Ok(())
             });
         }
+        crate::runtime::node::keep_descriptors_private(&mut cmd);
         cmd.args(&spec.args)
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)

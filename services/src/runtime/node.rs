@@ -72,3 +72,23 @@ pub fn list_nodes() -> (Vec<String>, Vec<String>) {
     });
     (alive, dead)
 }
+
+/// Makes every descriptor ≥ 3 close on `cmd`'s exec. iceoryx2 opens its
+/// listener sockets without CLOEXEC: a child started by a process with a
+/// node would otherwise hold that process's listeners. Marks, does not
+/// close: std's exec-error pipe stays. Call once, before spawning.
+pub fn keep_descriptors_private(cmd: &mut std::process::Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: close_range is async-signal-safe; nothing else runs in the child.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::syscall(
+                libc::SYS_close_range,
+                3u32,
+                u32::MAX,
+                libc::CLOSE_RANGE_CLOEXEC,
+            );
+            Ok(())
+        });
+    }
+}
