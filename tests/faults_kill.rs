@@ -2,7 +2,8 @@
 //! process at random phases of the 1 kHz cycle, 20 trials each, then the
 //! actuator killed for good (the autopilot's offboard-loss failsafe lands);
 //! link outages of 200 ms and 2 s, corrupted, truncated and random bytes;
-//! the shared memory of a killed run. Each flight checks the campaign's
+//! the IMU stream starved to stray bursts with RC fine; the shared memory
+//! of a killed run. Each flight checks the campaign's
 //! targets: every trial detected, the safe command within the deadline +
 //! 5 ms (a trial overlapping a measured machine stall is reported as such),
 //! every motor command inside [PWM_min, PWM_max], recovered, no panic, no
@@ -54,6 +55,17 @@ fn link_outages_and_corrupted_bytes_fail_safe_and_the_link_comes_back() {
         corrupt.lost > 0,
         "frames were lost and counted: {corrupt:?}"
     );
+}
+
+#[test]
+fn a_starved_imu_stream_fails_safe_stays_safe_and_needs_a_new_arm() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let o = Options::ci(quadctl(), scratch("faults-starve"));
+    let det = StallDetector::start(DEFAULT_THRESHOLD_NS);
+    let r = campaign::starve_flight(&o, &det).expect("starve flight");
+    check(&r, "IMU stream starved");
+    let t = &r.trials[0];
+    assert!(t.detected && t.recovered && t.reported, "{t:?}");
 }
 
 #[test]

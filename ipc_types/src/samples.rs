@@ -84,6 +84,9 @@ pub mod rc_flags {
     pub const VALID: u32 = 1 << 0;
     /// The autopilot or ingest declared RC lost (no frame within the timeout).
     pub const FAILSAFE: u32 = 1 << 1;
+    /// The autopilot's latest HEARTBEAT says it is armed
+    /// (MAV_MODE_FLAG_SAFETY_ARMED): the controller warns when it is not.
+    pub const AUTOPILOT_ARMED: u32 = 1 << 2;
 }
 
 /// Switch position of [`RcSample::arm_switch`] / [`RcSample::mode_switch`]
@@ -130,6 +133,16 @@ pub mod attitude_status {
     pub const ACCEL_UNUSED: u32 = 1 << 5;
     /// The observer (re)started recently; transients are expected.
     pub const CONVERGING: u32 = 1 << 6;
+    /// The IMU stream fell below `estimator.min_rate_fraction` of its rate
+    /// (or has not yet proven it): VALID is withheld until the stream has
+    /// been back at `estimator.arm_rate_fraction` for `estimator.rate_recover_s`.
+    pub const IMU_STARVED: u32 = 1 << 7;
+    /// The last rate window was below `estimator.arm_rate_fraction` of the
+    /// configured rate: no arming (set whenever IMU_STARVED is).
+    pub const IMU_RATE_LOW: u32 = 1 << 8;
+    /// The IMU samples come without a vehicle calibration (Section 4.2):
+    /// no arming.
+    pub const UNCALIBRATED: u32 = 1 << 9;
 }
 
 /// The observer's output (4.7)/(4.8), one per IMU sample (or watchdog tick).
@@ -201,7 +214,58 @@ pub struct ControlSample {
     /// The integral terms' torque contribution (PID-like, nested outer loop).
     pub integral: [f64; 3],
     pub controller_id: u32,
-    pub _reserved: u32,
+    /// Why the stack is not armed although the pilot or the autopilot may
+    /// think it is: [`arm_notice`] bits, 0 when there is nothing to say.
+    pub arm_notices: u32,
+}
+
+/// Bits of [`ControlSample::arm_notices`]: conditions the pilot is told
+/// about (STATUSTEXT, log, status file) until they are resolved.
+pub mod arm_notice {
+    /// The arm switch is on but no off → on edge was seen since start or
+    /// since the last disarm: switch it off and on again.
+    pub const SWITCH_ON_NO_EDGE: u32 = 1 << 0;
+    /// An arm request was refused: throttle not low.
+    pub const REFUSED_THROTTLE_HIGH: u32 = 1 << 1;
+    /// An arm request was refused: the estimate is not valid.
+    pub const REFUSED_ATTITUDE_INVALID: u32 = 1 << 2;
+    /// An arm request was refused: the IMU stream is below its rate.
+    pub const REFUSED_IMU_RATE_LOW: u32 = 1 << 3;
+    /// An arm request was refused: the estimator is still converging.
+    pub const REFUSED_CONVERGING: u32 = 1 << 4;
+    /// An arm request was refused: the IMU has no vehicle calibration.
+    pub const REFUSED_NOT_CALIBRATED: u32 = 1 << 5;
+    /// The autopilot reports itself armed while the stack is disarmed: the
+    /// motors get the disarmed command.
+    pub const AUTOPILOT_ARMED_STACK_DISARMED: u32 = 1 << 6;
+    /// Every bit, with the text the pilot is told.
+    pub const ALL: [(u32, &str); 7] = [
+        (
+            SWITCH_ON_NO_EDGE,
+            "Arming needs the arm switch off, then on",
+        ),
+        (REFUSED_THROTTLE_HIGH, "Arming refused: throttle not low"),
+        (
+            REFUSED_ATTITUDE_INVALID,
+            "Arming refused: attitude estimate not valid",
+        ),
+        (
+            REFUSED_IMU_RATE_LOW,
+            "Arming refused: IMU stream below its rate",
+        ),
+        (
+            REFUSED_CONVERGING,
+            "Arming refused: estimator still converging",
+        ),
+        (
+            REFUSED_NOT_CALIBRATED,
+            "Arming refused: IMU not calibrated (quadctl calibrate)",
+        ),
+        (
+            AUTOPILOT_ARMED_STACK_DISARMED,
+            "Autopilot armed but the companion is not: motors off",
+        ),
+    ];
 }
 
 /// Flag bits of [`ActuatorSample::flags`].

@@ -55,7 +55,7 @@ fn attitude_sample_layout() {
 fn control_sample_layout() {
     pin!(ControlSample, size 184, fp 0x118fe54eadb67e44, [
         layout_version @ 0, flags @ 4, trace @ 8, torque_nm @ 64, thrust_n @ 88, q_desired @ 96,
-        euler_desired_rad @ 128, integral @ 152, controller_id @ 176, _reserved @ 180,
+        euler_desired_rad @ 128, integral @ 152, controller_id @ 176, arm_notices @ 180,
     ]);
 }
 

@@ -154,6 +154,16 @@ pub struct EstimatorConfig {
     pub deadline_slack: f64,
     /// After this many consecutive misses the estimate is marked invalid.
     pub max_missed_in_row: u32,
+    /// The IMU stream's rate is counted over windows of this length
+    /// (autopilot time, watchdog steps included).
+    pub rate_window_ms: f64,
+    /// A window with fewer than this fraction of the configured rate's
+    /// samples marks the stream starved: the estimate is not VALID.
+    pub min_rate_fraction: f64,
+    /// Arming needs the last window at this fraction of the rate, and a
+    /// starved stream recovers only after windows at it for `rate_recover_s`.
+    pub arm_rate_fraction: f64,
+    pub rate_recover_s: f64,
     /// Largest dt integrated at once (a longer gap is integrated in pieces
     /// only up to this, then the estimate is marked invalid).
     pub max_dt_s: f64,
@@ -175,6 +185,18 @@ pub struct CalibrationConfig {
     pub mag_scale: [f64; 3],
     pub mag_misalignment_rad: [f64; 3],
     pub mag_offset: [f64; 3],
+}
+
+impl CalibrationConfig {
+    /// Nothing calibrated: zero biases, unit scale, no misalignment, no
+    /// offset (a vehicle file before `quadctl calibrate`).
+    pub fn is_identity(&self) -> bool {
+        self.gyro_bias_rad_s == [0.0; 3]
+            && self.accel_bias_m_s2 == [0.0; 3]
+            && self.mag_scale == [1.0; 3]
+            && self.mag_misalignment_rad == [0.0; 3]
+            && self.mag_offset == [0.0; 3]
+    }
 }
 
 /// One stick channel of Table 5.1.
@@ -660,6 +682,32 @@ impl Config {
         if e.max_missed_in_row == 0 {
             v.fail("estimator.max_missed_in_row", "must be at least 1");
         }
+        v.range("estimator.rate_window_ms", e.rate_window_ms, 5.0, 1000.0);
+        if e.rate_window_ms * 1e-3 * c.pipeline.imu_rate_hz < 5.0 {
+            v.fail(
+                "estimator.rate_window_ms",
+                "must hold at least 5 IMU periods of pipeline.imu_rate_hz",
+            );
+        }
+        v.range(
+            "estimator.min_rate_fraction",
+            e.min_rate_fraction,
+            0.05,
+            1.0,
+        );
+        v.range(
+            "estimator.arm_rate_fraction",
+            e.arm_rate_fraction,
+            0.05,
+            1.0,
+        );
+        if e.arm_rate_fraction < e.min_rate_fraction {
+            v.fail(
+                "estimator.arm_rate_fraction",
+                "must not be below estimator.min_rate_fraction",
+            );
+        }
+        v.range("estimator.rate_recover_s", e.rate_recover_s, 0.0, 60.0);
         v.range("estimator.max_dt_s", e.max_dt_s, 1e-4, 1.0);
         v.range("estimator.gyro_limit_rad_s", e.gyro_limit_rad_s, 1.0, 100.0);
         v.range(

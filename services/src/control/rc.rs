@@ -138,6 +138,9 @@ pub struct RcMapper {
     disarm_gesture_s: f64,
     /// Last switch position seen (None: none yet, or after an RC loss).
     switch_prev: Option<bool>,
+    /// The switch's position in the last valid frame, kept through an
+    /// external disarm (which clears `switch_prev` to demand an edge).
+    switch_now: Option<bool>,
     /// Last valid frame: thrust and whether the throttle was low.
     last_thrust_n: f64,
     last_throttle_low: bool,
@@ -166,6 +169,7 @@ impl RcMapper {
             arm_gesture_s: 0.0,
             disarm_gesture_s: 0.0,
             switch_prev: None,
+            switch_now: None,
             last_thrust_n: 0.0,
             last_throttle_low: true,
             lost_s: 0.0,
@@ -176,6 +180,18 @@ impl RcMapper {
 
     pub fn armed(&self) -> bool {
         self.armed
+    }
+
+    /// The arm switch's position in the last valid frame (None: no switch
+    /// configured, no frame yet, or RC lost).
+    pub fn switch_on(&self) -> Option<bool> {
+        self.switch_now
+    }
+
+    /// The pilot asks to arm now: the switch is on or the arm gesture is
+    /// being held.
+    pub fn arm_requested(&self) -> bool {
+        self.switch_now == Some(true) || self.arm_gesture_s > 0.0
     }
 
     /// ψ_d, rad.
@@ -325,6 +341,7 @@ impl RcMapper {
                     }
                     self.switch_prev = Some(on);
                 }
+                self.switch_now = s.switch_on;
                 let gesture_may_arm = s.switch_on.unwrap_or(true);
                 if low && yaw_stick > GESTURE_STICK && !self.armed && gesture_may_arm {
                     self.arm_gesture_s += dt;
@@ -372,6 +389,7 @@ impl RcMapper {
             }
             None => {
                 self.switch_prev = None;
+                self.switch_now = None;
                 self.arm_gesture_s = 0.0;
                 self.disarm_gesture_s = 0.0;
                 if !self.lost {

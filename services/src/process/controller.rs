@@ -34,6 +34,19 @@ pub struct ControllerStatus {
     pub publish_errors: u64,
     /// Revision of the live parameters in use (None: the configuration's).
     pub params_revision: Option<u64>,
+    /// What the pilot is told about arming now (empty: nothing).
+    pub arm_notices: Vec<&'static str>,
+}
+
+/// A standing arm notice is logged again this often.
+const NOTICE_REPEAT_NS: u64 = 5_000_000_000;
+
+/// The texts of [`ipc_types::arm_notice`] bits.
+pub fn arm_notice_texts(bits: u32) -> impl Iterator<Item = &'static str> {
+    ipc_types::arm_notice::ALL
+        .into_iter()
+        .filter(move |(b, _)| bits & b != 0)
+        .map(|(_, t)| t)
 }
 
 /// How long a starting controller waits for the actuator's word on the arm
@@ -74,6 +87,8 @@ pub fn run(args: &ControllerArgs) -> Result<(), CliError> {
     let resume_until_ns = monotonic_ns() + RESUME_WAIT_NS;
     let mut resume_pending = true;
     let mut stage = ControllerStage::new(&config);
+    let mut notices = 0u32;
+    let mut notices_logged_ns = 0u64;
     let mut status_file = StatusFile::new(args.common.status_file.as_deref());
     let mut status = ControllerStatus {
         role: "controller",
@@ -149,6 +164,19 @@ pub fn run(args: &ControllerArgs) -> Result<(), CliError> {
                 out.trace.hop_ns[hop::CONTROLLER] = monotonic_ns();
                 if ctl_pub.publish(&out).is_err() {
                     status.publish_errors += 1;
+                }
+                // Rare: only when the arm notices change, or every 5 s
+                // while one stands.
+                let now = out.trace.hop_ns[hop::CONTROLLER];
+                if out.arm_notices != notices
+                    || (notices != 0 && now.saturating_sub(notices_logged_ns) >= NOTICE_REPEAT_NS)
+                {
+                    notices = out.arm_notices;
+                    notices_logged_ns = now;
+                    status.arm_notices = arm_notice_texts(notices).collect();
+                    for t in &status.arm_notices {
+                        log("controller", t);
+                    }
                 }
             }
             Ok(None) => {}

@@ -235,6 +235,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                     last_hb_ns = rx_ns;
                     status.autopilot_heartbeats += 1;
                     status.autopilot_armed = messages::heartbeat_armed(&hb);
+                    stage.heartbeat(status.autopilot_armed);
                 }
                 MavMessage::TIMESYNC(t) if t.tc1 != 0 && t.ts1 as u64 == timesync_sent_ns => {
                     // NTP-style: the autopilot's clock read at the midpoint.

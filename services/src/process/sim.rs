@@ -105,6 +105,14 @@ pub enum SimControl {
     Garbage {
         bytes: usize,
     },
+    /// The IMU stream collapses (a starved link): for `duration_ms`,
+    /// HIGHRES_IMU goes out only `burst` samples in a row every
+    /// `period_ms`; RC and everything else as usual.
+    ImuStarve {
+        duration_ms: f64,
+        period_ms: f64,
+        burst: u32,
+    },
     /// The USB cable pulled: the pty closes (the companion's device reads
     /// hang-up, its path disappears) and a new one appears after
     /// `duration_ms` behind `--device-link`, with the streams at their defaults.
@@ -217,6 +225,20 @@ struct LinkFaults {
     outage_until_ns: u64,
     corrupt: (f64, u64),
     truncate: (f64, u64),
+    /// `ImuStarve`: (from, until, period, burst) ns.
+    imu_starve: Option<(u64, u64, u64, u64)>,
+}
+
+impl LinkFaults {
+    /// Whether an IMU sample due now is starved away.
+    fn imu_starved(&self, now_ns: u64) -> bool {
+        match self.imu_starve {
+            Some((from, until, period, burst)) if (from..until).contains(&now_ns) => {
+                (now_ns - from) % period.max(1) >= burst
+            }
+            _ => false,
+        }
+    }
 }
 
 /// The endpoint: everything but the physics.
@@ -1048,7 +1070,9 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             temperature_c: reading.temperature_c as f32,
             fields_updated: upd,
         };
-        let sent_imu = ep.imu_decimation > 0 && seq % ep.imu_decimation as u64 == 0;
+        let sent_imu = ep.imu_decimation > 0
+            && seq % ep.imu_decimation as u64 == 0
+            && !ep.faults.imu_starved(now);
         if sim_us >= next_hb_us {
             ep.send(&ep.heartbeat(armed), now);
             next_hb_us = sim_us + 1_000_000;
@@ -1209,6 +1233,20 @@ fn handle_control(
                 probability,
                 duration_ms,
             } => ep.faults.truncate = (probability.clamp(0.0, 1.0), ms(duration_ms)),
+            SimControl::ImuStarve {
+                duration_ms,
+                period_ms,
+                burst,
+            } => {
+                let period_ns = (period_ms.max(1.0) * 1e6) as u64;
+                let sample_ns = (1e9 / sim.imu_rate_hz()) as u64;
+                ep.faults.imu_starve = Some((
+                    now_ns,
+                    ms(duration_ms),
+                    period_ns,
+                    u64::from(burst) * sample_ns,
+                ));
+            }
             SimControl::Garbage { bytes } => {
                 let mut g = vec![0u8; bytes.min(65_536)];
                 ep.rng.fill(&mut g[..]);

@@ -98,9 +98,14 @@ pub struct FlightEvents {
     valid: Option<bool>,
     degraded: bool,
     degraded_reported_us: Option<u64>,
+    arm_notices: u32,
+    arm_notices_reported_us: u64,
 }
 
 pub const DEGRADED_REPORT_GAP_US: u64 = 2_000_000;
+/// A standing arm notice is said again this often (PX4 repeats its
+/// preflight failures too), until it is resolved.
+pub const ARM_NOTICE_REPEAT_US: u64 = 5_000_000;
 
 pub fn controller_name(id: u32) -> &'static str {
     match id {
@@ -159,6 +164,24 @@ impl FlightEvents {
             _ => {}
         }
         self.rc_lost = Some(lost);
+        let n = c.arm_notices;
+        let fresh = n & !self.arm_notices;
+        let repeat = n != 0 && t >= self.arm_notices_reported_us + ARM_NOTICE_REPEAT_US;
+        if fresh != 0 || repeat {
+            let say = if repeat { n } else { fresh };
+            for (bit, text) in ipc_types::arm_notice::ALL {
+                if say & bit != 0 {
+                    let sev = if bit == ipc_types::arm_notice::AUTOPILOT_ARMED_STACK_DISARMED {
+                        Severity::Critical
+                    } else {
+                        Severity::Warning
+                    };
+                    Self::push(out, t, sev, text);
+                }
+            }
+            self.arm_notices_reported_us = t;
+        }
+        self.arm_notices = n;
     }
 
     pub fn actuator(&mut self, a: &ActuatorSample, out: &mut Vec<FlightEvent>) {
@@ -185,7 +208,17 @@ impl FlightEvents {
         let valid = a.status & attitude_status::VALID != 0;
         match (self.valid, valid) {
             (Some(true), false) | (None, false) => {
-                Self::push(out, t, Severity::Critical, "Estimator invalid")
+                let text = if a.status & attitude_status::IMU_STARVED != 0 && a.imu_rate_hz <= 0.0 {
+                    "Estimator invalid: IMU stream not yet proven at its rate".to_string()
+                } else if a.status & attitude_status::IMU_STARVED != 0 {
+                    format!(
+                        "Estimator invalid: IMU stream at {:.0} Hz, below its rate",
+                        a.imu_rate_hz
+                    )
+                } else {
+                    "Estimator invalid".to_string()
+                };
+                Self::push(out, t, Severity::Critical, text)
             }
             (Some(false), true) => Self::push(out, t, Severity::Notice, "Estimator valid again"),
             _ => {}

@@ -5,8 +5,8 @@
 //! only armed, airborne and on a valid, non-degraded estimate.
 
 use ipc_types::{
-    actuator_flags, attitude_status, control_flags, rc_flags, safe_state, ActuatorSample,
-    AttitudeSample, ControlSample, ParamSample, RcSample, LAYOUT_VERSION,
+    actuator_flags, arm_notice, attitude_status, control_flags, rc_flags, safe_state,
+    ActuatorSample, AttitudeSample, ControlSample, ParamSample, RcSample, LAYOUT_VERSION,
 };
 use serde::Serialize;
 
@@ -20,6 +20,29 @@ use crate::model::Vehicle;
 /// RC is also lost when no frame has arrived for this many RC timeouts of
 /// wall-clock time (the autopilot clock cannot tell if ingest itself died).
 const WALL_TIMEOUT_FACTOR: u64 = 5;
+
+/// The autopilot may report itself armed this long before the stack
+/// follows (its HEARTBEAT comes at 1 Hz) before the pilot is told.
+pub const AUTOPILOT_ARMED_GRACE_US: u64 = 2_500_000;
+
+/// The [`arm_notice`] bits an arm request refused on this estimate earns
+/// (0: the estimate allows arming).
+pub fn arm_refusal(status: u32) -> u32 {
+    let mut r = 0;
+    if status & (attitude_status::IMU_RATE_LOW | attitude_status::IMU_STARVED) != 0 {
+        r |= arm_notice::REFUSED_IMU_RATE_LOW;
+    }
+    if status & attitude_status::VALID == 0 {
+        r |= arm_notice::REFUSED_ATTITUDE_INVALID;
+    }
+    if status & attitude_status::CONVERGING != 0 {
+        r |= arm_notice::REFUSED_CONVERGING;
+    }
+    if status & attitude_status::UNCALIBRATED != 0 {
+        r |= arm_notice::REFUSED_NOT_CALIBRATED;
+    }
+    r
+}
 
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
 pub struct ControllerCounters {
@@ -52,6 +75,10 @@ pub struct ControllerStage {
     /// The configuration the live parameters are applied to.
     config: Config,
     params_revision: Option<u64>,
+    /// Refusals of the current arm request ([`arm_notice`] bits).
+    refused: u32,
+    /// Since when (RC time) the autopilot reports armed and the stack is not.
+    autopilot_armed_alone_since_us: Option<u64>,
     pub counters: ControllerCounters,
 }
 
@@ -70,6 +97,8 @@ impl ControllerStage {
             saturated: false,
             config: c.clone(),
             params_revision: None,
+            refused: 0,
+            autopilot_armed_alone_since_us: None,
             counters: ControllerCounters::default(),
         }
     }
@@ -170,6 +199,32 @@ impl ControllerStage {
         self.rc.armed()
     }
 
+    /// What the pilot is told about arming this cycle ([`arm_notice`]): the
+    /// refusals of the arm request in progress (cleared once it ends), a
+    /// switch that is on without an edge, an autopilot armed on its own.
+    fn arm_notices(&mut self, armed: bool, t_us: u64) -> u32 {
+        if armed || !self.rc.arm_requested() {
+            self.refused = 0;
+        }
+        let mut n = self.refused;
+        if !armed && n == 0 && self.rc.switch_on() == Some(true) {
+            n |= arm_notice::SWITCH_ON_NO_EDGE;
+        }
+        let autopilot_armed = self
+            .last_rc
+            .as_ref()
+            .is_some_and(|r| r.flags & rc_flags::AUTOPILOT_ARMED != 0);
+        if autopilot_armed && !armed {
+            let since = *self.autopilot_armed_alone_since_us.get_or_insert(t_us);
+            if t_us.saturating_sub(since) >= AUTOPILOT_ARMED_GRACE_US {
+                n |= arm_notice::AUTOPILOT_ARMED_STACK_DISARMED;
+            }
+        } else {
+            self.autopilot_armed_alone_since_us = None;
+        }
+        n
+    }
+
     /// One attitude sample → one command. `now_ns` is only used for the
     /// wall-clock RC guard.
     pub fn process(&mut self, att: &AttitudeSample, now_ns: u64) -> ControlSample {
@@ -214,15 +269,20 @@ impl ControllerStage {
             flags |= control_flags::RC_LOST;
             self.counters.rc_lost_cycles += 1;
         }
-        // No arming on an estimate that is not ready (PX4's preflight check).
-        if reference.just_armed && (!att_valid || att.status & attitude_status::CONVERGING != 0) {
+        // No arming on an estimate that is not ready, an IMU stream below
+        // its rate or an uncalibrated IMU (PX4's preflight checks).
+        let refusal = arm_refusal(att.status);
+        if reference.just_armed && refusal != 0 {
             self.rc.disarm();
             self.counters.arm_refused += 1;
+            self.refused |= refusal;
         }
         if matches!(reference.event, ArmEvent::ArmRefusedThrottleHigh) {
             self.counters.arm_refused += 1;
+            self.refused |= arm_notice::REFUSED_THROTTLE_HIGH;
         }
         let armed = self.rc.armed();
+        let arm_notices = self.arm_notices(armed, t_us);
         if armed != was_armed {
             // Integrators and derivative memory start clean on every arm
             // and disarm.
@@ -245,7 +305,7 @@ impl ControllerStage {
             euler_desired_rad: reference.euler_desired_rad,
             integral: [0.0; 3],
             controller_id: self.law.controller_id(),
-            _reserved: 0,
+            arm_notices,
         };
         if armed {
             flags |= control_flags::ARMED;
@@ -363,6 +423,235 @@ mod tests {
         let out = s.process(&att(2000, Quat::IDENTITY, status), 0);
         assert_eq!(out.flags & control_flags::ARMED, 0);
         assert_eq!(s.counters.arm_refused, 1);
+    }
+
+    const OK: u32 = attitude_status::VALID;
+
+    #[test]
+    fn a_switch_already_on_at_start_does_not_arm_and_says_so() {
+        let c = Config::default_config();
+        let mut s = ControllerStage::new(&c);
+        s.on_rc(&rc(1000, true, 971));
+        let out = s.process(&att(1000, Quat::IDENTITY, OK), 0);
+        assert_eq!(out.flags & control_flags::ARMED, 0);
+        assert_eq!(out.arm_notices, arm_notice::SWITCH_ON_NO_EDGE);
+        // the notice stands until the pilot cycles the switch
+        s.on_rc(&rc(21_000, true, 971));
+        assert_eq!(
+            s.process(&att(21_000, Quat::IDENTITY, OK), 0).arm_notices,
+            arm_notice::SWITCH_ON_NO_EDGE
+        );
+        s.on_rc(&rc(22_000, false, 971));
+        assert_eq!(
+            s.process(&att(22_000, Quat::IDENTITY, OK), 0).arm_notices,
+            0
+        );
+        s.on_rc(&rc(23_000, true, 971));
+        let out = s.process(&att(23_000, Quat::IDENTITY, OK), 0);
+        assert_ne!(out.flags & control_flags::ARMED, 0);
+        assert_eq!(out.arm_notices, 0);
+    }
+
+    #[test]
+    fn each_refused_arm_names_its_reason_until_the_switch_goes_off() {
+        let c = Config::default_config();
+        for (status, throttle, notice) in [
+            (
+                OK | attitude_status::IMU_RATE_LOW,
+                971,
+                arm_notice::REFUSED_IMU_RATE_LOW,
+            ),
+            (
+                attitude_status::IMU_STARVED | attitude_status::IMU_RATE_LOW,
+                971,
+                arm_notice::REFUSED_IMU_RATE_LOW | arm_notice::REFUSED_ATTITUDE_INVALID,
+            ),
+            (0, 971, arm_notice::REFUSED_ATTITUDE_INVALID),
+            (
+                OK | attitude_status::CONVERGING,
+                971,
+                arm_notice::REFUSED_CONVERGING,
+            ),
+            (
+                OK | attitude_status::UNCALIBRATED,
+                971,
+                arm_notice::REFUSED_NOT_CALIBRATED,
+            ),
+            (OK, 1600, arm_notice::REFUSED_THROTTLE_HIGH),
+        ] {
+            let mut s = ControllerStage::new(&c);
+            s.on_rc(&rc(1000, false, throttle));
+            s.process(&att(1000, Quat::IDENTITY, status), 0);
+            s.on_rc(&rc(2000, true, throttle));
+            let out = s.process(&att(2000, Quat::IDENTITY, status), 0);
+            assert_eq!(out.flags & control_flags::ARMED, 0, "{status:#x}");
+            assert_eq!(out.arm_notices, notice, "{status:#x}");
+            assert_eq!(s.counters.arm_refused, 1);
+            // still on, the cause gone: no arming without a new edge, the
+            // refusal still said
+            let out = s.process(&att(3000, Quat::IDENTITY, OK), 0);
+            assert_eq!(out.flags & control_flags::ARMED, 0);
+            assert_eq!(out.arm_notices, notice);
+            s.on_rc(&rc(4000, false, 971));
+            assert_eq!(s.process(&att(4000, Quat::IDENTITY, OK), 0).arm_notices, 0);
+            s.on_rc(&rc(5000, true, 971));
+            let out = s.process(&att(5000, Quat::IDENTITY, OK), 0);
+            assert_ne!(out.flags & control_flags::ARMED, 0, "{status:#x}");
+            assert_eq!(out.arm_notices, 0);
+        }
+    }
+
+    #[test]
+    fn an_autopilot_armed_alone_is_reported_after_the_heartbeat_grace() {
+        let c = Config::default_config();
+        let mut s = ControllerStage::new(&c);
+        let mut frame = rc(1000, false, 971);
+        frame.flags |= rc_flags::AUTOPILOT_ARMED;
+        s.on_rc(&frame);
+        let t0 = 1000;
+        assert_eq!(s.process(&att(t0, Quat::IDENTITY, OK), 0).arm_notices, 0);
+        let late = t0 + AUTOPILOT_ARMED_GRACE_US;
+        let mut fresh = rc(late, false, 971);
+        fresh.flags |= rc_flags::AUTOPILOT_ARMED;
+        s.on_rc(&fresh);
+        assert_eq!(
+            s.process(&att(late, Quat::IDENTITY, OK), 0).arm_notices,
+            arm_notice::AUTOPILOT_ARMED_STACK_DISARMED
+        );
+        // the stack arms: resolved
+        let mut on = rc(late + 1000, true, 971);
+        on.flags |= rc_flags::AUTOPILOT_ARMED;
+        s.on_rc(&on);
+        let out = s.process(&att(late + 1000, Quat::IDENTITY, OK), 0);
+        assert_ne!(out.flags & control_flags::ARMED, 0);
+        assert_eq!(out.arm_notices, 0);
+    }
+
+    /// A standard transmitter: every channel 1000–2000 µs, trims 1500,
+    /// throttle 1000, AETR order, arm switch on channel 5.
+    fn standard_config() -> Config {
+        use crate::config::RcChannel;
+        let mut c = Config::default_config();
+        let ch = |channel, trim_us| RcChannel {
+            channel,
+            min_us: 1000,
+            trim_us,
+            max_us: 2000,
+            reversed: false,
+        };
+        c.rc.roll = ch(1, 1500);
+        c.rc.pitch = ch(2, 1500);
+        c.rc.throttle = ch(3, 1000);
+        c.rc.yaw = ch(4, 1500);
+        // the simulator's script, not the vehicle's business here
+        for k in &mut c.sim.script.keyframes {
+            k.throttle_us = k.throttle_us.max(1000);
+        }
+        c
+    }
+
+    fn standard_rc(t_us: u64, sticks: [u16; 4], arm_us: u16, count: u8, rssi: u8) -> RcSample {
+        let mut ch = [0u16; 18];
+        for (i, v) in ch.iter_mut().take(count as usize).enumerate() {
+            *v = match i {
+                0..=3 => sticks[i],
+                4 => arm_us,
+                _ => 1500,
+            };
+        }
+        RcSample {
+            layout_version: LAYOUT_VERSION,
+            flags: rc_flags::VALID,
+            sensor_time_us: t_us,
+            rx_ns: 0,
+            channels_us: ch,
+            channel_count: count,
+            rssi,
+            ..RcSample::default()
+        }
+    }
+
+    #[test]
+    fn a_standard_transmitter_arms_flies_loses_rc_and_disarms() {
+        let c = standard_config();
+        assert!(c.validate().is_empty(), "{:?}", c.validate());
+        let centre = [1500, 1500, 1000, 1500];
+        for (count, rssi) in [(8u8, 0u8), (16, 255), (8, 255), (16, 0)] {
+            let mut s = ControllerStage::new(&c);
+            let mut t = 1000;
+            let mut step = |s: &mut ControllerStage, sticks: [u16; 4], arm: u16| {
+                s.on_rc(&standard_rc(t, sticks, arm, count, rssi));
+                let out = s.process(&att(t, Quat::IDENTITY, OK), 0);
+                t += 1000;
+                out
+            };
+            assert_eq!(step(&mut s, centre, 1000).flags & control_flags::ARMED, 0);
+            let out = step(&mut s, centre, 2000);
+            assert_ne!(
+                out.flags & control_flags::ARMED,
+                0,
+                "{count} ch, rssi {rssi}"
+            );
+            assert!(out.thrust_n < 0.5, "throttle at 1000 µs: {}", out.thrust_n);
+            let out = step(&mut s, [1500, 1500, 1500, 1500], 2000);
+            assert!(out.thrust_n > 5.0, "{}", out.thrust_n);
+            // full right roll stick: a positive φ_d
+            let out = step(&mut s, [2000, 1500, 1500, 1500], 2000);
+            assert!(
+                out.euler_desired_rad[0] > 0.3,
+                "{:?}",
+                out.euler_desired_rad
+            );
+            let out = step(&mut s, centre, 1000);
+            assert_eq!(out.flags & control_flags::ARMED, 0);
+            // the gesture (throttle low, yaw right for gesture_hold_s) arms,
+            // yaw left disarms
+            let hold_ms = (c.rc.gesture_hold_s * 1e3) as usize + 50;
+            let mut armed = false;
+            for _ in 0..hold_ms {
+                armed =
+                    step(&mut s, [1500, 1500, 1000, 2000], 1000).flags & control_flags::ARMED != 0;
+            }
+            // the switch off forbids the gesture on a switch vehicle
+            assert!(!armed);
+            // RC loss on the ground, throttle low: disarm at once
+            step(&mut s, centre, 1000);
+            step(&mut s, centre, 2000);
+            let mut lost = standard_rc(t, centre, 2000, count, rssi);
+            lost.flags = rc_flags::FAILSAFE;
+            s.on_rc(&lost);
+            let out = s.process(&att(t, Quat::IDENTITY, OK), 0);
+            assert_ne!(out.flags & control_flags::RC_LOST, 0);
+            assert_eq!(
+                out.flags & control_flags::ARMED,
+                0,
+                "{count} ch, rssi {rssi}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_standard_transmitter_without_a_switch_arms_by_gesture() {
+        let mut c = standard_config();
+        c.rc.arm_channel = 0;
+        let mut s = ControllerStage::new(&c);
+        let mut t = 1000;
+        let mut armed_at = None;
+        for k in 0..3000u64 {
+            let yaw = if k < 1500 { 2000 } else { 1000 };
+            s.on_rc(&standard_rc(t, [1500, 1500, 1000, yaw], 1000, 8, 255));
+            let out = s.process(&att(t, Quat::IDENTITY, OK), 0);
+            let armed = out.flags & control_flags::ARMED != 0;
+            if armed && armed_at.is_none() {
+                armed_at = Some(k);
+            }
+            if k == 2999 {
+                assert!(!armed, "yaw left held disarms");
+            }
+            t += 1000;
+        }
+        let k = armed_at.expect("the gesture arms");
+        assert!((990..=1010).contains(&k), "armed after {k} ms");
     }
 
     #[test]

@@ -14,6 +14,7 @@ use crate::estimation::observer::{
     AttitudeEstimator, Estimate, Gains, MagInput, ObserverError, ObserverSettings,
 };
 use crate::math::{Quat, Vec3};
+use crate::stages::imu_rate::ImuRateMonitor;
 
 /// After (re)initialisation the estimate is flagged CONVERGING this long.
 pub const CONVERGING_S: f64 = 1.5;
@@ -35,6 +36,10 @@ pub struct EstimatorCounters {
     pub initialisations: u64,
     /// Live parameter samples that changed the observer.
     pub param_updates: u64,
+    /// Times the IMU stream fell below `estimator.min_rate_fraction`.
+    pub starvations: u64,
+    /// Samples without the CALIBRATED bit.
+    pub uncalibrated: u64,
 }
 
 pub struct EstimatorStage {
@@ -58,7 +63,9 @@ pub struct EstimatorStage {
     /// past it: a sample that was only late replaces the extrapolation
     /// instead of being refused (a copy of plain data, no allocation).
     checkpoint: Option<(AttitudeEstimator, u64)>,
-    rate_hz: f64,
+    rate: ImuRateMonitor,
+    /// The last usable sample came without the vehicle's calibration.
+    uncalibrated: bool,
     /// The configuration the live parameters are applied to.
     config: Config,
     pub counters: EstimatorCounters,
@@ -89,7 +96,8 @@ impl EstimatorStage {
             last_trace: Trace::default(),
             last_gyro: Vec3::zeros(),
             checkpoint: None,
-            rate_hz: c.pipeline.imu_rate_hz,
+            rate: ImuRateMonitor::new(c),
+            uncalibrated: false,
             config: c.clone(),
             counters: EstimatorCounters::default(),
         })
@@ -137,6 +145,10 @@ impl EstimatorStage {
             .then(|| usable(&imu.mag_gauss, self.mag_limit))
             .flatten();
         let t_us = imu.trace.sensor_time_us;
+        self.uncalibrated = imu.valid & imu_valid::CALIBRATED == 0;
+        if self.uncalibrated {
+            self.counters.uncalibrated += 1;
+        }
 
         if !self.initialised {
             let (Some(g), Some(a)) = (gyro, accel) else {
@@ -156,6 +168,7 @@ impl EstimatorStage {
             self.last_gyro = g;
             self.last_trace = imu.trace;
             self.missed_in_row = 0;
+            self.rate.sample(t_us);
             return Some(self.sample(self.est.estimate(), 0.0, 0, imu.trace));
         }
 
@@ -185,7 +198,7 @@ impl EstimatorStage {
         self.integrated_until_us = t_us;
         self.missed_in_row = 0;
         self.last_trace = imu.trace;
-        self.rate_hz += 0.01 * (1.0 / dt - self.rate_hz);
+        self.rate.sample(t_us);
 
         let est = match gyro {
             Some(g) => {
@@ -223,18 +236,31 @@ impl EstimatorStage {
         self.counters.max_missed_in_row = self.counters.max_missed_in_row.max(self.missed_in_row);
         let dt = self.period_us * 1e-6;
         self.integrated_until_us += self.period_us.round() as u64;
+        self.rate.advance(self.integrated_until_us);
         let est = self.est.propagate(&self.last_gyro, dt);
         Some(self.sample(est, dt, attitude_status::DEGRADED, self.last_trace))
     }
 
-    fn sample(&self, e: Estimate, dt: f64, extra: u32, trace: Trace) -> AttitudeSample {
+    fn sample(&mut self, e: Estimate, dt: f64, extra: u32, trace: Trace) -> AttitudeSample {
+        self.counters.starvations = self.rate.starvations;
         let mut status = e.status | extra;
         let finite = e.q.is_finite()
             && e.bias_rad_s
                 .iter()
                 .chain(e.rate_rad_s.iter())
                 .all(|x| x.is_finite());
-        if finite && self.missed_in_row < self.max_missed_in_row {
+        // A starved stream stays invalid through stray samples (hysteresis
+        // in ImuRateMonitor): the actuator's failsafe keeps the motors.
+        if self.rate.starved() {
+            status |= attitude_status::IMU_STARVED;
+        }
+        if self.rate.rate_low() {
+            status |= attitude_status::IMU_RATE_LOW;
+        }
+        if self.uncalibrated {
+            status |= attitude_status::UNCALIBRATED;
+        }
+        if finite && self.missed_in_row < self.max_missed_in_row && !self.rate.starved() {
             status |= attitude_status::VALID;
         }
         if self.integrated_until_us < self.converging_until_us {
@@ -249,7 +275,7 @@ impl EstimatorStage {
             rate_rad_s: e.rate_rad_s.into(),
             euler_rad: e.q.to_euler(),
             dt_s: dt,
-            imu_rate_hz: self.rate_hz,
+            imu_rate_hz: self.rate.rate_hz(),
             missed_deadlines: self.counters.missed_deadlines,
             rejected_samples: self.counters.rejected + self.counters.time_rejected,
         }
@@ -344,14 +370,72 @@ mod tests {
     #[test]
     fn too_many_missed_deadlines_invalidate_the_estimate() {
         let mut s = stage();
-        s.process(&imu(1000, [0.0; 3]));
+        for k in 1..=1000 {
+            s.process(&imu(1000 * k, [0.0; 3]));
+        }
         let mut last = None;
-        for _ in 0..Config::default_config().estimator.max_missed_in_row {
+        let missed = Config::default_config().estimator.max_missed_in_row;
+        for _ in 0..missed {
             last = s.on_missed_deadline();
         }
-        assert_eq!(last.unwrap().status & attitude_status::VALID, 0);
-        let back = s.process(&imu(100_000, [0.0; 3])).unwrap();
+        let last = last.unwrap();
+        assert_eq!(last.status & attitude_status::VALID, 0);
+        assert_eq!(
+            last.status & attitude_status::IMU_STARVED,
+            0,
+            "a short gap is not a starvation"
+        );
+        // back within the rate window: valid at once
+        let t = 1000 * (1001 + u64::from(missed));
+        let back = s.process(&imu(t, [0.0; 3])).unwrap();
         assert_ne!(back.status & attitude_status::VALID, 0);
+    }
+
+    #[test]
+    fn a_starved_stream_is_invalid_until_it_has_been_back_at_rate() {
+        let c = Config::default_config();
+        let mut s = stage();
+        let first = s.process(&imu(1000, [0.0; 3])).unwrap();
+        assert_ne!(
+            first.status & attitude_status::IMU_STARVED,
+            0,
+            "not yet proven"
+        );
+        assert_eq!(first.status & attitude_status::VALID, 0);
+        let mut t = 1000;
+        for _ in 0..1000 {
+            t += 1000;
+            s.process(&imu(t, [0.0; 3]));
+        }
+        let ok = s.process(&imu(t + 1000, [0.0; 3])).unwrap();
+        t += 1000;
+        assert_ne!(ok.status & attitude_status::VALID, 0);
+        assert!((ok.imu_rate_hz - 1000.0).abs() < 1.0, "{}", ok.imu_rate_hz);
+        // 200 ms with a sample every 10 ms (the watchdog fills the gaps)
+        for _ in 0..20 {
+            for _ in 0..9 {
+                s.on_missed_deadline();
+            }
+            t += 10_000;
+            s.process(&imu(t, [0.0; 3]));
+        }
+        assert_eq!(s.counters.starvations, 1);
+        // back at rate: invalid for rate_recover_s, then valid
+        let recover_ms = (c.estimator.rate_recover_s * 1e3) as u64;
+        let mut valid_after_ms = None;
+        for k in 1..=2 * recover_ms {
+            t += 1000;
+            let a = s.process(&imu(t, [0.0; 3])).unwrap();
+            if a.status & attitude_status::VALID != 0 && valid_after_ms.is_none() {
+                valid_after_ms = Some(k);
+            }
+        }
+        let k = valid_after_ms.expect("valid again");
+        let window_ms = c.estimator.rate_window_ms as u64;
+        assert!(
+            (recover_ms - 1..=recover_ms + window_ms + 1).contains(&k),
+            "valid after {k} ms"
+        );
     }
 
     #[test]

@@ -54,6 +54,11 @@ pub struct IngestStage {
     same_gyro: u32,
     imu_seq: u64,
     rc_seq: u64,
+    /// `[calibration]` holds this vehicle's values (not all zero/identity):
+    /// the IMU samples carry CALIBRATED.
+    calibrated: bool,
+    /// The autopilot's latest HEARTBEAT said armed.
+    autopilot_armed: bool,
     pub counters: IngestCounters,
 }
 
@@ -99,6 +104,8 @@ impl IngestStage {
             same_gyro: 0,
             imu_seq: 0,
             rc_seq: 0,
+            calibrated: !cal.is_identity(),
+            autopilot_armed: false,
             counters: IngestCounters::default(),
         })
     }
@@ -119,7 +126,11 @@ impl IngestStage {
         self.last_time_us = Some(f.time_usec);
 
         use crate::link::messages::fields;
-        let mut valid = imu_valid::CALIBRATED;
+        let mut valid = if self.calibrated {
+            imu_valid::CALIBRATED
+        } else {
+            0
+        };
         let mut s = ImuSample {
             layout_version: LAYOUT_VERSION,
             ..ImuSample::default()
@@ -203,6 +214,9 @@ impl IngestStage {
         if count == 0 {
             flags |= rc_flags::FAILSAFE;
         }
+        if self.autopilot_armed {
+            flags |= rc_flags::AUTOPILOT_ARMED;
+        }
         let arm_switch = match get(self.arm_channel) {
             Some(v) if self.arm_channel > 0 => (v > 1500) as u8,
             _ => SWITCH_UNKNOWN,
@@ -234,6 +248,12 @@ impl IngestStage {
         };
         self.rc_seq += 1;
         s
+    }
+
+    /// The autopilot's HEARTBEAT: its arm state travels with the next RC
+    /// frames (the controller tells the pilot when it disagrees).
+    pub fn heartbeat(&mut self, autopilot_armed: bool) {
+        self.autopilot_armed = autopilot_armed;
     }
 }
 
@@ -274,6 +294,41 @@ mod tests {
         assert_eq!(s.imu(&bad, 0, 0).unwrap().valid & imu_valid::MAG, 0);
         f.time_usec = 4000;
         assert_eq!(s.imu(&f, 0, 0).unwrap().valid & imu_valid::MAG, 0);
+    }
+
+    #[test]
+    fn calibration_and_the_autopilot_arm_state_travel_with_the_samples() {
+        let mut s = stage();
+        let imu = s.imu(&fields_at(1000, [0.0; 3]), 0, 0).unwrap();
+        assert_ne!(
+            imu.valid & imu_valid::CALIBRATED,
+            0,
+            "default.toml is calibrated"
+        );
+        let mut c = Config::default_config();
+        c.calibration.gyro_bias_rad_s = [0.0; 3];
+        c.calibration.accel_bias_m_s2 = [0.0; 3];
+        c.calibration.mag_scale = [1.0; 3];
+        c.calibration.mag_misalignment_rad = [0.0; 3];
+        c.calibration.mag_offset = [0.0; 3];
+        let mut raw = IngestStage::new(&c).unwrap();
+        let imu = raw.imu(&fields_at(1000, [0.0; 3]), 0, 0).unwrap();
+        assert_eq!(imu.valid & imu_valid::CALIBRATED, 0, "nothing calibrated");
+        let ch = [1500u16; 18];
+        assert_eq!(
+            s.rc(&ch, 8, 255, 1, 0, 0).flags & rc_flags::AUTOPILOT_ARMED,
+            0
+        );
+        s.heartbeat(true);
+        assert_ne!(
+            s.rc(&ch, 8, 255, 2, 0, 0).flags & rc_flags::AUTOPILOT_ARMED,
+            0
+        );
+        s.heartbeat(false);
+        assert_eq!(
+            s.rc(&ch, 8, 255, 3, 0, 0).flags & rc_flags::AUTOPILOT_ARMED,
+            0
+        );
     }
 
     #[test]

@@ -15,5 +15,8 @@
 pub mod actuator;
 pub mod controller;
 pub mod estimator;
+pub mod imu_rate;
 pub mod ingest;
 pub mod readback;
+#[cfg(test)]
+mod starve_tests;
