@@ -199,3 +199,60 @@ fn a_mixed_start_order_and_the_dedicated_binaries_fly_too() {
     let hover = phase(&s, "hover");
     assert!(f(&hover["roll"]["max_err_deg"]) < 3.0);
 }
+
+/// The shipped thesis configuration (config/thesis.toml: (4.18), 40 Hz /
+/// 10 Hz prefilters, no extension) still flies the scenario within the
+/// thesis's hover bounds, so the thesis can be reproduced.
+#[test]
+fn the_thesis_configuration_still_flies_within_the_thesis_bounds() {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/thesis.toml");
+    let (s, _) = fly("thesis-pd", &["--config", config, "--controller", "pd"]);
+    assert!(f(&s["flight_s"]) > 49.0);
+    let hover = phase(&s, "hover");
+    for (axis, bound) in ["roll", "pitch", "yaw"].iter().zip([3.0, 5.0, 2.0]) {
+        let err = f(&hover[*axis]["max_err_deg"]);
+        assert!(err <= bound, "thesis.toml: hover {axis} {err:.2}°");
+    }
+}
+
+/// `quadctl compare --sweep` on a reduced set: a heavier vehicle with
+/// slower motors' worth of variations, twice the rotor drag and a
+/// misaligned IMU; every flight stays upright, lands, and holds the
+/// thesis's hover bounds.
+#[test]
+fn a_reduced_sweep_flies_and_lands() {
+    let dir = scratch("sweep");
+    let out = run_quadctl(
+        &[
+            "compare",
+            "--sweep",
+            "--controller",
+            "pd",
+            "--variations",
+            "mass +20%,drag x2,IMU misaligned 2deg",
+            "--json",
+            "--quiet",
+            "--runs-dir",
+            "runs",
+        ],
+        &dir,
+        Duration::from_secs(600),
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "sweep failed\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    let rows: Value = serde_json::from_str(stdout.trim()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in rows {
+        assert_eq!(r["flew_and_landed"], true, "{r}");
+        assert!(f(&r["max_tilt_deg"]) < 40.0, "{r}");
+        let h = r["hover_max_err_deg"].as_array().unwrap();
+        for (e, bound) in h.iter().zip([3.0, 5.0, 2.0]) {
+            assert!(f(e) <= bound, "{r}");
+        }
+    }
+}

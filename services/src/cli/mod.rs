@@ -18,6 +18,7 @@ mod identify;
 pub mod launch;
 pub mod link_session;
 mod plot;
+pub mod sweep;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -36,7 +37,7 @@ pub enum Command {
     /// Fly the scripted scenario on the simulated Pixhawk (the default command).
     Fly(fly::FlyArgs),
     /// Fly the scenario with each controller and compare them (Table 6.1).
-    Compare(fly::FlyArgs),
+    Compare(sweep::CompareArgs),
     /// Run the simulated Pixhawk alone (prints its link; connect your own tools or the pipeline).
     Sim(crate::process::sim::SimArgs),
     /// On the companion computer: preflight checks, then the pipeline against the real autopilot.
@@ -225,7 +226,7 @@ pub fn main() -> ExitCode {
     let result = match command {
         Command::Fly(a) => fly::run(a),
         Command::Faults(a) => faults::run(a),
-        Command::Compare(a) => fly::compare(a),
+        Command::Compare(a) => sweep::run(a),
         Command::Process(p) => crate::process::run(p),
         Command::Launch(a) => launch::run(a),
         Command::Calibrate(a) => calibrate::run(a),
