@@ -74,7 +74,8 @@ fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
             "{kind}: hover {axis} max error {err:.2}° > the thesis's ±{bound}°"
         );
         let est = f(&hover[*axis]["estimator_max_err_deg"]);
-        assert!(est < 2.0, "{kind}: hover {axis} estimator error {est:.2}°");
+        // measured 0.34–0.36° with the default observer (README)
+        assert!(est < 1.0, "{kind}: hover {axis} estimator error {est:.2}°");
     }
 
     let steps = s["steps"].as_array().unwrap();
@@ -99,13 +100,32 @@ fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
             "{kind}: step {} ({swing:.0}° swing) ends {err:.2}° from the reference",
             st["name"]
         );
-        // and the true attitude went the right way and did not run away
+        // and the true attitude went the right way and did not overshoot
+        // much: with the drag-aware default observer the true overshoot is
+        // ≤ 2 % (PD), 0 % (PID), ≤ 16 % (nested); the thesis observer had
+        // 73–88 % (README)
         let ov = f(&st["true_overshoot_pct"]);
+        let ov_bound = if kind == "pd" { 15.0 } else { 25.0 };
         assert!(
-            ov < 100.0,
+            ov < ov_bound,
             "{kind}: step {} true overshoot {ov:.0} %",
             st["name"]
         );
+        if kind == "pd" {
+            let rise = st["true_rise_s"].as_f64().unwrap_or(f64::INFINITY);
+            assert!(rise <= 0.35, "pd: step {} true rise {rise} s", st["name"]);
+        }
+    }
+    // The estimator is not fooled by the manoeuvre (measured ≤ 0.53°; the
+    // thesis observer 14–19°), and the heading holds (true yaw ≤ 0.64°).
+    for name in ["roll_step", "roll_reverse", "pitch_step", "pitch_reverse"] {
+        let p = phase(&s, name);
+        for axis in ["roll", "pitch"] {
+            let e = f(&p[axis]["estimator_max_err_deg"]);
+            assert!(e < 2.0, "{kind}: {name} {axis} estimator error {e:.2}°");
+        }
+        let yaw = f(&p["yaw"]["max_err_deg"]);
+        assert!(yaw < 3.0, "{kind}: {name} true yaw excursion {yaw:.2}°");
     }
     // The yaw turn is tracked too.
     let yaw = phase(&s, "yaw_hover");

@@ -220,8 +220,8 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
             let mut worst = [0.0f64; 3];
             for row in &rows {
                 let h = hover_max(&row[i]);
-                for k in 0..3 {
-                    worst[k] = worst[k].max(h[k]);
+                for (w, x) in worst.iter_mut().zip(h) {
+                    *w = w.max(x);
                 }
             }
             let b = thesis_hover_bounds_deg(*c);
