@@ -1256,7 +1256,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.controller.kind, ControllerKind::Nested);
-        assert_eq!(c.controller.pd.alpha, 4.5);
+        assert_eq!(
+            c.controller.pd.alpha,
+            Config::default_config().controller.pd.alpha
+        );
     }
 
     #[test]
