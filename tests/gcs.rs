@@ -799,3 +799,88 @@ fn fly_starts_the_logger_and_telemetry_and_its_log_plots() {
         assert!(run.join(f).is_file(), "{f}");
     }
 }
+
+/// `telemetry.signing = "required"` against pymavlink's signing: without
+/// the key (unsigned) or with a wrong one, a PARAM_SET changes nothing and
+/// is counted; with the key it changes the value; a replayed signed frame
+/// is refused. The key comes from `quadctl gcs-key new`/`show`.
+#[test]
+fn signing_required_keeps_out_a_ground_station_without_the_key() {
+    let dir = scratch("gcs-signing");
+    let inst = instance("gcssig");
+    let port = free_udp_port();
+    let key = dir.join("gcs.key");
+    let out = run_quadctl(
+        &["gcs-key", "new", "--out", key.to_str().unwrap()],
+        &dir,
+        Duration::from_secs(10),
+    );
+    assert!(out.status.success(), "{out:?}");
+    let again = run_quadctl(
+        &["gcs-key", "new", "--out", key.to_str().unwrap()],
+        &dir,
+        Duration::from_secs(10),
+    );
+    assert_eq!(again.status.code(), Some(2), "refuses to overwrite");
+    let show = run_quadctl(
+        &["gcs-key", "show", key.to_str().unwrap()],
+        &dir,
+        Duration::from_secs(10),
+    );
+    let shown = String::from_utf8_lossy(&show.stdout).to_string();
+    let hex = shown
+        .lines()
+        .find(|l| l.starts_with("key (hex"))
+        .and_then(|l| l.rsplit(' ').next())
+        .expect("the key in hex")
+        .to_string();
+    assert_eq!(hex.len(), 64, "{shown}");
+
+    let st = dir.join("telemetry.status.json");
+    let mut tel = process(
+        "telemetry",
+        &inst,
+        &[
+            "--set".into(),
+            format!("telemetry.url=\"udpout:127.0.0.1:{port}\""),
+            "--set".into(),
+            "telemetry.signing=\"required\"".into(),
+            "--set".into(),
+            format!("telemetry.signing_key_file=\"{}\"", key.display()),
+            "--status-file".into(),
+            st.display().to_string(),
+        ],
+    );
+    let mut py = match python(&["signing", &port.to_string(), &hex]).spawn() {
+        Ok(c) => Guard(Some(c)),
+        Err(e) => {
+            skip_or_fail(&format!("cannot run python3: {e}"));
+            return;
+        }
+    };
+    let out = py
+        .wait(Duration::from_secs(60))
+        .map(|_| ())
+        .and_then(|_| py.0.take().map(|c| c.wait_with_output().unwrap()));
+    let out = out.expect("gcs_check.py signing finished");
+    let code = stop(&mut tel);
+    let Some(v) = python_json(out) else { return };
+    let checks = v["checks"].as_object().expect("checks");
+    let failed: Vec<&String> = checks
+        .iter()
+        .filter(|(_, ok)| **ok != true)
+        .map(|(k, _)| k)
+        .collect();
+    assert!(failed.is_empty(), "failed: {failed:?}\n{v:#}");
+    assert!(code.success(), "telemetry exit {code:?}");
+    let s = status(&st).expect("telemetry status");
+    let sig = &s["signature"];
+    let n = |k: &str| sig[k].as_u64().unwrap_or(0);
+    // unsigned: the heartbeat, the set and the read; wrong key: the set; replay: one
+    assert!(n("unsigned_refused") >= 3, "{sig}");
+    assert!(n("bad_signature") >= 1, "{sig}");
+    assert_eq!(n("replayed"), 1, "{sig}");
+    assert!(n("accepted") >= 5, "{sig}");
+    assert_eq!(s["signing"], "required");
+    let _ = std::fs::remove_dir_all(dir);
+}

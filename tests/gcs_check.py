@@ -3,6 +3,10 @@
 
   gcs_check.py gcs <port>    pymavlink as the ground station on udpin:127.0.0.1:<port>:
                              streams, events, the parameter protocol, saving.
+  gcs_check.py signing <port> <key hex>
+                             pymavlink's MAVLink 2 signing against telemetry.signing =
+                             "required": without the key, with a wrong key, with the key,
+                             and a replayed signed frame.
   gcs_check.py ulog <file>   pyulog reads a log written by the logger.
 
 Prints one JSON object on stdout: {"checks": {name: bool}, ...}, or
@@ -173,6 +177,67 @@ def gcs(port):
     print(json.dumps({"checks": checks, "param_count": count, "set_rtt_ms": rtts, "texts": texts}))
 
 
+def signing(port, keyhex):
+    try:
+        from pymavlink import mavutil
+    except ImportError as e:
+        fail(f"pymavlink is not installed ({e})")
+    real32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+    m = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+    )
+    checks = {}
+
+    def pump(until, timeout):
+        end = time.time() + timeout
+        while time.time() < end:
+            msg = m.recv_match(blocking=True, timeout=0.05)
+            if msg is not None and msg.get_type() != "BAD_DATA" and until(msg):
+                return msg
+        return None
+
+    def alpha(value=None):
+        return lambda x: x.get_type() == "PARAM_VALUE" and x.param_id == "ATT_PD_ALPHA" and (
+            value is None or abs(x.param_value - value) < 1e-6
+        )
+
+    hb = pump(lambda x: x.get_type() == "HEARTBEAT", 10)
+    checks["heartbeat"] = hb is not None
+    if hb is None:
+        print(json.dumps({"checks": checks}))
+        return
+    # 1. no key: unsigned frames
+    m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    m.mav.param_set_send(1, 1, b"ATT_PD_ALPHA", 0.0, real32)
+    checks["unsigned_set_unanswered"] = pump(alpha(), 1.5) is None
+    m.mav.param_request_read_send(1, 1, b"ATT_PD_ALPHA", -1)
+    checks["unsigned_read_unanswered"] = pump(alpha(), 1.0) is None
+    # 2. a wrong key
+    m.setup_signing(bytes(range(32)), sign_outgoing=True, link_id=3)
+    m.mav.param_set_send(1, 1, b"ATT_PD_ALPHA", 0.0, real32)
+    checks["wrong_key_set_unanswered"] = pump(alpha(), 1.5) is None
+    # 3. the key: the vehicle's frames check out, the value was not changed
+    m.setup_signing(bytes.fromhex(keyhex), sign_outgoing=True, link_id=1)
+    m.mav.param_request_read_send(1, 1, b"ATT_PD_ALPHA", -1)
+    r = pump(alpha(), 3)
+    checks["value_unchanged_without_the_key"] = r is not None and abs(r.param_value - 4.5) < 1e-6
+    checks["vehicle_frames_signed_with_the_key"] = r is not None and r.get_signed() and m.mav.signing.goodsig_count > 0
+    m.mav.param_set_send(1, 1, b"ATT_PD_ALPHA", 7.0, real32)
+    checks["signed_set_accepted"] = pump(alpha(7.0), 3) is not None
+    # 4. a replay: a signed frame captured on the way, sent again later
+    captured = m.mav.param_set_encode(1, 1, b"ATT_PD_ALPHA", 3.0, real32).pack(m.mav)
+    m.write(captured)
+    checks["captured_frame_accepted_once"] = pump(alpha(3.0), 3) is not None
+    m.mav.param_set_send(1, 1, b"ATT_PD_ALPHA", 7.5, real32)
+    checks["next_set_accepted"] = pump(alpha(7.5), 3) is not None
+    m.write(captured)
+    checks["replayed_frame_unanswered"] = pump(alpha(3.0), 1.5) is None
+    m.mav.param_request_read_send(1, 1, b"ATT_PD_ALPHA", -1)
+    r = pump(alpha(), 3)
+    checks["replay_left_the_value"] = r is not None and abs(r.param_value - 7.5) < 1e-6
+    print(json.dumps({"checks": checks, "good_signatures": m.mav.signing.goodsig_count}))
+
+
 def ulog(path):
     try:
         from pyulog import ULog
@@ -209,10 +274,12 @@ def ulog(path):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3 or sys.argv[1] not in ("gcs", "ulog"):
+    if not (len(sys.argv) == 3 and sys.argv[1] in ("gcs", "ulog") or len(sys.argv) == 4 and sys.argv[1] == "signing"):
         print(__doc__, file=sys.stderr)
         sys.exit(2)
     if sys.argv[1] == "gcs":
         gcs(int(sys.argv[2]))
+    elif sys.argv[1] == "signing":
+        signing(int(sys.argv[2]), sys.argv[3])
     else:
         ulog(sys.argv[2])

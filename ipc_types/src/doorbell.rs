@@ -58,14 +58,33 @@ pub fn remove_bells(instance: &str) {
 impl Doorbell {
     /// Opens (or creates) the doorbell of `service` (`<instance>/<topic>`).
     pub fn open(service: &str) -> std::io::Result<Doorbell> {
+        use std::os::unix::fs::{MetadataExt as _, OpenOptionsExt as _};
         let path = bell_path(service);
+        // Mode 0600 and no symbolic link: another user must neither ring,
+        // silence nor redirect our doorbell (/dev/shm is world-writable).
         let f = OpenOptions::new()
             .read(true)
             .write(true)
             .create(true)
             .truncate(false)
+            .mode(0o600)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
             .open(&path)?;
-        if f.metadata()?.len() < BELL_BYTES as u64 {
+        let meta = f.metadata()?;
+        // SAFETY: geteuid has no preconditions.
+        let euid = unsafe { libc::geteuid() };
+        if meta.uid() != euid || !meta.file_type().is_file() || meta.mode() & 0o077 != 0 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::PermissionDenied,
+                format!(
+                    "{}: owned by uid {} with mode {:o}, not a private file of uid {euid}: refused",
+                    path.display(),
+                    meta.uid(),
+                    meta.mode() & 0o7777
+                ),
+            ));
+        }
+        if meta.len() < BELL_BYTES as u64 {
             // Zero-filled: seq 0, no waiters.
             f.set_len(BELL_BYTES as u64)?;
         }
@@ -187,5 +206,27 @@ mod tests {
         b.wait(b.seq(), Duration::from_millis(30));
         assert!(t.elapsed() >= Duration::from_millis(25));
         let _ = std::fs::remove_file(b.path());
+    }
+
+    #[test]
+    fn the_bell_is_private_and_never_opened_through_a_link() {
+        use std::os::unix::fs::PermissionsExt as _;
+        let name = format!("test-{}/private", std::process::id());
+        let bell = Doorbell::open(&name).unwrap();
+        let mode = std::fs::metadata(bell.path()).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o600);
+        // a world-readable bell (left by someone else's umask) is refused
+        std::fs::set_permissions(bell.path(), std::fs::Permissions::from_mode(0o666)).unwrap();
+        let e = Doorbell::open(&name).err().expect("refused").to_string();
+        assert!(e.contains("mode 666"), "{e}");
+        let _ = std::fs::remove_file(bell.path());
+        // a symbolic link planted where the bell goes
+        let target = std::env::temp_dir().join(format!("bell-target-{}", std::process::id()));
+        std::fs::write(&target, [0u8; 64]).unwrap();
+        let link_name = format!("test-{}/link", std::process::id());
+        std::os::unix::fs::symlink(&target, bell_path(&link_name)).unwrap();
+        assert!(Doorbell::open(&link_name).is_err(), "O_NOFOLLOW");
+        let _ = std::fs::remove_file(bell_path(&link_name));
+        let _ = std::fs::remove_file(target);
     }
 }

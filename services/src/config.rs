@@ -461,6 +461,40 @@ pub struct TelemetryConfig {
     /// [13 11 11 11], terminator [13 10 10 10]) to this link URL; "" = off.
     pub simulink_url: String,
     pub simulink_hz: f64,
+    /// MAVLink 2 signing: "off", or "required" (unsigned, wrongly signed,
+    /// replayed and MAVLink 1 frames are counted and dropped; ours are signed).
+    #[serde(default)]
+    pub signing: crate::link::signing::SigningMode,
+    /// The 32-byte key (mode 0600) `quadctl gcs-key new` writes.
+    #[serde(default)]
+    pub signing_key_file: String,
+    /// Ground-station system ids whose frames are handled; [] = any.
+    #[serde(default)]
+    pub gcs_system_ids: Vec<u8>,
+    /// `udpin:` answers only the first peer that spoke (false: re-learn the
+    /// peer from every datagram, anyone on the network can take it over).
+    #[serde(default = "yes")]
+    pub udpin_lock_peer: bool,
+    /// At most this many received frames handled per loop (a flood cannot
+    /// starve the streams); the rest waits in the socket or is dropped by it.
+    #[serde(default = "default_frames_per_cycle")]
+    pub max_frames_per_cycle: u32,
+    /// While armed, one PARAM_SET may move a value by at most this fraction
+    /// of its current value (and only inside its flight envelope).
+    #[serde(default = "default_armed_step")]
+    pub armed_max_step_ratio: f64,
+}
+
+fn default_armed_step() -> f64 {
+    0.5
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn default_frames_per_cycle() -> u32 {
+    64
 }
 
 /// `[logger]`: the ULog flight log (`flight.ulg` in the run folder).
@@ -947,6 +981,25 @@ impl Config {
             v.range(key, x, 0.0, 500.0);
         }
         v.range("telemetry.simulink_hz", t.simulink_hz, 1.0, 500.0);
+        if t.signing == crate::link::signing::SigningMode::Required && t.signing_key_file.is_empty()
+        {
+            v.fail(
+                "telemetry.signing_key_file",
+                "signing = \"required\" needs a key file (`quadctl gcs-key new --out FILE`)",
+            );
+        }
+        if t.gcs_system_ids.contains(&0) {
+            v.fail("telemetry.gcs_system_ids", "system ids are 1–255");
+        }
+        v.range(
+            "telemetry.armed_max_step_ratio",
+            t.armed_max_step_ratio,
+            0.0,
+            1.0,
+        );
+        if !(1..=4096).contains(&t.max_frames_per_cycle) {
+            v.fail("telemetry.max_frames_per_cycle", "must be 1–4096");
+        }
         let lg = &c.logger;
         v.range("logger.poll_hz", lg.poll_hz, 50.0, 2000.0);
         if !(4..=4096).contains(&lg.chunk_kib) {
@@ -1003,6 +1056,32 @@ fn take_base(value: &mut toml::Value, origin: &str) -> Result<Option<String>, Co
     }
 }
 
+/// The largest configuration file read (the shipped default is ~20 kB).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+fn read_bounded(path: &Path) -> Result<String, ConfigError> {
+    use std::io::Read;
+    let read_err = |source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut bytes = vec![];
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_CONFIG_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(read_err)?;
+    if bytes.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(read_err(std::io::Error::other(format!(
+            "larger than {MAX_CONFIG_BYTES} bytes: not a configuration file"
+        ))));
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        read_err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("byte {}: not UTF-8 text", e.utf8_error().valid_up_to()),
+        ))
+    })
+}
+
 fn load_value(path: &Path, depth: usize) -> Result<toml::Value, ConfigError> {
     let origin = path.display().to_string();
     if depth > 8 {
@@ -1012,10 +1091,7 @@ fn load_value(path: &Path, depth: usize) -> Result<toml::Value, ConfigError> {
             message: "base files nest deeper than 8 (a cycle?)".into(),
         });
     }
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = read_bounded(path)?;
     let mut value = parse(&text, &origin)?;
     match take_base(&mut value, &origin)? {
         None => Ok(value),

@@ -53,6 +53,70 @@ impl Table {
     }
 }
 
+/// The most bytes (after decompression) a recording may have: a gzip bomb
+/// or a file without line ends stops here with an error instead of
+/// growing one record until memory runs out.
+pub const MAX_INPUT_BYTES: u64 = 1 << 30;
+/// The most data rows kept (each costs a vector; an hour at 1 kHz is 3.6 M).
+pub const MAX_ROWS: usize = 10_000_000;
+
+/// The longest line: the CSV reader holds a whole record in memory.
+pub const MAX_LINE_BYTES: u64 = 1 << 20;
+
+/// A reader that fails once more than `left` bytes came through, or a line
+/// grows past [`MAX_LINE_BYTES`].
+struct Bounded<R> {
+    inner: R,
+    left: u64,
+    line: u64,
+}
+
+impl<R> Bounded<R> {
+    fn new(inner: R) -> Self {
+        Self {
+            inner,
+            left: MAX_INPUT_BYTES,
+            line: 0,
+        }
+    }
+}
+
+fn reader<R: Read>(r: R) -> csv::Reader<R> {
+    csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .flexible(false)
+        .from_reader(r)
+}
+
+impl<R: Read> Read for Bounded<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            // one byte more tells a file of exactly the limit from a longer one
+            let mut probe = [0u8; 1];
+            return match self.inner.read(&mut probe)? {
+                0 => Ok(0),
+                _ => Err(std::io::Error::other(format!(
+                    "more than {MAX_INPUT_BYTES} bytes (after decompression): not read"
+                ))),
+            };
+        }
+        let n = buf.len().min(self.left.min(usize::MAX as u64) as usize);
+        let got = self.inner.read(&mut buf[..n])?;
+        self.left -= got as u64;
+        self.line = match buf[..got].iter().rposition(|&b| b == b'\n') {
+            Some(i) => (got - i - 1) as u64,
+            None => self.line + got as u64,
+        };
+        if self.line > MAX_LINE_BYTES {
+            return Err(std::io::Error::other(format!(
+                "a line longer than {MAX_LINE_BYTES} bytes: not a recording"
+            )));
+        }
+        Ok(got)
+    }
+}
+
 fn open(path: &Path) -> Result<Box<dyn Read>, InputError> {
     let file = File::open(path).map_err(|source| InputError::Open {
         path: path.to_path_buf(),
@@ -60,9 +124,11 @@ fn open(path: &Path) -> Result<Box<dyn Read>, InputError> {
     })?;
     let reader = BufReader::new(file);
     if path.extension().is_some_and(|e| e == "gz") {
-        Ok(Box::new(flate2::read::MultiGzDecoder::new(reader)))
+        Ok(Box::new(Bounded::new(flate2::read::MultiGzDecoder::new(
+            reader,
+        ))))
     } else {
-        Ok(Box::new(reader))
+        Ok(Box::new(Bounded::new(reader)))
     }
 }
 
@@ -76,11 +142,34 @@ pub fn read_columns(
     optional: &[&str],
     nan_ok: &[&str],
 ) -> Result<Table, InputError> {
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .trim(csv::Trim::All)
-        .flexible(false)
-        .from_reader(open(path)?);
+    columns_of(path, reader(open(path)?), required, optional, nan_ok)
+}
+
+/// [`read_columns`] on bytes already in memory (`origin` names them in
+/// errors): what the fuzz target and the corpus replay drive.
+pub fn parse_columns(
+    origin: &Path,
+    bytes: &[u8],
+    required: &[&str],
+    optional: &[&str],
+    nan_ok: &[&str],
+) -> Result<Table, InputError> {
+    columns_of(
+        origin,
+        reader(Bounded::new(bytes)),
+        required,
+        optional,
+        nan_ok,
+    )
+}
+
+fn columns_of<R: Read>(
+    path: &Path,
+    mut rdr: csv::Reader<R>,
+    required: &[&str],
+    optional: &[&str],
+    nan_ok: &[&str],
+) -> Result<Table, InputError> {
     let header = rdr.headers().map_err(|e| csv_error(path, e))?.clone();
     let find = |name: &str| header.iter().position(|h| h == name);
 
@@ -112,9 +201,31 @@ pub fn read_columns(
         match rdr.read_record(&mut record) {
             Ok(false) => break,
             Ok(true) => {}
-            Err(e) => return Err(csv_error(path, e)),
+            Err(e) => {
+                // an I/O error (a limit above) carries no position: the next line
+                let next = lines.last().map_or(2, |l| l + 1);
+                return Err(match csv_error(path, e) {
+                    InputError::Line {
+                        path,
+                        line: 0,
+                        message,
+                    } => InputError::Line {
+                        path,
+                        line: next,
+                        message,
+                    },
+                    other => other,
+                });
+            }
         }
         let line = record.position().map_or(0, |p| p.line());
+        if rows.len() == MAX_ROWS {
+            return Err(InputError::Line {
+                path: path.to_path_buf(),
+                line,
+                message: format!("more than {MAX_ROWS} data rows: not read"),
+            });
+        }
         let mut row = Vec::with_capacity(idx.len());
         for (name, &i) in names.iter().zip(&idx) {
             let cell = record.get(i).unwrap_or("");
@@ -219,6 +330,26 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("line 3"), "{e}");
+    }
+
+    #[test]
+    fn a_gzip_bomb_and_an_endless_line_stop_with_an_error_naming_the_line() {
+        let dir = std::env::temp_dir().join(format!("quad-io-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("bomb.csv.gz");
+        let f = std::fs::File::create(&p).unwrap();
+        let mut gz = flate2::write::GzEncoder::new(f, flate2::Compression::best());
+        gz.write_all(b"t_s,gx\n0,1\n").unwrap();
+        let zeros = vec![b'0'; 1 << 16];
+        for _ in 0..(MAX_LINE_BYTES as usize / zeros.len() + 2) {
+            gz.write_all(&zeros).unwrap();
+        }
+        gz.finish().unwrap();
+        assert!(std::fs::metadata(&p).unwrap().len() < 64 << 10);
+        let e = read_columns(&p, &["t_s", "gx"], &[], &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 3") && e.contains("longer than"), "{e}");
     }
 
     #[test]

@@ -295,6 +295,70 @@ pub static PARAMS: [ParamDef; 30] = [
     ),
 ];
 
+/// Parameters whose change rebuilds state: the control law (a new law
+/// starts with empty integrators and filters) and the observer's prefilters
+/// (restarted at their output, their dynamics lost). Refused while armed.
+pub fn resets_state(name: &str) -> bool {
+    matches!(name, "ATT_CTRL_KIND" | "OBS_ACC_CUT" | "OBS_MAG_CUT")
+}
+
+/// How far the shipped (thesis) value of a parameter may be scaled in
+/// flight, each way: the flight envelope is [value / this, value × this].
+pub const FLIGHT_ENVELOPE_FACTOR: f64 = 4.0;
+
+/// The flight envelope of parameter `index`: what it may be set to while
+/// armed, inside the configuration's plausibility range — a quarter to four
+/// times its shipped value, so no gain or limit can be zeroed in flight
+/// (0 passes the plausibility ranges of several).
+pub fn flight_envelope(index: usize) -> Option<(f64, f64)> {
+    static SHIPPED: std::sync::OnceLock<Config> = std::sync::OnceLock::new();
+    let shipped = SHIPPED.get_or_init(Config::default_config);
+    let v = PARAMS.get(index)?.get(shipped);
+    let (a, b) = (v / FLIGHT_ENVELOPE_FACTOR, v * FLIGHT_ENVELOPE_FACTOR);
+    Some((a.min(b), a.max(b)))
+}
+
+/// Whether `old → new` of parameter `index` may happen in flight, where a
+/// step is at most `max_step_ratio` × |old|; the refusal says why.
+pub fn check_in_flight(
+    index: usize,
+    old: f64,
+    new: f64,
+    max_step_ratio: f64,
+) -> Result<(), String> {
+    let def = PARAMS
+        .get(index)
+        .ok_or_else(|| format!("no parameter {index}"))?;
+    if resets_state(def.name) && new != old {
+        return Err(format!(
+            "{}: changing it resets the {} state; disarm first",
+            def.name,
+            if def.name.starts_with("OBS") {
+                "prefilter"
+            } else {
+                "controller"
+            }
+        ));
+    }
+    if let Some((lo, hi)) = flight_envelope(index) {
+        if !(new >= lo && new <= hi) {
+            return Err(format!(
+                "{}: {new} is outside its flight envelope [{lo}, {hi}] (disarmed, the range is wider)",
+                def.name
+            ));
+        }
+    }
+    let step = (new - old).abs();
+    if step > max_step_ratio * old.abs() {
+        return Err(format!(
+            "{}: a step of {step} from {old} is more than {:.0} % in flight",
+            def.name,
+            max_step_ratio * 100.0
+        ));
+    }
+    Ok(())
+}
+
 /// The parameter called `name` and its index.
 pub fn find(name: &str) -> Option<(usize, &'static ParamDef)> {
     PARAMS.iter().enumerate().find(|(_, p)| p.name == name)

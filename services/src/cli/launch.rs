@@ -711,8 +711,25 @@ fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
     let interval_ns = (args.status_interval_s * 1e9) as u64;
     let mut next_status = started + interval_ns;
     let mut events_seen = 0;
+    // Under systemd (Type=notify, WatchdogSec=): ready once the children
+    // run, then a watchdog ping from every turn of this loop that is due.
+    let notifier = runtime::sdnotify::Notifier::from_env();
+    if let Some(n) = &notifier {
+        let _ = n.notify("READY=1");
+    }
+    let mut next_ping = started;
     while !runtime::signals::stop_requested() {
         sup.poll();
+        if let Some((n, every)) = notifier
+            .as_ref()
+            .and_then(|n| n.watchdog_interval.map(|i| (n, i)))
+        {
+            let now = monotonic_ns();
+            if now >= next_ping {
+                next_ping = now + every.as_nanos() as u64;
+                let _ = n.notify("WATCHDOG=1");
+            }
+        }
         for e in &sup.events[events_seen..] {
             if let Some(text) = event_text(e.role, &e.what) {
                 println!(
@@ -734,6 +751,9 @@ fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
         std::thread::sleep(Duration::from_millis(20));
     }
     println!("stopping the pipeline");
+    if let Some(n) = &notifier {
+        let _ = n.notify("STOPPING=1");
+    }
     sup.stop_all(Duration::from_secs(2));
     let restarts: u32 = Role::PIPELINE.iter().map(|r| sup.restarts(*r)).sum();
     println!(

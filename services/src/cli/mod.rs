@@ -14,10 +14,11 @@ mod calibrate_mag;
 mod estimate;
 pub mod faults;
 pub mod fly;
+mod gcs_key;
 mod identify;
 pub mod launch;
 pub mod link_session;
-mod plot;
+pub mod plot;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -60,6 +61,9 @@ pub enum Command {
     Plot(plot::PlotArgs),
     /// A flight log (ULog) as one CSV file per topic.
     Export(plot::ExportArgs),
+    /// The MAVLink 2 signing key of the ground-station link (`telemetry.signing`).
+    #[command(subcommand)]
+    GcsKey(gcs_key::GcsKeyCommand),
 }
 
 #[derive(Debug, Args)]
@@ -236,6 +240,7 @@ pub fn main() -> ExitCode {
         Command::IdentifyProp(a) => identify::identify_prop(a),
         Command::Plot(a) => plot::plot(a),
         Command::Export(a) => plot::export(a),
+        Command::GcsKey(c) => gcs_key::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

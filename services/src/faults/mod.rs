@@ -18,6 +18,7 @@ pub mod campaign;
 pub mod checks;
 pub mod crafted;
 pub mod flight;
+pub mod readers;
 pub mod stall;
 
 pub use analysis::{Report, Row, Trial};

@@ -88,7 +88,17 @@ impl FrameParser {
 
     /// Feeds bytes; calls `on_message` for every frame that passes its CRC
     /// and decodes. Everything else is counted in [`ParserStats`].
-    pub fn push(&mut self, mut bytes: &[u8], mut on_message: impl FnMut(FrameHeader, MavMessage)) {
+    pub fn push(&mut self, bytes: &[u8], mut on_message: impl FnMut(FrameHeader, MavMessage)) {
+        self.push_frames(bytes, |h, _, m| on_message(h, m));
+    }
+
+    /// [`push`](Self::push) that also hands over each frame's bytes as
+    /// received (start marker to signature), for the signature check.
+    pub fn push_frames(
+        &mut self,
+        mut bytes: &[u8],
+        mut on_message: impl FnMut(FrameHeader, &[u8], MavMessage),
+    ) {
         self.stats.bytes += bytes.len() as u64;
         while !bytes.is_empty() {
             let room = self.buf.len() - self.len;
@@ -105,7 +115,7 @@ impl FrameParser {
         self.len -= n;
     }
 
-    fn drain(&mut self, on_message: &mut impl FnMut(FrameHeader, MavMessage)) {
+    fn drain(&mut self, on_message: &mut impl FnMut(FrameHeader, &[u8], MavMessage)) {
         loop {
             // Find a start marker.
             let start = self.buf[..self.len]
@@ -132,12 +142,12 @@ impl FrameParser {
                     self.consume(1);
                 }
                 Candidate::Frame(len, header, msg) => {
-                    self.consume(len);
                     if let Some(msg) = msg {
                         self.note_sequence(&header);
                         self.stats.frames += 1;
-                        on_message(header, *msg);
+                        on_message(header, &self.buf[..len], *msg);
                     }
+                    self.consume(len);
                 }
             }
         }

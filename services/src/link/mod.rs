@@ -11,6 +11,7 @@ pub mod frame;
 pub mod messages;
 pub mod pacing;
 pub mod pty;
+pub mod signing;
 
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
@@ -23,9 +24,12 @@ use std::time::Duration;
 pub enum LinkUrl {
     /// `serial:<device>:<baud>`: a UART, USB CDC device or pseudo-terminal.
     Serial { device: PathBuf, baud: u32 },
-    /// `udpin:<ip>:<port>`: bind and reply to whoever sends to us.
+    /// `udpin:<ip>:<port>` (or `udpin:<port>`, on loopback): bind and reply
+    /// to the first peer that sends to us (locked to it: the socket is
+    /// connected, the kernel drops anyone else's datagrams).
     UdpIn { bind: SocketAddr },
-    /// `udpout:<ip>:<port>`: send to that address from an ephemeral port.
+    /// `udpout:<ip>:<port>`: a socket connected to that address (only its
+    /// datagrams are received).
     UdpOut { remote: SocketAddr },
     /// `udp:<bind ip>:<port>:<remote ip>:<port>`: fixed both ends (the sim).
     Udp {
@@ -79,7 +83,11 @@ impl std::str::FromStr for LinkUrl {
                 })
             }
             "udpin" => Ok(LinkUrl::UdpIn {
-                bind: resolve(url, rest)?,
+                bind: match rest.parse::<u16>() {
+                    // a bare port: loopback, not every interface
+                    Ok(port) => SocketAddr::from(([127, 0, 0, 1], port)),
+                    Err(_) => resolve(url, rest)?,
+                },
             }),
             "udpout" => Ok(LinkUrl::UdpOut {
                 remote: resolve(url, rest)?,
@@ -114,6 +122,7 @@ impl std::fmt::Display for LinkUrl {
 pub struct Link {
     transport: Transport,
     url: LinkUrl,
+    follow_any: bool,
 }
 
 enum Transport {
@@ -122,6 +131,8 @@ enum Transport {
         socket: UdpSocket,
         peer: Option<SocketAddr>,
         learn_peer: bool,
+        /// connect()ed to `peer`: the kernel filters what we receive.
+        connected: bool,
     },
 }
 
@@ -148,6 +159,7 @@ impl Link {
                 socket: udp(bind)?,
                 peer: None,
                 learn_peer: true,
+                connected: false,
             },
             LinkUrl::UdpOut { remote } => {
                 let any: SocketAddr = if remote.is_ipv4() {
@@ -155,26 +167,54 @@ impl Link {
                 } else {
                     "[::]:0".parse().expect("literal")
                 };
+                let socket = udp(&any)?;
+                socket.connect(remote).map_err(|source| LinkError::Open {
+                    what: format!("udpout {remote}"),
+                    source,
+                })?;
                 Transport::Udp {
-                    socket: udp(&any)?,
+                    socket,
                     peer: Some(*remote),
                     learn_peer: false,
+                    connected: true,
                 }
             }
             LinkUrl::Udp { bind, remote } => Transport::Udp {
                 socket: udp(bind)?,
                 peer: Some(*remote),
                 learn_peer: false,
+                connected: false,
             },
         };
         Ok(Link {
             transport,
             url: url.clone(),
+            follow_any: false,
         })
     }
 
     pub fn url(&self) -> &LinkUrl {
         &self.url
+    }
+
+    /// A `udpin` link that answers whoever sent the last datagram instead
+    /// of locking to the first peer (anyone who can reach the port can then
+    /// take the link over: only for a trusted network).
+    pub fn follow_any_peer(&mut self) {
+        if let (LinkUrl::UdpIn { .. }, Transport::Udp { learn_peer, .. }) =
+            (&self.url, &mut self.transport)
+        {
+            *learn_peer = true;
+            self.follow_any = true;
+        }
+    }
+
+    /// The peer of a datagram link (`udpin`: the one it locked to).
+    pub fn peer(&self) -> Option<SocketAddr> {
+        match &self.transport {
+            Transport::Tty(_) => None,
+            Transport::Udp { peer, .. } => *peer,
+        }
     }
 
     pub fn fd(&self) -> RawFd {
@@ -207,7 +247,13 @@ impl Link {
                 }
                 Ok(())
             }
-            Transport::Udp { socket, peer, .. } => match peer {
+            Transport::Udp {
+                socket,
+                peer,
+                connected,
+                ..
+            } => match peer {
+                Some(_) if *connected => socket.send(frame).map(|_| ()),
                 Some(p) => socket.send_to(frame, *p).map(|_| ()),
                 None => Err(io::Error::new(
                     io::ErrorKind::NotConnected,
@@ -220,8 +266,13 @@ impl Link {
     /// Reads what is available, waiting at most `timeout` for the first byte.
     /// Returns 0 on timeout.
     pub fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
-        if !wait_readable(self.fd(), timeout)? {
-            return Ok(0);
+        match wait_readable(self.fd(), timeout) {
+            Ok(true) => {}
+            Ok(false) => return Ok(0),
+            // A connected socket's pending ICMP error: the read below
+            // collects (clears) it instead of polling on it again.
+            Err(_) if matches!(self.transport, Transport::Udp { .. }) => {}
+            Err(e) => return Err(e),
         }
         self.recv_now(buf)
     }
@@ -237,14 +288,28 @@ impl Link {
                 socket,
                 peer,
                 learn_peer,
+                connected,
             } => match socket.recv_from(buf) {
                 Ok((n, from)) => {
                     if *learn_peer {
                         *peer = Some(from);
+                        if !self.follow_any {
+                            // Locked to the first peer from now on.
+                            *learn_peer = false;
+                            *connected = socket.connect(from).is_ok();
+                        }
                     }
                     Ok(n)
                 }
-                Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(0),
+                // the peer's port is closed (ICMP): nobody is listening yet
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::ConnectionRefused
+                    ) =>
+                {
+                    Ok(0)
+                }
                 Err(e) => Err(e),
             },
         }
@@ -343,6 +408,10 @@ mod tests {
         assert_eq!(u.to_string(), "serial:/dev/ttyS2:921600");
         let u: LinkUrl = "udpin:127.0.0.1:14540".parse().unwrap();
         assert!(matches!(u, LinkUrl::UdpIn { .. }));
+        assert_eq!(
+            "udpin:14550".parse::<LinkUrl>().unwrap().to_string(),
+            "udpin:127.0.0.1:14550"
+        );
         let u: LinkUrl = "udp:127.0.0.1:14560:127.0.0.1:14540".parse().unwrap();
         assert!(matches!(u, LinkUrl::Udp { .. }));
         for bad in [
@@ -375,5 +444,54 @@ mod tests {
         let n = b.recv(&mut buf, Duration::from_secs(1)).unwrap();
         assert_eq!(&buf[..n], b"back");
         assert_eq!(a.recv(&mut buf, Duration::from_millis(5)).unwrap(), 0);
+    }
+
+    fn port_of(l: &Link) -> u16 {
+        match &l.transport {
+            Transport::Udp { socket, .. } => socket.local_addr().unwrap().port(),
+            _ => unreachable!(),
+        }
+    }
+
+    #[test]
+    fn udpin_locks_to_its_first_peer_and_udpout_hears_only_its_own() {
+        let mut buf = [0u8; 64];
+        for follow in [false, true] {
+            let mut a = Link::open(&"udpin:0".parse().unwrap()).unwrap();
+            if follow {
+                a.follow_any_peer();
+            }
+            let to_a: LinkUrl = format!("udpout:127.0.0.1:{}", port_of(&a)).parse().unwrap();
+            let (mut gcs, mut intruder) = (Link::open(&to_a).unwrap(), Link::open(&to_a).unwrap());
+            gcs.send(b"gcs").unwrap();
+            assert_eq!(a.recv(&mut buf, Duration::from_secs(1)).unwrap(), 3);
+            intruder.send(b"intruder").unwrap();
+            let n = a.recv(&mut buf, Duration::from_millis(200)).unwrap();
+            if follow {
+                assert_eq!(&buf[..n], b"intruder");
+            } else {
+                assert_eq!(n, 0, "a locked udpin heard a second peer");
+                a.send(b"to gcs").unwrap();
+                assert_eq!(gcs.recv(&mut buf, Duration::from_secs(1)).unwrap(), 6);
+            }
+        }
+        // udpout: a stranger's datagram to our port is not received
+        let far = Link::open(&"udpin:0".parse().unwrap()).unwrap();
+        let mut out = Link::open(
+            &format!("udpout:127.0.0.1:{}", port_of(&far))
+                .parse()
+                .unwrap(),
+        )
+        .unwrap();
+        let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+        stranger
+            .send_to(b"x", ("127.0.0.1", port_of(&out)))
+            .unwrap();
+        assert_eq!(out.recv(&mut buf, Duration::from_millis(200)).unwrap(), 0);
+        // nobody listening: the ICMP error is no receive error
+        drop(far);
+        out.send(b"anyone?").unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        assert_eq!(out.recv(&mut buf, Duration::from_millis(50)).unwrap(), 0);
     }
 }

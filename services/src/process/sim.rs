@@ -989,12 +989,20 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                 // A fresh arm clears a previous failsafe, as on PX4.
                 offboard_lost = false;
                 ep.last_cmd_sim_us = Some(sim_us);
+                ep.last_cmd_ns = Some(now);
             }
         }
-        // COM_OF_LOSS_T on the autopilot's own clock.
-        let since_cmd_s = ep
-            .last_cmd_sim_us
-            .map_or(f64::INFINITY, |t| (sim_us.saturating_sub(t)) as f64 / 1e6);
+        // COM_OF_LOSS_T on the autopilot's own clock: in real time that is
+        // CLOCK_MONOTONIC (PX4's hrt), not the step count — steps skipped
+        // under load (deadline_misses) make the simulated time lag, and a
+        // timer on it fired tens of ms late (the faults_kill flake).
+        let since_cmd_s = if args.lockstep {
+            ep.last_cmd_sim_us
+                .map_or(f64::INFINITY, |t| (sim_us.saturating_sub(t)) as f64 / 1e6)
+        } else {
+            ep.last_cmd_ns
+                .map_or(f64::INFINITY, |t| now.saturating_sub(t) as f64 / 1e9)
+        };
         if armed && !offboard_lost && since_cmd_s > ap.offboard_loss_timeout_s {
             offboard_lost = true;
             ep.status.offboard_loss_events += 1;

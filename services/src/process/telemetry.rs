@@ -22,6 +22,7 @@ use ipc_types::{
     AttitudeSample, ControlSample, ImuSample, ParamSample, TopicPublisher, TopicSubscriber,
 };
 use mavlink::dialects::common::{MavCmd, MavMessage, MavParamType, MavResult, MavSeverity};
+use mavlink::Message as _;
 use serde::Serialize;
 
 use super::common::{log, read_status, ProcessArgs, StatusFile};
@@ -29,6 +30,7 @@ use crate::cli::CliError;
 use crate::config::Config;
 use crate::link::frame::{FrameEncoder, FrameParser, ParserStats};
 use crate::link::messages::{self, fields, ImuFields};
+use crate::link::signing::{self, LinkSigning, SigningMode, SigningStats, Verdict};
 use crate::link::{Link, LinkUrl};
 use crate::params::{self, PARAMS, SAVE_PARAM};
 use crate::runtime::{self, monotonic_ns};
@@ -230,6 +232,8 @@ pub struct ParamStats {
     pub read_requests: u64,
     pub sets_accepted: u64,
     pub sets_refused: u64,
+    /// Of the refused: by the in-flight rules (state reset, envelope, step).
+    pub refused_armed: u64,
     pub saves: u64,
     pub commands: u64,
 }
@@ -254,6 +258,8 @@ pub struct ParamServer {
     system_id: u8,
     component_id: u8,
     save: Option<SaveTarget>,
+    /// Set from the controller's samples: the in-flight rules apply.
+    armed: bool,
     pub stats: ParamStats,
 }
 
@@ -266,8 +272,14 @@ impl ParamServer {
             system_id: config.telemetry.system_id,
             component_id: config.telemetry.component_id,
             save,
+            armed: false,
             stats: ParamStats::default(),
         }
+    }
+
+    /// Whether the vehicle is armed (the controller's ARMED flag).
+    pub fn set_armed(&mut self, armed: bool) {
+        self.armed = armed;
     }
 
     /// `param_count`: the tunables and the save trigger.
@@ -438,16 +450,36 @@ impl ParamServer {
                         .push((Severity::Warning, format!("PARAM_SET: no parameter {name}")));
                     return;
                 };
+                let old = PARAMS[index].get(&self.config);
+                if self.armed {
+                    let step = self.config.telemetry.armed_max_step_ratio;
+                    if let Err(e) = params::check_in_flight(index, old, value, step) {
+                        self.stats.sets_refused += 1;
+                        self.stats.refused_armed += 1;
+                        out.texts.push((
+                            Severity::Warning,
+                            format!(
+                                "PARAM_SET refused while armed (from {}/{}): {e}",
+                                from.0, from.1
+                            ),
+                        ));
+                        out.send.extend(self.value_msg(index));
+                        return;
+                    }
+                }
                 match params::set(&self.config, &name, value) {
                     Ok(next) => {
                         self.stats.sets_accepted += 1;
-                        let old = PARAMS[index].get(&self.config);
                         if next != self.config {
+                            // the source goes with every change (journal and STATUSTEXT)
                             out.texts.push((
                                 Severity::Info,
                                 format!(
-                                    "{name}: {old} -> {value} (revision {})",
-                                    self.revision + 1
+                                    "{name}: {old} -> {value} (revision {}, from {}/{}{})",
+                                    self.revision + 1,
+                                    from.0,
+                                    from.1,
+                                    if self.armed { ", armed" } else { "" }
                                 ),
                             ));
                         }
@@ -463,7 +495,21 @@ impl ParamServer {
             }
             MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
                 self.stats.commands += 1;
-                let result = if c.command == MavCmd::MAV_CMD_PREFLIGHT_STORAGE {
+                let result = if c.command == MavCmd::MAV_CMD_PREFLIGHT_STORAGE
+                    && self.armed
+                    && c.param1 as i32 != 1
+                {
+                    // loading or resetting changes every value at once
+                    self.stats.refused_armed += 1;
+                    out.texts.push((
+                        Severity::Warning,
+                        format!(
+                            "Parameter load/reset refused while armed (from {}/{})",
+                            from.0, from.1
+                        ),
+                    ));
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                } else if c.command == MavCmd::MAV_CMD_PREFLIGHT_STORAGE {
                     // param1: 0 read from storage, 1 write, 2 reset to the start values
                     let ok = match c.param1 as i32 {
                         0 => self.load_saved(now_ns, out),
@@ -609,6 +655,13 @@ pub struct TelemetryStatus {
     pub logger_bytes_lost: u64,
     pub receive_errors: u64,
     pub parser: ParserStats,
+    /// `telemetry.signing`; refusals by reason.
+    pub signing: SigningMode,
+    pub signature: SigningStats,
+    /// Frames from a system id outside `telemetry.gcs_system_ids`.
+    pub foreign_system_refused: u64,
+    /// Loops that stopped reading at `telemetry.max_frames_per_cycle`.
+    pub frame_budget_hits: u64,
     /// CPU time this process used (user + system), s, and over how long.
     pub cpu_s: f64,
     pub wall_s: f64,
@@ -635,9 +688,14 @@ fn save_target(args: &TelemetryArgs) -> Option<SaveTarget> {
     Some(SaveTarget { path, base })
 }
 
-fn open_link(url: &LinkUrl, what: &str) -> Option<Link> {
+fn open_link(url: &LinkUrl, what: &str, lock_peer: bool) -> Option<Link> {
     match Link::open(url) {
-        Ok(l) => Some(l),
+        Ok(mut l) => {
+            if !lock_peer {
+                l.follow_any_peer();
+            }
+            Some(l)
+        }
         Err(e) => {
             log("telemetry", &format!("{what}: {e}; retrying in 1 s"));
             None
@@ -704,15 +762,25 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
     };
     let mut encoder = FrameEncoder::new(t.system_id, t.component_id);
     let mut parser = FrameParser::new();
+    let mut signing = match t.signing {
+        SigningMode::Off => None,
+        SigningMode::Required => {
+            let key = signing::read_key_file(Path::new(&t.signing_key_file))
+                .map_err(|e| CliError::Usage(format!("telemetry.signing_key_file: {e}")))?;
+            Some(LinkSigning::new(key, 0))
+        }
+    };
+    status.signing = t.signing;
+    let max_frames = t.max_frames_per_cycle as usize;
     // 4 b ϖ_max²: the collective at full throttle, (3.4) with every motor at ϖ_max.
     let max_thrust_n = 4.0 * config.vehicle.thrust_coeff * config.vehicle.motor_max_rad_s.powi(2);
 
     let started_ns = monotonic_ns();
     let cpu0 = cpu_time_s();
-    let mut link = open_link(&url, "telemetry.url");
+    let mut link = open_link(&url, "telemetry.url", t.udpin_lock_peer);
     let mut simulink = simulink_url
         .as_ref()
-        .and_then(|u| open_link(u, "telemetry.simulink_url"));
+        .and_then(|u| open_link(u, "telemetry.simulink_url", true));
     let mut next_reopen = started_ns + 1_000_000_000;
     let now = monotonic_ns();
     let mut heartbeat = Stream::new(t.heartbeat_hz, now);
@@ -744,12 +812,12 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
         if missing && now >= next_reopen {
             next_reopen = now + 1_000_000_000;
             if link.is_none() {
-                link = open_link(&url, "telemetry.url");
+                link = open_link(&url, "telemetry.url", t.udpin_lock_peer);
             }
             if simulink.is_none() {
                 simulink = simulink_url
                     .as_ref()
-                    .and_then(|u| open_link(u, "telemetry.simulink_url"));
+                    .and_then(|u| open_link(u, "telemetry.simulink_url", true));
             }
         }
         status.connected = link.is_some();
@@ -780,9 +848,24 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
                     0
                 });
                 while n > 0 {
-                    parser.push(&buf[..n], |h, m| {
+                    parser.push_frames(&buf[..n], |h, raw, m| {
+                        if let Some(s) = signing.as_mut() {
+                            if s.check(raw) != Verdict::Accept {
+                                return;
+                            }
+                        }
+                        if !t.gcs_system_ids.is_empty() && !t.gcs_system_ids.contains(&h.system_id)
+                        {
+                            status.foreign_system_refused += 1;
+                            return;
+                        }
                         received.push((h.system_id, h.component_id, m))
                     });
+                    if received.len() >= max_frames {
+                        // the rest waits in the socket: the streams go first
+                        status.frame_budget_hits += 1;
+                        break;
+                    }
                     n = l.recv_now(&mut buf).unwrap_or(0);
                 }
             }
@@ -790,6 +873,11 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
         }
         let now = monotonic_ns();
         let mut out = Outbox::default();
+        server.set_armed(
+            latest
+                .ctl
+                .is_some_and(|c| c.flags & control_flags::ARMED != 0),
+        );
         for (sys, comp, msg) in received.drain(..) {
             if let MavMessage::HEARTBEAT(_) = &msg {
                 status.gcs_heartbeats += 1;
@@ -879,6 +967,9 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
             status.params_revision = server.revision();
             status.params = server.stats;
             status.parser = parser.stats();
+            if let Some(s) = &signing {
+                status.signature = s.stats;
+            }
             status.cpu_s = cpu_time_s() - cpu0;
             status.wall_s = (now - started_ns) as f64 / 1e9;
             status_file.write(now, &status);
@@ -887,11 +978,16 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
         let Some(l) = link.as_mut() else {
             continue;
         };
-        let mut send = |l: &mut Link, m: &MavMessage, status: &mut TelemetryStatus| match l
-            .send(encoder.encode(m))
-        {
-            Ok(()) => status.frames_sent += 1,
-            Err(_) => status.send_errors += 1,
+        let mut send = |l: &mut Link, m: &MavMessage, status: &mut TelemetryStatus| {
+            let frame = encoder.encode(m);
+            let frame = match signing.as_mut() {
+                Some(s) => s.sign(frame, MavMessage::extra_crc(m.message_id())),
+                None => frame,
+            };
+            match l.send(frame) {
+                Ok(()) => status.frames_sent += 1,
+                Err(_) => status.send_errors += 1,
+            }
         };
         for m in &out.send {
             send(l, m, &mut status);
@@ -986,6 +1082,9 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
     status.params_revision = server.revision();
     status.params = server.stats;
     status.parser = parser.stats();
+    if let Some(s) = &signing {
+        status.signature = s.stats;
+    }
     status.cpu_s = cpu_time_s() - cpu0;
     status.wall_s = (monotonic_ns() - started_ns) as f64 / 1e9;
     status_file.write(monotonic_ns(), &status);
@@ -1126,6 +1225,68 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn in_flight_changes_keep_the_law_and_stay_in_the_envelope_in_small_steps() {
+        let c = Config::default_config();
+        let mut s = ParamServer::new(&c, None);
+        let alpha = |s: &ParamServer| s.config().controller.pd.alpha;
+        s.set_armed(true);
+        // the attack: 4.5 -> 0 and a new law while armed
+        for (name, v) in [
+            ("ATT_PD_ALPHA", 0.0),
+            ("ATT_CTRL_KIND", 2.0),
+            ("OBS_ACC_CUT", 30.0),
+        ] {
+            let mut out = Outbox::default();
+            s.handle((77, 1), &set(name, v), 0, &mut out);
+            assert!(out.publish.is_none(), "{name} = {v} accepted while armed");
+            let said = out.texts.iter().map(|t| t.1.clone()).collect::<String>();
+            assert!(
+                said.contains("refused while armed") && said.contains("77/1"),
+                "{said}"
+            );
+            assert_ne!(values(&out)[0].1, v as f32, "answers the old value");
+        }
+        // outside the envelope (4 × 4.5 = 18), a step over 50 %, then a small step
+        let mut out = Outbox::default();
+        s.handle((255, 190), &set("ATT_PD_ALPHA", 20.0), 0, &mut out);
+        assert!(
+            out.texts[0].1.contains("flight envelope"),
+            "{:?}",
+            out.texts
+        );
+        s.handle((255, 190), &set("ATT_PD_ALPHA", 9.0), 0, &mut out);
+        assert_eq!(alpha(&s), 4.5);
+        let mut out = Outbox::default();
+        s.handle((255, 190), &set("ATT_PD_ALPHA", 6.0), 0, &mut out);
+        assert_eq!(alpha(&s), 6.0);
+        assert!(
+            out.texts[0].1.contains("4.5 -> 6") && out.texts[0].1.contains("from 255/190, armed"),
+            "{:?}",
+            out.texts
+        );
+        assert_eq!(s.stats.refused_armed, 5);
+        // a reset of every value is refused too; disarmed, all of it goes
+        let mut out = Outbox::default();
+        let reset = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            command: MavCmd::MAV_CMD_PREFLIGHT_STORAGE,
+            param1: 2.0,
+            ..Default::default()
+        });
+        s.handle((255, 190), &reset, 0, &mut out);
+        assert_eq!(alpha(&s), 6.0);
+        s.set_armed(false);
+        s.handle((255, 190), &set("ATT_CTRL_KIND", 2.0), 0, &mut out);
+        s.handle((255, 190), &set("ATT_PD_ALPHA", 0.5), 0, &mut out);
+        assert_eq!(
+            s.config().controller.kind,
+            crate::config::ControllerKind::Nested
+        );
+        assert_eq!(alpha(&s), 0.5);
     }
 
     #[test]

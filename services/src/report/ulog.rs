@@ -26,6 +26,16 @@ const MAGIC: [u8; 7] = [0x55, 0x4c, 0x6f, 0x67, 0x01, 0x12, 0x35];
 const VERSION: u8 = 1;
 const SYNC_MAGIC: [u8; 8] = [0x2F, 0x73, 0x13, 0x20, 0x25, 0x0C, 0xBB, 0x12];
 
+/// The largest row of a format: a `D` payload (u16 size) less its u16 id.
+pub const MAX_ROW_BYTES: usize = u16::MAX as usize - 2;
+/// The most columns all subscriptions of one file may add up to (a PX4 log
+/// has a few thousand): each costs a name and a vector even before any row,
+/// so a few bytes of `A` messages must not become gigabytes.
+pub const MAX_COLUMNS: usize = 200_000;
+/// The largest file [`read`] loads: reading holds the file and its decoded
+/// columns (≤ 8 bytes of f64 per byte of row, vectors doubling) in memory.
+pub const MAX_FILE_BYTES: u64 = 2 << 30;
+
 /// Log levels of `L` messages (syslog numbering as ASCII digits).
 pub mod level {
     pub const CRITICAL: u8 = b'2';
@@ -177,11 +187,16 @@ impl Format {
         s
     }
 
+    /// Parses an `F` text. A row must fit one `D` message, so array counts
+    /// and the row size are bounded by [`MAX_ROW_BYTES`] before anything is
+    /// allocated for them (a crafted `float[4000000000] x` is an error, not
+    /// a 16 GB allocation or an overflow).
     fn parse(text: &str) -> Result<Self, String> {
         let (name, rest) = text
             .split_once(':')
             .ok_or_else(|| format!("format {text:?} has no ':'"))?;
         let mut fields = vec![];
+        let mut row_bytes = 0usize;
         for part in rest.split(';').filter(|p| !p.is_empty()) {
             let (ty, fname) = part
                 .split_once(' ')
@@ -189,9 +204,9 @@ impl Format {
             let (base, count) = match ty.split_once('[') {
                 Some((b, n)) => (
                     b,
-                    n.trim_end_matches(']')
-                        .parse::<usize>()
-                        .map_err(|_| format!("format {name}: bad array {ty:?}"))?,
+                    n.strip_suffix(']')
+                        .and_then(|n| n.parse::<usize>().ok())
+                        .ok_or_else(|| format!("format {name}: bad array {ty:?}"))?,
                 ),
                 None => (ty, 0),
             };
@@ -200,6 +215,18 @@ impl Format {
                     "format {name}: field {fname}: nested or unknown type {base:?} (not supported)"
                 )
             })?;
+            row_bytes = ty
+                .size()
+                .checked_mul(count.max(1))
+                .and_then(|n| n.checked_add(row_bytes))
+                .filter(|n| *n <= MAX_ROW_BYTES)
+                .ok_or_else(|| {
+                    format!(
+                        "format {name}: field {fname} ({}[{count}]): a row would exceed \
+                         {MAX_ROW_BYTES} bytes, the most a ULog data message holds",
+                        ty.c_name()
+                    )
+                })?;
             fields.push(Field::new(ty, count, fname));
         }
         Ok(Self {
@@ -541,6 +568,8 @@ pub enum UlogError {
     Magic,
     #[error("byte {offset}: {message}")]
     Malformed { offset: usize, message: String },
+    #[error("{bytes} bytes: larger than the {limit} bytes a log is read whole up to")]
+    TooLarge { bytes: u64, limit: u64 },
 }
 
 /// A logged topic: one column per scalar (arrays flattened as `name[i]`,
@@ -595,6 +624,15 @@ impl UlogFile {
 
 pub fn read(path: &Path) -> Result<UlogFile, UlogError> {
     // The caller names the file (every error of a read is about it).
+    let len = std::fs::metadata(path)
+        .map_err(|source| UlogError::Read { source })?
+        .len();
+    if len > MAX_FILE_BYTES {
+        return Err(UlogError::TooLarge {
+            bytes: len,
+            limit: MAX_FILE_BYTES,
+        });
+    }
     let bytes = std::fs::read(path).map_err(|source| UlogError::Read { source })?;
     parse(&bytes)
 }
@@ -634,6 +672,7 @@ pub fn parse(b: &[u8]) -> Result<UlogFile, UlogError> {
     let mut formats: BTreeMap<String, Format> = BTreeMap::new();
     let mut subs: BTreeMap<u16, Subscription> = BTreeMap::new();
     let mut last_ts = 0u64;
+    let mut total_columns = 0usize;
     let mut at = 16;
     while at + 3 <= b.len() {
         let size = u16::from_le_bytes([b[at], b[at + 1]]) as usize;
@@ -681,8 +720,16 @@ pub fn parse(b: &[u8]) -> Result<UlogFile, UlogError> {
                 let f = formats
                     .get(&name)
                     .ok_or_else(|| bad(format!("subscription of unknown format {name:?}")))?;
-                let mut columns = vec![];
-                let mut layout = vec![];
+                let n_columns: usize = f.fields.iter().map(|f| f.count.max(1)).sum();
+                total_columns += n_columns;
+                if total_columns > MAX_COLUMNS {
+                    return Err(bad(format!(
+                        "subscription of {name:?} brings the columns to {total_columns}, \
+                         more than the {MAX_COLUMNS} a log may have"
+                    )));
+                }
+                let mut columns = Vec::with_capacity(n_columns);
+                let mut layout = Vec::with_capacity(n_columns);
                 let mut off = 0;
                 for fld in &f.fields {
                     let skip = fld.name.starts_with("_padding") || fld.ty == FieldType::Char;

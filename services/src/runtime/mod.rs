@@ -4,6 +4,7 @@
 
 pub mod node;
 pub mod rt;
+pub mod sdnotify;
 pub mod signals;
 pub mod ticker;
 
