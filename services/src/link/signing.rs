@@ -69,7 +69,13 @@ pub fn create_key_file(path: &Path) -> Result<String, KeyError> {
         .mode(0o600)
         .custom_flags(libc::O_NOFOLLOW)
         .open(path)
-        .map_err(io)?;
+        .map_err(|e| match e.kind() {
+            std::io::ErrorKind::AlreadyExists => KeyError::Bad {
+                path: path.display().to_string(),
+                message: "exists: not overwritten (a ground station may hold its key)".into(),
+            },
+            _ => io(e),
+        })?;
     f.write_all(&key).and_then(|_| f.sync_all()).map_err(io)?;
     Ok(passphrase)
 }
@@ -313,7 +319,8 @@ mod tests {
         let meta = std::fs::metadata(&p).unwrap();
         assert_eq!(meta.permissions().mode() & 0o777, 0o600);
         assert_eq!(read_key_file(&p).unwrap(), key_from_passphrase(&pass));
-        assert!(create_key_file(&p).is_err(), "never overwrites");
+        let e = create_key_file(&p).unwrap_err().to_string();
+        assert!(e.contains("not overwritten"), "{e}");
         std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o644)).unwrap();
         let e = read_key_file(&p).unwrap_err().to_string();
         assert!(e.contains("mode 644"), "{e}");
