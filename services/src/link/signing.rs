@@ -250,7 +250,6 @@ mod tests {
     use crate::link::frame::{FrameEncoder, FrameParser};
     use mavlink::dialects::common::MavMessage;
     use mavlink::Message as _;
-    use std::os::unix::fs::PermissionsExt as _;
 
     fn param_set(v: f32) -> MavMessage {
         crate::link::messages::param_set("ATT_PD_ALPHA", v, 1, 1)
