@@ -111,6 +111,8 @@ impl Sim {
             .arg(&device)
             .arg("--status-file")
             .arg(dir.join("sim.status.json"))
+            .arg("--truth-log")
+            .arg(dir.join("truth.csv"))
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(dir.join("sim.log")).unwrap());
         for s in sets {
@@ -127,6 +129,15 @@ impl Sim {
 
     fn url(&self) -> String {
         format!("serial:{}:921600", self.device.display())
+    }
+
+    /// The link URL the sim wrote (UDP: `udp:<companion>:<sim>`).
+    fn link_url(&self) -> String {
+        wait_file(&self.dir.join("sim.url"), Duration::from_secs(5))
+            .lines()
+            .next()
+            .unwrap()
+            .to_string()
     }
 
     fn control(&self, json: &str) {
@@ -980,4 +991,235 @@ fn calibrate_rc_and_esc_record_table_5_1_from_the_sticks() {
     );
     let p = Config::load(&cfg).unwrap().pwm;
     assert_eq!((p.min_us, p.max_us, p.disarmed_us), (971, 2062, 971));
+}
+
+// ------------------------------------------ a standard PX4 vehicle, launched
+
+/// A standard transmitter: every channel 1000–2000 µs, trims 1500, throttle
+/// from 1000 (the sim's and the companion's `[rc]`).
+const STANDARD_RC: [&str; 4] = [
+    "rc.roll={channel=2, min_us=1000, trim_us=1500, max_us=2000, reversed=false}",
+    "rc.pitch={channel=1, min_us=1000, trim_us=1500, max_us=2000, reversed=false}",
+    "rc.throttle={channel=3, min_us=1000, trim_us=1000, max_us=2000, reversed=false}",
+    "rc.yaw={channel=4, min_us=1000, trim_us=1500, max_us=2000, reversed=false}",
+];
+
+/// Disarmed until `t` s (the pipeline comes up meanwhile), arm, spool up,
+/// take off to 1.5 m, hover, land, disarm — on the standard transmitter.
+fn standard_script(t: f64) -> [String; 2] {
+    let k = |dt: f64, name: &str, ramp: f64, armed: bool, thr: u16, pilot: bool, alt: f64| {
+        format!(
+            "{{t_s={:.1}, name=\"{name}\", ramp_s={ramp:.1}, armed={armed}, mode_us=1000, roll_us=1500, pitch_us=1500, yaw_us=1500, throttle_us={thr}, pilot={pilot}, altitude_m={alt:.1}}}",
+            if name == "disarmed" { 0.0 } else { t + dt }
+        )
+    };
+    let frames = [
+        k(0.0, "disarmed", 0.0, false, 1000, false, 0.0),
+        k(0.0, "armed", 0.0, true, 1000, false, 0.0),
+        k(1.0, "spool_up", 1.0, true, 1480, false, 0.0),
+        k(2.0, "takeoff", 2.5, true, 1515, true, 1.5),
+        k(5.0, "hover", 0.0, true, 1515, true, 1.5),
+        k(11.0, "land", 4.0, true, 1515, true, -0.3),
+        k(16.0, "touchdown", 0.0, true, 1000, false, 0.0),
+        k(17.0, "disarm", 0.0, false, 1000, false, 0.0),
+    ];
+    [
+        format!("sim.script.keyframes=[{}]", frames.join(", ")),
+        format!("sim.script.end_s={:.1}", t + 19.0),
+    ]
+}
+
+/// Rows of truth.csv with time in [from, to): (roll°, pitch°, altitude m, armed).
+fn truth_rows(dir: &Path, from: f64, to: f64) -> Vec<(f64, f64, f64, bool)> {
+    let t = std::fs::read_to_string(dir.join("truth.csv")).unwrap_or_default();
+    let mut lines = t.lines();
+    let Some(header) = lines.next() else {
+        return vec![];
+    };
+    let h: Vec<&str> = header.split(',').collect();
+    let col = |n: &str| h.iter().position(|x| *x == n).unwrap();
+    let (ct, cr, cp, cd, ca) = (
+        col("t_s"),
+        col("roll_deg"),
+        col("pitch_deg"),
+        col("p_d"),
+        col("armed"),
+    );
+    lines
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let x = |i: usize| f.get(i)?.parse::<f64>().ok();
+            let t = x(ct)?;
+            (t >= from && t < to).then_some((x(cr)?, x(cp)?, -x(cd)?, x(ca)? > 0.5))
+        })
+        .collect()
+}
+
+/// `quadctl launch` against the simulated Pixhawk set up as a standard PX4
+/// vehicle flies arm → take-off → hover (within 2°) → land → disarm.
+/// Returns the run folder and the sim's and ingest's last status.
+fn launch_standard_flight(
+    name: &str,
+    sim_sets: &[&str],
+    launch_sets: &[&str],
+) -> (PathBuf, Value, Value) {
+    let dir = scratch(name);
+    // Arm at 25 s of sim time: preflight and start-up take ~5–10 s here.
+    let t_arm = 25.0;
+    let script = standard_script(t_arm);
+    let mut sets: Vec<&str> = STANDARD_RC.to_vec();
+    sets.extend(script.iter().map(String::as_str));
+    sets.extend_from_slice(sim_sets);
+    let sim = Sim::start(&dir, name, &sets);
+    let cfg = vehicle_config(&dir, name, &sim.link_url(), "");
+    let run = dir.join("run");
+    let out = std::fs::File::create(dir.join("launch.out")).unwrap();
+    let mut cmd = Command::new(quadctl());
+    cmd.args(["launch", "--status-interval-s", "0.5", "--config"])
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(&run);
+    for s in STANDARD_RC.iter().chain(launch_sets) {
+        cmd.args(["--set", s]);
+    }
+    let mut launch = Group::spawn(
+        cmd.current_dir(&dir)
+            .stdout(out.try_clone().unwrap())
+            .stderr(out),
+    );
+    let ingest = || status(&run.join("ingest.status.json"));
+    let launch_text = || std::fs::read_to_string(dir.join("launch.out")).unwrap_or_default();
+    eventually(Duration::from_secs(25), "the pipeline at 1 kHz", || {
+        num(&ingest(), &["imu_rate_hz"]) >= 900.0
+            && num(
+                &status(&run.join("controller.status.json")),
+                &["counters", "cycles"],
+            ) > 500.0
+    });
+    let up_at = num(&sim.status(), &["sim_time_s"]);
+    assert!(
+        up_at < t_arm - 1.0,
+        "the pipeline came up at {up_at:.1} s, after the arm switch ({t_arm} s): the machine is too slow for this test\n{}",
+        launch_text()
+    );
+    // The IMU rate stays up through the flight; sampled every 0.5 s.
+    let mut rates = vec![];
+    let mut reconnects = 0.0f64;
+    eventually(Duration::from_secs(60), "the end of the script", || {
+        let i = ingest();
+        rates.push(num(&i, &["imu_rate_hz"]));
+        reconnects = reconnects.max(num(&i, &["reconnects"]));
+        std::thread::sleep(Duration::from_millis(450));
+        num(&sim.status(), &["sim_time_s"]) >= t_arm + 18.0
+    });
+    launch.signal_leader(libc::SIGTERM);
+    let _ = launch.wait(Duration::from_secs(10));
+    let t = launch_text();
+    assert_eq!(reconnects, 0.0, "no reconnects:\n{t}");
+    let slow: Vec<_> = rates.iter().filter(|r| **r < 900.0).collect();
+    assert!(slow.is_empty(), "IMU below 900 Hz at times {slow:?}:\n{t}");
+
+    let armed_rows = truth_rows(&dir, t_arm, t_arm + 17.5);
+    assert!(
+        armed_rows.iter().any(|r| r.3),
+        "the autopilot armed:\n{t}\nsim {}",
+        sim.status()
+    );
+    let top = armed_rows.iter().map(|r| r.2).fold(f64::MIN, f64::max);
+    assert!(top > 1.0, "took off: max altitude {top:.2} m\n{t}");
+    // hover: the 6 s after the climb
+    let hover = truth_rows(&dir, t_arm + 5.0, t_arm + 11.0);
+    assert!(hover.len() > 5000, "{} hover rows", hover.len());
+    let worst = hover
+        .iter()
+        .map(|r| r.0.abs().max(r.1.abs()))
+        .fold(0.0f64, f64::max);
+    assert!(worst < 2.0, "hover within 2°: worst roll/pitch {worst:.2}°");
+    for r in &hover {
+        assert!(
+            r.3 && r.2 > 1.0,
+            "airborne and armed through the hover: {r:?}"
+        );
+    }
+    // landed and disarmed at the end
+    let end = truth_rows(&dir, t_arm + 18.0, t_arm + 19.0);
+    assert!(
+        !end.is_empty() && end.iter().all(|r| !r.3 && r.2 < 0.1),
+        "landed, disarmed: {:?}",
+        end.last()
+    );
+    let c = status(&run.join("controller.status.json"));
+    assert_eq!(num(&c, &["counters", "arms"]), 1.0, "{c}");
+    assert!(num(&c, &["counters", "disarms"]) >= 1.0, "{c}");
+    (run, sim.status(), ingest())
+}
+
+#[test]
+fn launch_flies_a_standard_px4_vehicle_arming_from_the_autopilots_switch() {
+    let (_, sim, ingest) = launch_standard_flight("dep-std-switch", &[], &[]);
+    assert_eq!(num(&sim, &["arm_commands"]), 0.0, "{sim}");
+    assert_eq!(
+        num(&ingest, &["autopilot_commands", "arm_commands_sent"]),
+        0.0
+    );
+}
+
+#[test]
+fn launch_flies_px4_v1_14_arming_by_command_without_an_rc_arm_switch() {
+    let (_, sim, ingest) = launch_standard_flight(
+        "dep-std-command",
+        &[
+            "autopilot.rc_arm_switch=false",
+            "autopilot.firmware=\"px4_v1_14\"",
+            "actuator.backend=\"px4_rates\"",
+        ],
+        &["link.arm_autopilot=true", "actuator.backend=\"px4_rates\""],
+    );
+    // armed and disarmed by command, each accepted; OFFBOARD requested after the stream
+    assert!(num(&sim, &["arm_commands"]) >= 2.0, "{sim}");
+    let a = &ingest["autopilot_commands"];
+    assert!(
+        num(a, &["arm_commands_sent"]) >= 1.0 && num(a, &["disarm_commands_sent"]) >= 1.0,
+        "{a}"
+    );
+    assert!(num(a, &["acks_accepted"]) >= 3.0, "arm, disarm, mode: {a}");
+    assert!(num(a, &["mode_requests_sent"]) >= 1.0, "{a}");
+    assert_eq!(num(&sim, &["px4_main_mode"]), 6.0, "OFFBOARD: {sim}");
+    assert_eq!(num(&sim, &["offboard_loss_events"]), 0.0, "{sim}");
+}
+
+/// Over UDP the companion's processes share one address (SO_REUSEPORT), so
+/// an autopilot that streams to the last sender and one that locks onto the
+/// first both keep streaming to ingest: 1 kHz the whole flight, no reconnects.
+fn launch_over_udp(policy: &str, port: u16) {
+    let name = format!("dep-udp-{policy}");
+    let bind = format!("autopilot.udp_bind=\"127.0.0.1:{port}\"");
+    let remote = format!("autopilot.udp_remote=\"127.0.0.1:{}\"", port + 1);
+    let peer = format!("autopilot.udp_peer=\"{policy}\"");
+    let (_, sim, _) = launch_standard_flight(
+        &name,
+        &["autopilot.transport=\"udp\"", &bind, &remote, &peer],
+        &[],
+    );
+    assert_eq!(
+        num(&sim, &["udp_peer_changes"]),
+        1.0,
+        "one peer all flight: {sim}"
+    );
+}
+
+#[test]
+fn launch_over_udp_to_an_autopilot_answering_the_last_sender() {
+    launch_over_udp(
+        "last_sender",
+        24000 + (std::process::id() % 1000) as u16 * 4,
+    );
+}
+
+#[test]
+fn launch_over_udp_to_an_autopilot_locking_onto_the_first_sender() {
+    launch_over_udp(
+        "first_sender",
+        24002 + (std::process::id() % 1000) as u16 * 4,
+    );
 }

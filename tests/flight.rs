@@ -57,7 +57,16 @@ fn f(v: &Value) -> f64 {
 /// Flies the whole scenario and checks the thesis's bounds in the 10 s hover
 /// (true attitude against the reference), and that every step was tracked.
 fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
-    let (s, run) = fly(&format!("fly-{kind}"), &["--controller", kind]);
+    check_flight(
+        &format!("fly-{kind}"),
+        kind,
+        bounds_deg,
+        &["--controller", kind],
+    );
+}
+
+fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) {
+    let (s, run) = fly(name, args);
     assert_eq!(s["controller"], kind);
     assert!(
         f(&s["flight_s"]) > 49.0,
@@ -146,6 +155,58 @@ fn pid_like_flies_the_scenario_within_the_thesis_bounds() {
 fn nested_pid_like_flies_the_scenario_within_the_thesis_bounds() {
     // Fig. 6.9: roll ±5°, pitch ±2°, yaw ±3°.
     check_controller("nested", [5.0, 2.0, 3.0]);
+}
+
+/// PX4 v1.14+: the outer loop (6.19) here, body rates + thrust over
+/// SET_ATTITUDE_TARGET, the autopilot's rate controller closes the inner
+/// loop (in OFFBOARD, requested by ingest once setpoints stream).
+#[test]
+fn px4_rates_on_px4_v1_14_flies_within_the_nested_bounds() {
+    check_flight(
+        "fly-px4-rates",
+        "nested",
+        [5.0, 2.0, 3.0],
+        &[
+            "--set",
+            "actuator.backend=\"px4_rates\"",
+            "--set",
+            "autopilot.firmware=\"px4_v1_14\"",
+        ],
+    );
+}
+
+#[test]
+fn motor_commands_on_px4_v1_14_are_refused_at_start() {
+    let dir = scratch("fly-v114-refused");
+    let out = run_quadctl(
+        &[
+            "fly",
+            "--lockstep",
+            "--quiet",
+            "--no-plots",
+            "--runs-dir",
+            "runs",
+            "--set",
+            "autopilot.firmware=\"px4_v1_14\"",
+        ],
+        &dir,
+        Duration::from_secs(60),
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("px4_actuator_target")
+            && stderr.contains("SET_ACTUATOR_CONTROL_TARGET")
+            && stderr.contains("px4_rates"),
+        "{stderr}"
+    );
+    assert!(
+        !dir.join("runs").exists()
+            || std::fs::read_dir(dir.join("runs"))
+                .unwrap()
+                .next()
+                .is_none()
+    );
 }
 
 fn flight_csv_without_latency(run: &std::path::Path) -> String {

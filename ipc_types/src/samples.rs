@@ -14,7 +14,7 @@ use iceoryx2::prelude::*;
 
 /// Bumped on every change of any sample's layout. Part of every type name, so
 /// processes built from different layouts refuse to share a topic.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Index of each pipeline stage in [`Trace::hop_ns`].
 pub mod hop {
@@ -84,6 +84,9 @@ pub mod rc_flags {
     pub const VALID: u32 = 1 << 0;
     /// The autopilot or ingest declared RC lost (no frame within the timeout).
     pub const FAILSAFE: u32 = 1 << 1;
+    /// The autopilot disarmed on its own or refused to arm
+    /// (`services::stages::autopilot_cmd`): an armed stack disarms at once.
+    pub const AUTOPILOT_DISARMED: u32 = 1 << 2;
 }
 
 /// Switch position of [`RcSample::arm_switch`] / [`RcSample::mode_switch`]
@@ -202,6 +205,9 @@ pub struct ControlSample {
     pub integral: [f64; 3],
     pub controller_id: u32,
     pub _reserved: u32,
+    /// ω_d of (6.19), the outer loop's body-rate setpoint (nested law; zero
+    /// for the others); `actuator.backend = "px4_rates"` sends it.
+    pub rate_setpoint_rad_s: [f64; 3],
 }
 
 /// Flag bits of [`ActuatorSample::flags`].

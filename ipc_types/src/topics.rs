@@ -245,7 +245,8 @@ topic_sample!(
         q_desired,
         euler_desired_rad,
         integral,
-        controller_id
+        controller_id,
+        rate_setpoint_rad_s
     ]
 );
 topic_sample!(

@@ -16,7 +16,7 @@ macro_rules! pin {
 #[test]
 fn layout_version_is_pinned() {
     // Bump together with the offsets below.
-    assert_eq!(LAYOUT_VERSION, 1);
+    assert_eq!(LAYOUT_VERSION, 2);
 }
 
 #[test]
@@ -53,9 +53,10 @@ fn attitude_sample_layout() {
 
 #[test]
 fn control_sample_layout() {
-    pin!(ControlSample, size 184, fp 0x118fe54eadb67e44, [
+    pin!(ControlSample, size 208, fp 0x118fe54eadb67e44, [
         layout_version @ 0, flags @ 4, trace @ 8, torque_nm @ 64, thrust_n @ 88, q_desired @ 96,
         euler_desired_rad @ 128, integral @ 152, controller_id @ 176, _reserved @ 180,
+        rate_setpoint_rad_s @ 184,
     ]);
 }
 

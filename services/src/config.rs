@@ -308,6 +308,26 @@ pub enum OutputBackend {
     Px4ActuatorTarget,
     /// RC_CHANNELS_OVERRIDE on channels 9–12 with SERVO1..4_FUNCTION = RCIN9..12, ArduPilot.
     ArdupilotRcOverride,
+    /// SET_ATTITUDE_TARGET with body rates and normalised thrust (attitude
+    /// ignored): the nested controller's outer loop (6.19) runs here, the
+    /// autopilot's rate controller closes the inner loop (PX4 v1.14+ in
+    /// OFFBOARD, any PX4 since v1.x; ArduPilot GUIDED_NOGPS).
+    Px4Rates,
+}
+
+/// Which autopilot firmware the simulated Pixhawk plays
+/// (`autopilot.firmware`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AutopilotFirmware {
+    /// PX4 ≤ v1.13 (or ArduPilot with `ardupilot_rc_override`): takes the
+    /// configured backend's command; always in OFFBOARD.
+    Px4V1_13,
+    /// PX4 v1.14+: no SET_ACTUATOR_CONTROL_TARGET (silently dropped, as PX4
+    /// has no handler for it any more); starts in MANUAL, needs OFFBOARD
+    /// (MAV_CMD_DO_SET_MODE while setpoints stream) and arming; flies
+    /// SET_ATTITUDE_TARGET body rates with its own rate controller.
+    Px4V1_14,
 }
 
 /// `[actuator]`: the last line of defence.
@@ -357,6 +377,10 @@ pub struct LinkConfig {
     pub servo_stream_hz: f64,
     /// No autopilot HEARTBEAT for this long: link lost, reconnect.
     pub heartbeat_timeout_ms: u32,
+    /// Arm and disarm the autopilot by command (MAV_CMD_COMPONENT_ARM_DISARM,
+    /// ACK checked and retried) when the stack arms and disarms; off: the
+    /// autopilot arms from its own switch (PX4 RC_MAP_ARM_SW).
+    pub arm_autopilot: bool,
 }
 
 /// What the simulated Pixhawk does when motor commands stop (PX4's
@@ -379,15 +403,34 @@ pub enum SimTransport {
     Udp,
 }
 
+/// Whom the simulated Pixhawk streams to over UDP (`autopilot.udp_peer`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UdpPeer {
+    /// `autopilot.udp_remote`, always (PX4 with MAV_x_REMOTE_PRT, broadcast off).
+    Fixed,
+    /// Whoever sent the last datagram (pymavlink's and MAVProxy's `udpin`).
+    LastSender,
+    /// The first sender, kept (PX4 locks onto the first peer it hears).
+    FirstSender,
+}
+
 /// `[autopilot]`: the simulated Pixhawk's MAVLink endpoint (PX4-like).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AutopilotConfig {
+    /// `px4_v1_13` (default: accepts the configured backend) or `px4_v1_14`.
+    pub firmware: AutopilotFirmware,
+    /// Arms from the transmitter's arm switch (PX4 RC_MAP_ARM_SW); off:
+    /// only by MAV_CMD_COMPONENT_ARM_DISARM.
+    pub rc_arm_switch: bool,
     pub transport: SimTransport,
     /// UDP mode: the sim binds here (commands arrive here)…
     pub udp_bind: String,
     /// …and streams to here (where ingest listens).
     pub udp_remote: String,
+    /// `fixed` (udp_remote), `last_sender` or `first_sender`.
+    pub udp_peer: UdpPeer,
     /// Pacing of the simulated TELEM port (0: unpaced, as fast as a pty).
     pub uart_baud: u32,
     /// Transmit buffer of the simulated port; frames beyond it are dropped.
@@ -411,6 +454,19 @@ pub struct AutopilotConfig {
     pub servo_output_rate_hz: f64,
     /// Lockstep: how long to wait for a step's command before stepping anyway.
     pub lockstep_timeout_ms: f64,
+    /// The autopilot's rate controller for `px4_rates` (PX4's
+    /// MC_ROLLRATE_*/MC_PITCHRATE_*/MC_YAWRATE_*, roll/pitch/yaw): P, I, D on
+    /// the body-rate error in normalised torque per rad/s, and the
+    /// integrator limit (MC_RR_INT_LIM …).
+    pub rate_p: [f64; 3],
+    pub rate_i: [f64; 3],
+    pub rate_d: [f64; 3],
+    pub rate_int_lim: [f64; 3],
+    /// IMU_DGYRO_CUTOFF: low-pass of the rate derivative of the D term, Hz.
+    pub rate_d_cutoff_hz: f64,
+    /// THR_MDL_FAC: 1 = normalised thrust is linear in force (ESCs linear
+    /// in speed, thrust ∝ speed²: this vehicle, (5.5) with (3.16)).
+    pub thr_mdl_fac: f64,
 }
 
 /// Where and how one process runs.
@@ -570,7 +626,8 @@ impl Config {
         std::env::var("QUAD_INSTANCE").unwrap_or_else(|_| self.pipeline.instance.clone())
     }
 
-    /// Every range check, each problem naming its key.
+    /// Every range check except `[sim]`'s ([`Config::validate_sim`]), each
+    /// problem naming its key.
     pub fn validate(&self) -> Vec<String> {
         let mut v = Checks::default();
         let c = self;
@@ -900,6 +957,24 @@ impl Config {
             1.0,
             10_000.0,
         );
+        for a in 0..3 {
+            v.range(&format!("autopilot.rate_p[{a}]"), ap.rate_p[a], 0.0, 10.0);
+            v.range(&format!("autopilot.rate_i[{a}]"), ap.rate_i[a], 0.0, 10.0);
+            v.range(&format!("autopilot.rate_d[{a}]"), ap.rate_d[a], 0.0, 1.0);
+            v.range(
+                &format!("autopilot.rate_int_lim[{a}]"),
+                ap.rate_int_lim[a],
+                0.0,
+                1.0,
+            );
+        }
+        v.range(
+            "autopilot.rate_d_cutoff_hz",
+            ap.rate_d_cutoff_hz,
+            1.0,
+            1000.0,
+        );
+        v.range("autopilot.thr_mdl_fac", ap.thr_mdl_fac, 0.0, 1.0);
 
         for (name, pl) in [
             ("ingest", &c.processes.ingest),
@@ -955,8 +1030,27 @@ impl Config {
         if !(2..=1024).contains(&lg.queue_chunks) {
             v.fail("logger.queue_chunks", "must be 2–1024");
         }
-        v.problems.extend(c.sim.validate(&c.rc));
+        // `[sim]` is checked where the simulator runs (`validate_sim`):
+        // a real vehicle's file never fails on the simulator's script.
         v.problems
+    }
+
+    /// The checks of `[sim]` (against `[rc]`: the script's sticks), needed
+    /// only where the simulated Pixhawk flies (`quadctl fly`, `sim`, the
+    /// fault campaign); [`Config::validate`] leaves them out.
+    pub fn validate_sim(&self) -> Vec<String> {
+        let mut p = self.sim.validate(&self.rc);
+        if self.autopilot.firmware == AutopilotFirmware::Px4V1_14
+            && self.actuator.backend == OutputBackend::Px4ActuatorTarget
+        {
+            p.push(
+                "actuator.backend = \"px4_actuator_target\": PX4 v1.14 and newer \
+                 (autopilot.firmware = \"px4_v1_14\") accept no SET_ACTUATOR_CONTROL_TARGET \
+                 (no MAVLink motor commands at all); use actuator.backend = \"px4_rates\""
+                    .into(),
+            );
+        }
+        p
     }
 }
 

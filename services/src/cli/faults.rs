@@ -47,7 +47,8 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
         Some(p) => Config::load(p)?,
         None => Config::default_config(),
     };
-    let problems = base.validate();
+    let mut problems = base.validate();
+    problems.extend(base.validate_sim());
     if !problems.is_empty() {
         return Err(CliError::Usage(problems.join("\n")));
     }

@@ -115,6 +115,11 @@ pub fn flight_config(args: &FlyArgs) -> Result<Config, CliError> {
     if let Some(c) = args.controller {
         config.controller.kind = c.into();
     }
+    if config.actuator.backend == crate::config::OutputBackend::Px4Rates {
+        // Only the nested law's outer loop (6.19) runs here (the summary
+        // names what flies).
+        config.controller.kind = crate::config::ControllerKind::Nested;
+    }
     if let Some(t) = args.transport {
         config.autopilot.transport = match t {
             TransportArg::Pty => SimTransport::Pty,
@@ -144,7 +149,7 @@ pub fn flight_config(args: &FlyArgs) -> Result<Config, CliError> {
 /// Flies one scenario and returns its summary.
 pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     let config = flight_config(args)?;
-    let problems = config.sim.validate(&config.rc);
+    let problems = config.validate_sim();
     if !problems.is_empty() {
         return Err(CliError::Usage(problems.join("\n")));
     }

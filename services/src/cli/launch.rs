@@ -895,4 +895,47 @@ mod tests {
             0.0
         );
     }
+
+    /// Issue 14 item 2: a vehicle file with a standard transmitter (every
+    /// channel 1000–2000 µs, trims 1500, throttle from 1000) loads for
+    /// `launch` although the simulator's script (throttle 971 µs) lies
+    /// outside it; only the simulator refuses it, naming the key.
+    #[test]
+    fn a_standard_transmitter_loads_for_launch_and_only_the_simulator_checks_its_script() {
+        let dir = std::env::temp_dir().join(format!("quad-rc-std-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        for f in ["default.toml", "companion.toml"] {
+            std::fs::copy(config_dir.join(f), dir.join(f)).unwrap();
+        }
+        let vehicle = dir.join("vehicle.toml");
+        let mut text = String::from("base = \"companion.toml\"\n[rc]\n");
+        for (name, ch, trim) in [
+            ("roll", 1, 1500),
+            ("pitch", 2, 1500),
+            ("throttle", 3, 1000),
+            ("yaw", 4, 1500),
+        ] {
+            text += &format!(
+                "{name} = {{ channel = {ch}, min_us = 1000, trim_us = {trim}, max_us = 2000, reversed = false }}\n"
+            );
+        }
+        std::fs::write(&vehicle, text).unwrap();
+        let args = LaunchArgs {
+            config: Some(vehicle.clone()),
+            overrides: vec![],
+            preflight_only: true,
+            run_dir: None,
+            status_interval_s: 2.0,
+        };
+        let (c, _) = launch_config(&args).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((c.rc.throttle.min_us, c.rc.roll.trim_us), (1000, 1500));
+        assert!(c.validate().is_empty());
+        let sim = c.validate_sim().join("\n");
+        assert!(
+            sim.contains("sim.script.keyframes[0].throttle_us: 971 µs"),
+            "{sim}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

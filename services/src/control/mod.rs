@@ -97,6 +97,8 @@ pub struct ControlOutput {
     pub valid: bool,
     /// Q̂_e of (6.2) as used (η_e ≥ 0 representative).
     pub attitude_error: Quat,
+    /// ω_d of the outer loop (6.19), rad/s (nested law; zero for the others).
+    pub rate_setpoint_rad_s: Vec3,
 }
 
 /// A usable input: unit quaternions, finite rate, dt in (0, MAX_DT_S].

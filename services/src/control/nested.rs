@@ -143,6 +143,7 @@ impl Nested {
             torque_limited: hit.iter().any(|h| *h),
             valid: true,
             attitude_error: e.positive(),
+            rate_setpoint_rad_s: w_d,
         }
     }
 }

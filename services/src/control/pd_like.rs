@@ -44,6 +44,7 @@ impl PdLike {
             torque_limited: hit.iter().any(|h| *h),
             valid: true,
             attitude_error: e,
+            rate_setpoint_rad_s: Vec3::zeros(),
         }
     }
 }

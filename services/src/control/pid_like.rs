@@ -97,6 +97,7 @@ impl PidLike {
             torque_limited: hit.iter().any(|h| *h),
             valid: true,
             attitude_error: e,
+            rate_setpoint_rad_s: Vec3::zeros(),
         }
     }
 }

@@ -23,13 +23,31 @@ pub mod fields {
     pub const TEMPERATURE: u16 = 1 << 12;
 }
 
+/// PX4's main modes (custom_mode bits 16–23; sub mode in 24–31).
+pub mod px4_mode {
+    pub const MANUAL: u8 = 1;
+    pub const OFFBOARD: u8 = 6;
+    /// The main mode of a PX4 HEARTBEAT's `custom_mode`.
+    pub fn main_mode(custom_mode: u32) -> u8 {
+        ((custom_mode >> 16) & 0xff) as u8
+    }
+}
+
+/// ArduPilot Copter's GUIDED_NOGPS mode number (attitude/rate targets without GPS).
+pub const ARDUPILOT_GUIDED_NOGPS: u32 = 20;
+
 pub fn heartbeat_autopilot(armed: bool) -> MavMessage {
+    heartbeat_px4(armed, px4_mode::OFFBOARD)
+}
+
+/// A PX4 HEARTBEAT in main mode `main_mode` ([`px4_mode`]).
+pub fn heartbeat_px4(armed: bool, main_mode: u8) -> MavMessage {
     let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
     if armed {
         base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
     }
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 6 << 16, // PX4 main mode OFFBOARD
+        custom_mode: (main_mode as u32) << 16,
         mavtype: MavType::MAV_TYPE_QUADROTOR,
         autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
         base_mode: base,
@@ -267,6 +285,49 @@ pub fn rc_channels_override(
         target_component,
         ..Default::default()
     })
+}
+
+/// The PX4 v1.14+ / ArduPilot GUIDED_NOGPS command of the `px4_rates`
+/// backend: body rates (rad/s, FRD) and normalised thrust, attitude ignored.
+/// `time_boot_ms` carries the IMU sample time the command descends from.
+pub fn set_attitude_target_rates(
+    time_boot_ms: u32,
+    rate_rad_s: [f32; 3],
+    thrust: f32,
+    target_system: u8,
+    target_component: u8,
+) -> MavMessage {
+    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms,
+        q: [1.0, 0.0, 0.0, 0.0],
+        body_roll_rate: rate_rad_s[0],
+        body_pitch_rate: rate_rad_s[1],
+        body_yaw_rate: rate_rad_s[2],
+        thrust,
+        target_system,
+        target_component,
+        type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        thrust_body: [0.0; 3],
+    })
+}
+
+/// MAV_CMD_DO_SET_MODE with a custom mode: PX4 `main_mode` ([`px4_mode`],
+/// param2) or ArduPilot's mode number (param2).
+pub fn do_set_mode(custom_mode: u32, target_system: u8, target_component: u8) -> MavMessage {
+    command_long(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [
+            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+            custom_mode as f32,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ],
+        target_system,
+        target_component,
+    )
 }
 
 pub fn command_long(

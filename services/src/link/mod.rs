@@ -27,7 +27,11 @@ pub enum LinkUrl {
     UdpIn { bind: SocketAddr },
     /// `udpout:<ip>:<port>`: send to that address from an ephemeral port.
     UdpOut { remote: SocketAddr },
-    /// `udp:<bind ip>:<port>:<remote ip>:<port>`: fixed both ends (the sim).
+    /// `udp:<bind ip>:<port>:<remote ip>:<port>`: fixed both ends. The
+    /// local port is shared (SO_REUSEADDR + SO_REUSEPORT) by every process
+    /// of the companion: ingest (and the preflight) receive on it, connected
+    /// to the autopilot, the actuator sends from it ([`Link::open_sender`]),
+    /// so the autopilot hears one address whatever its peer policy.
     Udp {
         bind: SocketAddr,
         remote: SocketAddr,
@@ -162,7 +166,7 @@ impl Link {
                 }
             }
             LinkUrl::Udp { bind, remote } => Transport::Udp {
-                socket: udp(bind)?,
+                socket: udp_shared(bind, Some(remote))?,
                 peer: Some(*remote),
                 learn_peer: false,
             },
@@ -171,6 +175,25 @@ impl Link {
             transport,
             url: url.clone(),
         })
+    }
+
+    /// Like [`open`](Self::open), for a process that only sends (the
+    /// actuator): a `udp:` link binds the shared local port unconnected, so
+    /// the kernel keeps delivering the autopilot's datagrams to the
+    /// connected receiver (ingest) — a connected socket outranks the
+    /// unconnected ones of its SO_REUSEPORT group.
+    pub fn open_sender(url: &LinkUrl) -> Result<Link, LinkError> {
+        match url {
+            LinkUrl::Udp { bind, remote } => Ok(Link {
+                transport: Transport::Udp {
+                    socket: udp_shared(bind, None)?,
+                    peer: Some(*remote),
+                    learn_peer: false,
+                },
+                url: url.clone(),
+            }),
+            _ => Self::open(url),
+        }
     }
 
     pub fn url(&self) -> &LinkUrl {
@@ -261,6 +284,90 @@ fn udp(bind: &SocketAddr) -> Result<UdpSocket, LinkError> {
         source,
     })?;
     Ok(s)
+}
+
+/// A non-blocking UDP socket on `bind` with SO_REUSEADDR and SO_REUSEPORT
+/// (the companion's processes share it), connected to `connect` if given.
+fn udp_shared(bind: &SocketAddr, connect: Option<&SocketAddr>) -> Result<UdpSocket, LinkError> {
+    use std::os::fd::FromRawFd;
+    let err = |source: io::Error| LinkError::Open {
+        what: format!("udp {bind} (shared)"),
+        source,
+    };
+    let domain = if bind.is_ipv4() {
+        libc::AF_INET
+    } else {
+        libc::AF_INET6
+    };
+    // SAFETY: a new socket; the descriptor is owned by the UdpSocket below
+    // (or closed on the error paths).
+    let fd = unsafe { libc::socket(domain, libc::SOCK_DGRAM | libc::SOCK_CLOEXEC, 0) };
+    if fd < 0 {
+        return Err(err(io::Error::last_os_error()));
+    }
+    // SAFETY: `fd` is ours; from here the UdpSocket closes it.
+    let socket = unsafe { UdpSocket::from_raw_fd(fd) };
+    let one: libc::c_int = 1;
+    for opt in [libc::SO_REUSEADDR, libc::SO_REUSEPORT] {
+        // SAFETY: setsockopt with a c_int option value of the right size.
+        let r = unsafe {
+            libc::setsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                opt,
+                (&one as *const libc::c_int).cast(),
+                core::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        };
+        if r < 0 {
+            return Err(err(io::Error::last_os_error()));
+        }
+    }
+    let (storage, len) = sockaddr(bind);
+    // SAFETY: `storage` holds a sockaddr of `len` bytes for this family.
+    if unsafe { libc::bind(fd, (&storage as *const libc::sockaddr_storage).cast(), len) } < 0 {
+        return Err(err(io::Error::last_os_error()));
+    }
+    if let Some(remote) = connect {
+        socket.connect(remote).map_err(err)?;
+    }
+    socket.set_nonblocking(true).map_err(err)?;
+    Ok(socket)
+}
+
+fn sockaddr(a: &SocketAddr) -> (libc::sockaddr_storage, libc::socklen_t) {
+    // SAFETY: all-zero is a valid sockaddr_storage.
+    let mut storage: libc::sockaddr_storage = unsafe { core::mem::zeroed() };
+    let len = match a {
+        SocketAddr::V4(v4) => {
+            let sin = libc::sockaddr_in {
+                sin_family: libc::AF_INET as libc::sa_family_t,
+                sin_port: v4.port().to_be(),
+                sin_addr: libc::in_addr {
+                    s_addr: u32::from_ne_bytes(v4.ip().octets()),
+                },
+                sin_zero: [0; 8],
+            };
+            // SAFETY: sockaddr_storage is larger than sockaddr_in and aligned for it.
+            unsafe { core::ptr::write((&mut storage as *mut libc::sockaddr_storage).cast(), sin) };
+            core::mem::size_of::<libc::sockaddr_in>()
+        }
+        SocketAddr::V6(v6) => {
+            let sin6 = libc::sockaddr_in6 {
+                sin6_family: libc::AF_INET6 as libc::sa_family_t,
+                sin6_port: v6.port().to_be(),
+                sin6_flowinfo: v6.flowinfo(),
+                sin6_addr: libc::in6_addr {
+                    s6_addr: v6.ip().octets(),
+                },
+                sin6_scope_id: v6.scope_id(),
+            };
+            // SAFETY: sockaddr_storage is larger than sockaddr_in6 and aligned for it.
+            unsafe { core::ptr::write((&mut storage as *mut libc::sockaddr_storage).cast(), sin6) };
+            core::mem::size_of::<libc::sockaddr_in6>()
+        }
+    };
+    (storage, len as libc::socklen_t)
 }
 
 pub(crate) fn set_nonblocking(fd: RawFd) -> io::Result<()> {
@@ -355,6 +462,45 @@ mod tests {
             let e = bad.parse::<LinkUrl>().unwrap_err().to_string();
             assert!(e.contains("link URL"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn processes_share_one_udp_address_and_the_receiver_gets_the_autopilots_datagrams() {
+        use std::net::UdpSocket;
+        let autopilot = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let ap = autopilot.local_addr().unwrap();
+        // a free port for the companion
+        let port = UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let url: LinkUrl = format!("udp:127.0.0.1:{port}:{ap}").parse().unwrap();
+        let mut ingest = Link::open(&url).unwrap();
+        let mut actuator = Link::open_sender(&url).unwrap();
+        // a second receiver-less sender too (say, a restarted actuator)
+        let _second = Link::open_sender(&url).unwrap();
+        let mut buf = [0u8; 64];
+        for k in 0..50u8 {
+            actuator.send(&[k]).unwrap();
+            ingest.send(&[100 + k]).unwrap();
+            autopilot
+                .set_read_timeout(Some(Duration::from_secs(1)))
+                .unwrap();
+            for _ in 0..2 {
+                let (_, from) = autopilot.recv_from(&mut buf).unwrap();
+                assert_eq!(from.port(), port, "one address for both processes");
+            }
+            autopilot
+                .send_to(&[k], format!("127.0.0.1:{port}"))
+                .unwrap();
+            let n = ingest.recv(&mut buf, Duration::from_secs(1)).unwrap();
+            assert_eq!(&buf[..n], &[k], "the receiver gets every datagram");
+        }
+        assert_eq!(
+            actuator.recv(&mut buf, Duration::from_millis(10)).unwrap(),
+            0
+        );
     }
 
     #[test]

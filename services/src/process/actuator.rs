@@ -25,6 +25,7 @@ use crate::link::messages;
 use crate::link::{Link, LinkUrl};
 use crate::runtime::{self, monotonic_ns};
 use crate::stages::actuator::{ActuatorCounters, ActuatorStage, MotorCommand};
+use crate::stages::rate_target::RateTarget;
 
 #[derive(Debug, Clone, Args)]
 pub struct ActuatorArgs {
@@ -61,15 +62,23 @@ struct Sender {
     pwm_max: u16,
     target: (u8, u8),
     next_reopen_ns: u64,
+    /// `px4_rates`: body rates and thrust from the stage's decision.
+    rates: RateTarget,
 }
 
 impl Sender {
-    /// Sends one command; reopens the link (at most once a second) after a failure.
-    fn send(&mut self, cmd: &MotorCommand, status: &mut ActuatorStatus) -> bool {
+    /// Sends one command (`ctl`: the control sample it answers, if any);
+    /// reopens the link (at most once a second) after a failure.
+    fn send(
+        &mut self,
+        cmd: &MotorCommand,
+        ctl: Option<&ControlSample>,
+        status: &mut ActuatorStatus,
+    ) -> bool {
         let now = monotonic_ns();
         if self.link.is_none() && now >= self.next_reopen_ns {
             self.next_reopen_ns = now + 1_000_000_000;
-            match Link::open(&self.url) {
+            match Link::open_sender(&self.url) {
                 Ok(l) => {
                     self.link = Some(l);
                     status.link_reopens += 1;
@@ -91,6 +100,16 @@ impl Sender {
             ),
             OutputBackend::ArdupilotRcOverride => {
                 messages::rc_channels_override(&cmd.pwm_us, self.target.0, self.target.1)
+            }
+            OutputBackend::Px4Rates => {
+                let r = self.rates.command(&cmd.sample, ctl);
+                messages::set_attitude_target_rates(
+                    (cmd.sensor_time_us / 1000) as u32,
+                    r.rate_rad_s,
+                    r.thrust,
+                    self.target.0,
+                    self.target.1,
+                )
             }
         };
         match link.send(self.encoder.encode(&msg)) {
@@ -137,7 +156,7 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
         TopicSubscriber::<ReadbackSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let mut stage = ActuatorStage::new(&config);
     let mut sender = Sender {
-        link: Link::open(&url).ok(),
+        link: Link::open_sender(&url).ok(),
         url: url.clone(),
         encoder: FrameEncoder::new(config.link.system_id, config.link.component_id),
         backend: config.actuator.backend,
@@ -145,6 +164,7 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
         pwm_max: config.pwm.max_us,
         target: (config.link.target_system, config.link.target_component),
         next_reopen_ns: 0,
+        rates: RateTarget::new(&config),
     };
     let mut status_file = StatusFile::new(args.common.status_file.as_deref());
     let mut status = ActuatorStatus {
@@ -182,7 +202,12 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
                 log("actuator", "read-back failsafe: the autopilot's outputs do not follow the commands; ramping down");
             }
         }
-        let cmd = match ctl_sub.latest() {
+        let latest = ctl_sub.latest();
+        let ctl = match &latest {
+            Ok(Some((c, _))) => Some(*c),
+            _ => None,
+        };
+        let cmd = match latest {
             Ok(Some((c, _))) if status.readback_failsafe_active => {
                 let cmd = stage.forced_failsafe(&c, monotonic_ns());
                 if stage.state() == safe_state::DISARMED
@@ -214,7 +239,7 @@ pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
             None => continue,
         };
         let before_send = monotonic_ns();
-        let sent = sender.send(&cmd, &mut status);
+        let sent = sender.send(&cmd, ctl.as_ref(), &mut status);
         last_sent_ns = monotonic_ns();
         if sent {
             status.commands_sent += 1;

@@ -24,6 +24,7 @@ use crate::link::frame::{FrameEncoder, FrameParser, ParserStats};
 use crate::link::messages::{self, ids};
 use crate::link::{Link, LinkUrl};
 use crate::runtime::{self, monotonic_ns};
+use crate::stages::autopilot_cmd::{AutopilotCommandStatus, AutopilotCommands};
 use crate::stages::ingest::{IngestCounters, IngestStage};
 use crate::stages::readback::{widen_time_us, ReadbackCounters, ReadbackMonitor};
 
@@ -56,6 +57,8 @@ pub struct IngestStatus {
     /// The last verdict's [`readback_flags`].
     pub readback_flags: u32,
     pub autopilot_messages: Vec<String>,
+    /// Mode requests, arm/disarm commands and their ACKs.
+    pub autopilot_commands: AutopilotCommandStatus,
 }
 
 pub fn run(args: &IngestArgs) -> Result<(), CliError> {
@@ -92,6 +95,10 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
     let act_sub =
         TopicSubscriber::<ActuatorSample>::open_with_buffer(&node, &instance, 128).map_err(rt)?;
     let mut readback = ReadbackMonitor::new(&config);
+    let rates_backend = config.actuator.backend == crate::config::OutputBackend::Px4Rates;
+    let mut commands = AutopilotCommands::new(&config);
+    let mut last_actuator_ns = 0u64;
+    let mut stack_armed = false;
     let mut latest_imu_time_us = 0u64;
     let mut stage =
         IngestStage::new(&config).map_err(|e| CliError::Usage(format!("calibration: {e}")))?;
@@ -120,6 +127,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
         };
         parser.reset();
         readback.reset();
+        stage.reset_link();
         status.connected = true;
         status.imu_rate_hz = 0.0;
         let opened_ns = monotonic_ns();
@@ -145,6 +153,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 rate_window = (now, 0);
                 status.counters = stage.counters;
                 status.parser = parser.stats();
+                status.autopilot_commands = commands.status.clone();
                 status_file.write(now, &status);
             }
             // Checked every wake-up (at least every 100 ms), not only at the
@@ -181,6 +190,22 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 )));
             }
 
+            // Setpoints stopped (the actuator is down): no mode request on them.
+            if now.saturating_sub(last_actuator_ns) > 200_000_000 {
+                commands.actuator(stack_armed, false, now, latest_imu_time_us);
+            }
+            if link.can_send() {
+                if let Some(m) = commands.poll(now, latest_imu_time_us) {
+                    let _ = link.send(encoder.encode(&m));
+                }
+            }
+            // Copied (it holds a String) only when something happened or
+            // at the 1 Hz housekeeping, not per frame.
+            if commands.status.last_event != status.autopilot_commands.last_event {
+                log("ingest", &commands.status.last_event);
+                status.autopilot_commands = commands.status.clone();
+            }
+
             let wait = Duration::from_nanos(next_housekeeping.saturating_sub(now).min(100_000_000));
             let n = match link.recv(&mut buf, wait) {
                 Ok(n) => n,
@@ -197,9 +222,27 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
             // The commands sent so far, before the outputs that answer them.
             let _ = act_sub.drain_events();
             while let Ok(Some(a)) = act_sub.receive() {
-                readback.command(a.trace.sensor_time_us, latest_imu_time_us, a.pwm_us);
+                // px4_rates: the outputs are the autopilot's own rate
+                // controller's, not ours to compare (no history: no verdict).
+                if !rates_backend {
+                    readback.command(a.trace.sensor_time_us, latest_imu_time_us, a.pwm_us);
+                }
+                stack_armed = a.flags & ipc_types::actuator_flags::ARMED != 0;
+                last_actuator_ns = rx_ns;
+                commands.actuator(stack_armed, true, rx_ns, latest_imu_time_us);
             }
             parser.push(&buf[..n], |h, msg| match msg {
+                MavMessage::HIGHRES_IMU(_) | MavMessage::RC_CHANNELS(_)
+                    if !stage.from_target(h.system_id, h.component_id, None) => {}
+                MavMessage::HEARTBEAT(hb)
+                    if !stage.from_target(
+                        h.system_id,
+                        h.component_id,
+                        Some(
+                            hb.autopilot
+                                != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID,
+                        ),
+                    ) => {}
                 MavMessage::HIGHRES_IMU(d) => {
                     let f = messages::read_highres_imu(&d);
                     latest_imu_time_us = latest_imu_time_us.max(f.time_usec);
@@ -216,7 +259,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 }
                 MavMessage::RC_CHANNELS(d) => {
                     let ch = messages::read_rc_channels(&d);
-                    let s = stage.rc(
+                    let mut s = stage.rc(
                         &ch,
                         d.chancount,
                         d.rssi,
@@ -224,17 +267,18 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                         rx_ns,
                         monotonic_ns(),
                     );
+                    if commands.wants_stack_disarmed() {
+                        s.flags |= ipc_types::rc_flags::AUTOPILOT_DISARMED;
+                    }
                     if rc_pub.publish(&s).is_err() {
                         status.publish_errors += 1;
                     }
                 }
-                MavMessage::HEARTBEAT(hb)
-                    if hb.autopilot
-                        != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID =>
-                {
+                MavMessage::HEARTBEAT(hb) => {
                     last_hb_ns = rx_ns;
                     status.autopilot_heartbeats += 1;
                     status.autopilot_armed = messages::heartbeat_armed(&hb);
+                    commands.heartbeat(hb.autopilot, hb.custom_mode, status.autopilot_armed);
                 }
                 MavMessage::TIMESYNC(t) if t.tc1 != 0 && t.ts1 as u64 == timesync_sent_ns => {
                     // NTP-style: the autopilot's clock read at the midpoint.
@@ -263,6 +307,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                     }
                 }
                 MavMessage::COMMAND_ACK(a) => {
+                    commands.ack(a.command, a.result);
                     if a.result != mavlink::dialects::common::MavResult::MAV_RESULT_ACCEPTED {
                         log(
                             "ingest",
@@ -270,9 +315,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                         );
                     }
                 }
-                _ => {
-                    let _ = h;
-                }
+                _ => {}
             });
         }
     }

@@ -21,6 +21,16 @@
 //! Like PX4, HIGHRES_IMU starts at `autopilot.imu_default_rate_hz` until the
 //! companion asks for more; like ArduPilot, RC_CHANNELS_OVERRIDE counts only
 //! from the system id `autopilot.gcs_system_id` (SYSID_MYGCS).
+//!
+//! `autopilot.firmware = "px4_v1_14"` plays PX4 v1.14+: SET_ACTUATOR_CONTROL_TARGET
+//! is dropped without an answer (PX4 has no handler for it any more), the
+//! vehicle starts in MANUAL and flies the companion's setpoints only in
+//! OFFBOARD (MAV_CMD_DO_SET_MODE, accepted only while setpoints
+//! stream, as PX4 requires), and SET_ATTITUDE_TARGET body rates go through a
+//! PX4-like rate controller ([`crate::sim::px4_rate`]); armed in another mode
+//! the outputs stay at PWM_MIN (this simulator has no manual flight mode).
+//! Arming: the transmitter's switch (edges, as RC_MAP_ARM_SW;
+//! `autopilot.rc_arm_switch`) and MAV_CMD_COMPONENT_ARM_DISARM, each ACKed.
 
 use std::io::Write;
 use std::os::unix::net::UnixDatagram;
@@ -35,13 +45,16 @@ use serde::{Deserialize, Serialize};
 
 use super::common::{log, ProcessArgs, StatusFile};
 use crate::cli::CliError;
-use crate::config::{Config, OffboardLossAction, OutputBackend, SimTransport};
+use crate::config::{
+    AutopilotFirmware, Config, OffboardLossAction, OutputBackend, SimTransport, UdpPeer,
+};
 use crate::link::frame::{FrameEncoder, FrameParser};
 use crate::link::messages::{self, fields, ids, ImuFields};
 use crate::link::pacing::UartPacer;
 use crate::link::pty::Pty;
 use crate::link::{read_fd, wait_readable};
 use crate::runtime::{self, monotonic_ns};
+use crate::sim::px4_rate::{Px4RateController, RateSetpoint};
 use crate::sim::{FaultKind, Simulator};
 
 #[derive(Debug, Clone, Args)]
@@ -160,6 +173,14 @@ pub struct SimStatus {
     pub overrides_refused_sysid: u64,
     pub unplugs: u64,
     pub statustext: Vec<String>,
+    /// PX4 main mode (custom_mode bits 16–23) and mode changes refused.
+    pub px4_main_mode: u8,
+    pub mode_changes_refused: u64,
+    /// SET_ACTUATOR_CONTROL_TARGET dropped by a `px4_v1_14` autopilot.
+    pub actuator_targets_dropped: u64,
+    pub arm_commands: u64,
+    /// UDP: the stream's peer changed this often (a learning policy).
+    pub udp_peer_changes: u64,
 }
 
 enum Port {
@@ -170,7 +191,11 @@ enum Port {
     Unplugged,
     Udp {
         socket: std::net::UdpSocket,
-        remote: std::net::SocketAddr,
+        /// Where the streams go (None: no peer heard yet).
+        remote: Option<std::net::SocketAddr>,
+        policy: UdpPeer,
+        /// Peer changes (a learning policy following a new sender).
+        peer_changes: u64,
     },
 }
 
@@ -190,10 +215,17 @@ impl Port {
             Port::Pty(p) => p.write(frame).map(|_| ()),
             Port::Device(l) => crate::link::write_fd(l.fd(), frame).map(|_| ()),
             Port::Unplugged => Err(std::io::Error::from(std::io::ErrorKind::NotConnected)),
-            Port::Udp { socket, remote } => socket.send_to(frame, remote).map(|_| ()),
+            Port::Udp {
+                socket,
+                remote: Some(remote),
+                ..
+            } => socket.send_to(frame, remote).map(|_| ()),
+            Port::Udp { remote: None, .. } => {
+                Err(std::io::Error::from(std::io::ErrorKind::NotConnected))
+            }
         }
     }
-    fn read(&self, buf: &mut [u8]) -> std::io::Result<usize> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
         match self {
             Port::Unplugged => Ok(0),
             Port::Pty(_) | Port::Device(_) => match read_fd(self.fd(), buf) {
@@ -202,8 +234,24 @@ impl Port {
                 Err(e) if e.raw_os_error() == Some(libc::EIO) => Ok(0),
                 r => r,
             },
-            Port::Udp { socket, .. } => match socket.recv_from(buf) {
-                Ok((n, _)) => Ok(n),
+            Port::Udp {
+                socket,
+                remote,
+                policy,
+                peer_changes,
+            } => match socket.recv_from(buf) {
+                Ok((n, from)) => {
+                    let follow = match policy {
+                        UdpPeer::Fixed => false,
+                        UdpPeer::LastSender => true,
+                        UdpPeer::FirstSender => remote.is_none(),
+                    };
+                    if follow && *remote != Some(from) {
+                        *remote = Some(from);
+                        *peer_changes += 1;
+                    }
+                    Ok(n)
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Ok(0),
                 Err(e) => Err(e),
             },
@@ -239,8 +287,15 @@ struct Endpoint {
     last_cmd_time_usec: u64,
     /// Any command since the last lockstep step (RC override carries no time).
     cmd_since_step: bool,
-    /// Armed by COMMAND_LONG (None: follow the RC arm switch).
-    command_armed: Option<bool>,
+    /// The autopilot's arm state (switch edges and commands set it).
+    ap_armed: bool,
+    /// Last position of the transmitter's arm switch (edges arm/disarm).
+    arm_switch_prev: Option<bool>,
+    firmware: AutopilotFirmware,
+    /// PX4 main mode.
+    mode: u8,
+    /// The latest SET_ATTITUDE_TARGET (rates, thrust).
+    rate_sp: RateSetpoint,
     imu_decimation: u32,
     rc_period_us: u64,
     servo_period_us: u64,
@@ -363,6 +418,36 @@ impl Endpoint {
         sim_time_us: u64,
     ) -> Option<MavMessage> {
         match msg {
+            MavMessage::SET_ACTUATOR_CONTROL_TARGET(_)
+                if self.firmware == AutopilotFirmware::Px4V1_14 =>
+            {
+                // PX4 v1.14 removed the handler: the message is dropped, no ACK, no text.
+                if self.status.actuator_targets_dropped == 0 {
+                    log(
+                        "sim",
+                        "SET_ACTUATOR_CONTROL_TARGET dropped: PX4 v1.14 has no handler for it",
+                    );
+                }
+                self.status.actuator_targets_dropped += 1;
+                self.status.commands_ignored += 1;
+                None
+            }
+            MavMessage::SET_ATTITUDE_TARGET(d) => {
+                let rates_only = d
+                    .type_mask
+                    .contains(mavlink::dialects::common::AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE);
+                if self.backend != OutputBackend::Px4Rates || !rates_only {
+                    self.status.commands_ignored += 1;
+                    return None;
+                }
+                self.rate_sp = RateSetpoint {
+                    rate_rad_s: [d.body_roll_rate, d.body_pitch_rate, d.body_yaw_rate]
+                        .map(f64::from),
+                    thrust: f64::from(d.thrust),
+                };
+                self.note_command(now_ns, sim_time_us);
+                None
+            }
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(d) => {
                 if self.backend != OutputBackend::Px4ActuatorTarget
                     || d.group_mlx != messages::ACTUATOR_GROUP
@@ -418,8 +503,17 @@ impl Endpoint {
                         self.set_interval(c.param1 as u32, c.param2)
                     }
                     MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                        self.command_armed = Some(c.param1 >= 0.5);
+                        self.status.arm_commands += 1;
+                        self.ap_armed = c.param1 >= 0.5;
                         MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    MavCmd::MAV_CMD_DO_SET_MODE => {
+                        // param2: PX4 main mode (custom mode enabled in param1)
+                        self.set_mode(
+                            c.param2.round().clamp(0.0, 255.0) as u8,
+                            sim_time_us,
+                            now_ns,
+                        )
                     }
                     _ => MavResult::MAV_RESULT_UNSUPPORTED,
                 };
@@ -439,10 +533,44 @@ impl Endpoint {
         }
     }
 
+    /// A mode change (PX4 main mode). OFFBOARD needs setpoints that arrived
+    /// within the last 0.5 s, as PX4 requires.
+    fn set_mode(&mut self, main: u8, sim_time_us: u64, now_ns: u64) -> MavResult {
+        use messages::px4_mode;
+        if !(1..=8).contains(&main) {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if main == px4_mode::OFFBOARD {
+            let fresh = self
+                .last_cmd_sim_us
+                .is_some_and(|t| sim_time_us.saturating_sub(t) <= 500_000);
+            if !fresh {
+                self.status.mode_changes_refused += 1;
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Switching to Offboard rejected: no offboard signal",
+                    now_ns,
+                );
+                return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+            }
+        }
+        if main != self.mode {
+            self.mode = main;
+            self.status.px4_main_mode = main;
+            let text = if main == px4_mode::OFFBOARD {
+                "Mode: Offboard"
+            } else {
+                "Mode changed"
+            };
+            self.statustext(MavSeverity::MAV_SEVERITY_INFO, text, now_ns);
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
     /// HEARTBEAT as the configured autopilot sends it (PX4, or ArduPilot for
     /// the RC-override backend).
     fn heartbeat(&self, armed: bool) -> MavMessage {
-        let mut hb = messages::heartbeat_autopilot(armed);
+        let mut hb = messages::heartbeat_px4(armed, self.mode);
         if let (MavMessage::HEARTBEAT(d), OutputBackend::ArdupilotRcOverride) =
             (&mut hb, self.backend)
         {
@@ -847,11 +975,30 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             let bound = socket
                 .local_addr()
                 .map_err(|e| CliError::Runtime(e.to_string()))?;
-            (
-                Port::Udp { socket, remote },
-                format!("udpin:{}", ap.udp_remote),
-                format!("udpout:{bound}"),
-            )
+            match ap.udp_peer {
+                UdpPeer::Fixed => (
+                    Port::Udp {
+                        socket,
+                        remote: Some(remote),
+                        policy: UdpPeer::Fixed,
+                        peer_changes: 0,
+                    },
+                    format!("udpin:{}", ap.udp_remote),
+                    format!("udpout:{bound}"),
+                ),
+                // The sim learns its peer: the companion uses one shared
+                // address (udp_remote) for every process.
+                policy => (
+                    Port::Udp {
+                        socket,
+                        remote: None,
+                        policy,
+                        peer_changes: 0,
+                    },
+                    format!("udp:{}:{bound}", ap.udp_remote),
+                    String::new(),
+                ),
+            }
         }
     };
     log(
@@ -901,7 +1048,14 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         last_cmd_sim_us: None,
         last_cmd_time_usec: 0,
         cmd_since_step: false,
-        command_armed: None,
+        ap_armed: false,
+        arm_switch_prev: None,
+        firmware: ap.firmware,
+        mode: match ap.firmware {
+            AutopilotFirmware::Px4V1_13 => messages::px4_mode::OFFBOARD,
+            AutopilotFirmware::Px4V1_14 => messages::px4_mode::MANUAL,
+        },
+        rate_sp: RateSetpoint::default(),
         imu_decimation: imu_default_decimation,
         rc_period_us: (1e6 / ap.rc_rate_hz) as u64,
         servo_period_us: (1e6 / ap.servo_output_rate_hz) as u64,
@@ -974,14 +1128,26 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let mut last_step_ns = monotonic_ns();
     let dt = 1.0 / sim.imu_rate_hz();
     let mut was_armed = false;
+    let mut rate_ctl = Px4RateController::new(&config);
+    ep.status.px4_main_mode = ep.mode;
 
     while !runtime::signals::stop_requested() && sim.time_s() < end_s {
         // ---- one step ----
         let now = monotonic_ns();
         let sim_us = sim.time_us();
         ep.sim_now_ns = sim_us * 1000;
-        let armed = ep.command_armed.unwrap_or_else(|| sim.sticks().armed);
+        // RC_MAP_ARM_SW: the switch's edges arm and disarm (a command can
+        // change the state in between).
+        let switch = sim.sticks().armed;
+        if ap.rc_arm_switch && ep.arm_switch_prev != Some(switch) {
+            if ep.arm_switch_prev.is_some() || switch {
+                ep.ap_armed = switch;
+            }
+            ep.arm_switch_prev = Some(switch);
+        }
+        let armed = ep.ap_armed;
         if armed != was_armed {
+            rate_ctl.reset();
             let text = if armed { "Armed" } else { "Disarmed" };
             ep.statustext(MavSeverity::MAV_SEVERITY_INFO, text, now);
             was_armed = armed;
@@ -1021,6 +1187,18 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                 OffboardLossAction::Land if sim.truth().on_ground => [config.pwm.disarmed_us; 4],
                 OffboardLossAction::Land => land.command(&sim, dt),
             }
+        } else if ep.firmware == AutopilotFirmware::Px4V1_14
+            && ep.mode != messages::px4_mode::OFFBOARD
+        {
+            // Armed outside OFFBOARD: this simulator has no manual mode.
+            [config.pwm.min_us; 4]
+        } else if ep.backend == OutputBackend::Px4Rates {
+            // The autopilot's own rate loop on its gyro (the true rate: PX4's
+            // estimator removes the bias).
+            let t = sim.truth();
+            let pwm = rate_ctl.step(&ep.rate_sp, &t.omega_rad_s, dt, t.on_ground);
+            ep.pwm_cmd = pwm;
+            ep.faulty_outputs(now)
         } else {
             ep.faulty_outputs(now)
         };
@@ -1080,6 +1258,9 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         ep.status.armed = armed;
         ep.status.offboard_lost = offboard_lost;
         ep.status.truth_log_lost_rows = truth_log.lost;
+        if let Port::Udp { peer_changes, .. } = &ep.port {
+            ep.status.udp_peer_changes = *peer_changes;
+        }
         status_file.maybe_write(now, &ep.status);
         last_step_ns = now.max(last_step_ns);
 
@@ -1100,7 +1281,10 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                 }
                 let done = match ep.backend {
                     OutputBackend::Px4ActuatorTarget => ep.last_cmd_time_usec >= time_usec,
-                    OutputBackend::ArdupilotRcOverride => ep.cmd_since_step,
+                    // SET_ATTITUDE_TARGET's time_boot_ms is too coarse to match
+                    OutputBackend::ArdupilotRcOverride | OutputBackend::Px4Rates => {
+                        ep.cmd_since_step
+                    }
                 };
                 if done {
                     let waited = (now - wait_start) / 1000;

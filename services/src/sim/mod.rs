@@ -24,6 +24,7 @@ pub mod faults;
 pub mod motors;
 pub mod noise;
 pub mod plant;
+pub mod px4_rate;
 pub mod sensors;
 pub mod transmitter;
 

@@ -365,17 +365,19 @@ fn bad_configuration_names_its_key() {
     let err = Simulator::new(&c).unwrap_err().to_string();
     assert!(err.contains("sim.motor.time_constant_s"), "{err}");
     assert!(err.contains("sim.script.keyframes[5].roll_us"), "{err}");
-    // and through the TOML loader
-    let err = Config::from_toml_str("base = \"default\"\n[sim.imu]\nrate_hz = 20.0\n", "t.toml")
-        .unwrap_err()
-        .to_string();
+    // The loader leaves `[sim]` to the simulator (a real vehicle's file
+    // never fails on it); `validate_sim` and the simulator name the key.
+    let c =
+        Config::from_toml_str("base = \"default\"\n[sim.imu]\nrate_hz = 20.0\n", "t.toml").unwrap();
+    let err = c.validate_sim().join("\n");
     assert!(err.contains("sim.imu.rate_hz"), "{err}");
-    let err = Config::from_toml_str(
+    assert!(Simulator::new(&c).is_err());
+    let c = Config::from_toml_str(
         "base = \"default\"\n[sim]\nfaults = [{ start_s = 1.0, duration_s = 0.0, effect = { kind = \"nan\", sensor = \"gyro\" } }]\n",
         "t.toml",
     )
-    .unwrap_err()
-    .to_string();
+    .unwrap();
+    let err = c.validate_sim().join("\n");
     assert!(err.contains("sim.faults[0].duration_s"), "{err}");
 }
 

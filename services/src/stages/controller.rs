@@ -37,6 +37,9 @@ pub struct ControllerCounters {
     pub param_refused: u64,
     /// Restarts that resumed the arm state the actuator reported.
     pub resumed_armed: u64,
+    /// Disarms because the autopilot disarmed or refused to arm
+    /// (`rc_flags::AUTOPILOT_DISARMED`).
+    pub autopilot_disarms: u64,
 }
 
 pub struct ControllerStage {
@@ -60,7 +63,7 @@ impl ControllerStage {
         let vehicle = Vehicle::from_config(&c.vehicle);
         Self {
             rc: RcMapper::new(&c.rc, &vehicle),
-            law: AttitudeController::from_config(&c.controller),
+            law: law_for(c, &c.controller),
             mixer: Mixer::new(&vehicle, &c.mixer),
             weight_n: vehicle.weight_n(),
             airborne_thrust_ratio: c.controller.airborne_thrust_ratio,
@@ -92,7 +95,7 @@ impl ControllerStage {
         let changed = next.controller != self.config.controller;
         let c = &next.controller;
         if c.kind != self.config.controller.kind {
-            self.law = AttitudeController::from_config(c);
+            self.law = law_for(&next, c);
         } else if changed {
             let limit = Vec3::from(c.torque_limit_nm);
             match &mut self.law {
@@ -222,6 +225,7 @@ impl ControllerStage {
         if matches!(reference.event, ArmEvent::ArmRefusedThrottleHigh) {
             self.counters.arm_refused += 1;
         }
+        self.follow_autopilot_disarm();
         let armed = self.rc.armed();
         if armed != was_armed {
             // Integrators and derivative memory start clean on every arm
@@ -246,6 +250,7 @@ impl ControllerStage {
             integral: [0.0; 3],
             controller_id: self.law.controller_id(),
             _reserved: 0,
+            rate_setpoint_rad_s: [0.0; 3],
         };
         if armed {
             flags |= control_flags::ARMED;
@@ -292,7 +297,33 @@ impl ControllerStage {
         sample.flags = flags;
         sample.torque_nm = out.torque_nm.into();
         sample.integral = out.integral_nm.into();
+        sample.rate_setpoint_rad_s = out.rate_setpoint_rad_s.into();
         sample
+    }
+}
+
+impl ControllerStage {
+    /// The autopilot disarmed on its own (or refused to arm): follow at once;
+    /// re-arming needs the pilot's switch cycled or the gesture again.
+    fn follow_autopilot_disarm(&mut self) {
+        let told = self
+            .last_rc
+            .is_some_and(|r| r.flags & rc_flags::AUTOPILOT_DISARMED != 0);
+        if told && self.rc.armed() {
+            self.rc.disarm();
+            self.counters.autopilot_disarms += 1;
+        }
+    }
+}
+
+/// The law that flies: `controller.kind`, except with `actuator.backend =
+/// "px4_rates"`, where the autopilot closes the rate loop and the companion
+/// runs only the outer loop (6.19) of the nested law, whatever the kind.
+fn law_for(c: &Config, controller: &crate::config::ControllerConfig) -> AttitudeController {
+    if c.actuator.backend == crate::config::OutputBackend::Px4Rates {
+        AttitudeController::new(crate::config::ControllerKind::Nested, controller)
+    } else {
+        AttitudeController::from_config(controller)
     }
 }
 

@@ -1,6 +1,15 @@
 //! Ingest stage: autopilot messages in, [`ImuSample`] / [`RcSample`] out.
 //! Applies the calibration of Section 4.2 ((4.17) for the magnetometer),
 //! validates every field, and counts what it rejects.
+//!
+//! Only the configured autopilot's messages count ([`IngestStage::from_target`]):
+//! HIGHRES_IMU, RC_CHANNELS and HEARTBEAT of another system or component (a
+//! gimbal, a camera, a ground station forwarded by the autopilot) are counted
+//! and ignored; with `link.target_system/component = 0` the first autopilot
+//! HEARTBEAT picks the target. RC_CHANNELS carries `time_boot_ms`, HIGHRES_IMU
+//! `time_usec`, which MAVLink allows on another clock (UNIX time): an RC time
+//! more than [`CLOCK_MISMATCH_US`] away from the IMU's is put on the IMU
+//! clock at its reception, so the controller's RC age stays meaningful.
 
 use ipc_types::{imu_valid, rc_flags, ImuSample, RcSample, Trace, LAYOUT_VERSION, SWITCH_UNKNOWN};
 use serde::Serialize;
@@ -14,6 +23,9 @@ use crate::math::Vec3;
 /// (a real sensor's noise makes two equal consecutive f32 vectors rare, 50 in
 /// a row impossible).
 pub const STUCK_SAMPLES: u32 = 50;
+
+/// RC and IMU times further apart than this are on different clocks.
+pub const CLOCK_MISMATCH_US: u64 = 10_000_000;
 
 /// What ingest rejected, by cause.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
@@ -31,6 +43,10 @@ pub struct IngestCounters {
     pub imu_time_gaps: u64,
     pub rc_received: u64,
     pub rc_invalid: u64,
+    /// HIGHRES_IMU / RC_CHANNELS / HEARTBEAT from another system or component.
+    pub foreign_messages: u64,
+    /// RC frames whose `time_boot_ms` was on another clock than `time_usec`.
+    pub rc_time_remapped: u64,
 }
 
 pub struct IngestStage {
@@ -54,6 +70,11 @@ pub struct IngestStage {
     same_gyro: u32,
     imu_seq: u64,
     rc_seq: u64,
+    /// `link.target_system/component` (0: any) and the autopilot locked onto.
+    target: (u8, u8),
+    locked: Option<(u8, u8)>,
+    /// Newest published IMU time and its reception (the RC clock check).
+    last_imu: Option<(u64, u64)>,
     pub counters: IngestCounters,
 }
 
@@ -99,6 +120,9 @@ impl IngestStage {
             same_gyro: 0,
             imu_seq: 0,
             rc_seq: 0,
+            target: (c.link.target_system, c.link.target_component),
+            locked: None,
+            last_imu: None,
             counters: IngestCounters::default(),
         })
     }
@@ -175,7 +199,56 @@ impl IngestStage {
         };
         self.imu_seq += 1;
         self.counters.imu_published += 1;
+        self.last_imu = Some((f.time_usec, rx_ns));
         Some(s)
+    }
+
+    /// Whether a message from `system_id`/`component_id` is the autopilot's.
+    /// `autopilot_heartbeat`: Some(true) for a HEARTBEAT of an autopilot
+    /// (MAV_AUTOPILOT_* other than INVALID), Some(false) for any other
+    /// HEARTBEAT, None for a data message. Not-the-target messages are counted.
+    pub fn from_target(
+        &mut self,
+        system_id: u8,
+        component_id: u8,
+        autopilot_heartbeat: Option<bool>,
+    ) -> bool {
+        let wanted = |want: u8, got: u8| want == 0 || want == got;
+        let id = (system_id, component_id);
+        let ok = match self.locked {
+            Some(l) => l == id,
+            None => wanted(self.target.0, system_id) && wanted(self.target.1, component_id),
+        } && autopilot_heartbeat != Some(false);
+        if ok && autopilot_heartbeat == Some(true) && self.locked.is_none() {
+            self.locked = Some(id);
+        }
+        if !ok {
+            self.counters.foreign_messages += 1;
+        }
+        ok
+    }
+
+    /// The autopilot this link locked onto (None before its first HEARTBEAT).
+    pub fn target(&self) -> Option<(u8, u8)> {
+        self.locked
+    }
+
+    /// A new connection: the next autopilot HEARTBEAT picks the target again.
+    pub fn reset_link(&mut self) {
+        self.locked = None;
+    }
+
+    /// RC time on the IMU's clock: `time_boot_ms` as is, or, if it is on
+    /// another clock, the IMU time at this frame's reception.
+    fn rc_time_us(&mut self, time_boot_ms: u32, rx_ns: u64) -> u64 {
+        let t = time_boot_ms as u64 * 1000;
+        match self.last_imu {
+            Some((imu_us, imu_rx)) if t.abs_diff(imu_us) > CLOCK_MISMATCH_US => {
+                self.counters.rc_time_remapped += 1;
+                imu_us + rx_ns.saturating_sub(imu_rx) / 1000
+            }
+            _ => t,
+        }
     }
 
     /// One RC_CHANNELS → an [`RcSample`].
@@ -223,7 +296,7 @@ impl IngestStage {
             layout_version: LAYOUT_VERSION,
             flags,
             seq: self.rc_seq,
-            sensor_time_us: time_boot_ms as u64 * 1000,
+            sensor_time_us: self.rc_time_us(time_boot_ms, rx_ns),
             rx_ns,
             publish_ns: now_ns,
             channels_us: *channels,
@@ -369,5 +442,115 @@ mod tests {
         assert_eq!(r.flags & rc_flags::VALID, 0);
         let r = s.rc(&ch, 0, 0, 10, 1, 2);
         assert_eq!(r.flags & rc_flags::FAILSAFE, rc_flags::FAILSAFE);
+    }
+
+    /// Issue 14 item 6, with frames as they come off the wire: only the
+    /// configured autopilot's HIGHRES_IMU / RC_CHANNELS / HEARTBEAT count.
+    #[test]
+    fn frames_of_other_components_and_systems_are_counted_and_ignored() {
+        use crate::link::frame::{FrameEncoder, FrameParser};
+        use crate::link::messages::{self, MavMessage};
+        let mut c = Config::default_config();
+        c.link.target_system = 1;
+        c.link.target_component = 1;
+        let mut st = IngestStage::new(&c).unwrap();
+        let t0 = 1_700_000_000_000_000u64; // a clock far from zero
+        let imu = |t: u64| messages::highres_imu(&fields_at(t, [0.01, 0.0, 0.0]));
+        let mut bytes = Vec::new();
+        for (sys, comp, msg) in [
+            (1, 1, messages::heartbeat_autopilot(false)),
+            (1, 154, messages::heartbeat_autopilot(false)), // a gimbal claiming to be an autopilot
+            (255, 190, messages::heartbeat_companion()),    // a ground station, forwarded
+            (1, 1, imu(t0)),
+            (1, 154, imu(t0 + 500)),
+            (2, 1, imu(t0 + 700)),
+            (1, 1, imu(t0 + 1000)),
+            (1, 1, messages::rc_channels(5_000, &[1500; 18], 8, 255)),
+            (1, 154, messages::rc_channels(5_010, &[1000; 18], 8, 255)),
+        ] {
+            bytes.extend_from_slice(FrameEncoder::new(sys, comp).encode(&msg));
+        }
+        let (mut imus, mut rcs, mut hbs) = (vec![], vec![], 0);
+        let mut parser = FrameParser::new();
+        parser.push(&bytes, |h, msg| match msg {
+            MavMessage::HEARTBEAT(hb) => {
+                let ap =
+                    hb.autopilot != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID;
+                if st.from_target(h.system_id, h.component_id, Some(ap)) {
+                    hbs += 1;
+                }
+            }
+            MavMessage::HIGHRES_IMU(d) if st.from_target(h.system_id, h.component_id, None) => {
+                imus.extend(st.imu(&messages::read_highres_imu(&d), 1_000_000, 0));
+            }
+            MavMessage::RC_CHANNELS(d) if st.from_target(h.system_id, h.component_id, None) => {
+                rcs.push(st.rc(
+                    &messages::read_rc_channels(&d),
+                    d.chancount,
+                    d.rssi,
+                    d.time_boot_ms,
+                    1_500_000,
+                    0,
+                ));
+            }
+            _ => {}
+        });
+        assert_eq!(hbs, 1);
+        assert_eq!(
+            imus.iter()
+                .map(|s| s.trace.sensor_time_us)
+                .collect::<Vec<_>>(),
+            vec![t0, t0 + 1000]
+        );
+        assert_eq!(imus[1].trace.imu_seq, 1, "gapless");
+        assert_eq!(rcs.len(), 1);
+        assert_eq!(rcs[0].channels_us[0], 1500);
+        assert_eq!(st.counters.foreign_messages, 5);
+        assert_eq!(st.counters.imu_time_rejected, 0);
+        // RC's time_boot_ms (5 s) is not on HIGHRES_IMU's UNIX clock: put on
+        // the IMU clock at reception (0.5 ms after the last IMU sample).
+        assert_eq!(rcs[0].sensor_time_us, t0 + 1000 + 500);
+        assert_eq!(st.counters.rc_time_remapped, 1);
+    }
+
+    #[test]
+    fn with_any_target_the_first_autopilot_heartbeat_picks_it() {
+        let mut c = Config::default_config();
+        c.link.target_system = 0;
+        c.link.target_component = 0;
+        let mut st = IngestStage::new(&c).unwrap();
+        assert!(st.from_target(1, 1, None), "before any HEARTBEAT: accepted");
+        assert!(!st.from_target(255, 190, Some(false)), "not an autopilot");
+        assert!(st.from_target(1, 1, Some(true)));
+        assert_eq!(st.target(), Some((1, 1)));
+        assert!(!st.from_target(1, 154, None));
+        assert!(!st.from_target(2, 1, Some(true)));
+        st.reset_link();
+        assert!(st.from_target(2, 1, Some(true)), "a new link locks again");
+    }
+
+    #[test]
+    fn clocks_that_do_not_start_at_zero_and_a_stream_raised_later() {
+        let mut st = stage();
+        // boot clock at one hour, RC on the same clock: kept as is
+        let t0 = 3_600_000_000u64;
+        let mut published = 0;
+        // the autopilot's default 50 Hz for 1 s, then 1 kHz once asked
+        let mut t = t0;
+        for _ in 0..50 {
+            published += st.imu(&fields_at(t, [0.0; 3]), 0, 0).is_some() as u32;
+            t += 20_000;
+        }
+        for _ in 0..1000 {
+            published += st.imu(&fields_at(t, [0.0; 3]), 0, 0).is_some() as u32;
+            t += 1000;
+        }
+        assert_eq!(published, 1050, "{:?}", st.counters);
+        assert_eq!(st.counters.imu_time_rejected, 0);
+        // the slow stream's 20 ms steps are gaps of a 1 kHz stream (counted), not errors
+        assert_eq!(st.counters.imu_time_gaps, 50);
+        let rc = st.rc(&[1500; 18], 8, 255, (t / 1000) as u32, 0, 0);
+        assert_eq!(rc.sensor_time_us, t / 1000 * 1000);
+        assert_eq!(st.counters.rc_time_remapped, 0);
     }
 }

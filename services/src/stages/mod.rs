@@ -11,9 +11,12 @@
 //! | [`controller`] | `AttitudeSample`, `RcSample` | `ControlSample` |
 //! | [`actuator`] | `ControlSample` | motor command, `ActuatorSample` |
 //! | [`readback`] | SERVO_OUTPUT_RAW, `ActuatorSample` | `ReadbackSample` |
+//! | [`rate_target`] | `ActuatorSample`, `ControlSample` | SET_ATTITUDE_TARGET body rates + thrust (`px4_rates`) |
 
 pub mod actuator;
+pub mod autopilot_cmd;
 pub mod controller;
 pub mod estimator;
 pub mod ingest;
+pub mod rate_target;
 pub mod readback;
