@@ -184,6 +184,11 @@ impl AutopilotCommands {
             MavResult::MAV_RESULT_ACCEPTED => {
                 self.status.acks_accepted += 1;
                 self.pending = None;
+                if command == MavCmd::MAV_CMD_DO_SET_MODE {
+                    // Trusted until the next HEARTBEAT says otherwise (no
+                    // request per frame in between).
+                    self.status.in_external_mode = true;
+                }
             }
             MavResult::MAV_RESULT_IN_PROGRESS => {}
             r => {
@@ -323,6 +328,11 @@ mod tests {
         );
         assert!(a.poll(S + 1, us(S + 1)).is_none(), "waits RETRY_NS");
         assert!(a.poll(S + RETRY_NS, us(S + RETRY_NS)).is_some(), "retried");
+        a.ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_ACCEPTED);
+        assert!(
+            a.poll(S + RETRY_NS + 1, us(S + RETRY_NS + 1)).is_none(),
+            "accepted: not again before the HEARTBEAT"
+        );
         a.heartbeat(
             MavAutopilot::MAV_AUTOPILOT_PX4,
             (px4_mode::OFFBOARD as u32) << 16,
