@@ -14,7 +14,7 @@ use iceoryx2::prelude::*;
 
 /// Bumped on every change of any sample's layout. Part of every type name, so
 /// processes built from different layouts refuse to share a topic.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Index of each pipeline stage in [`Trace::hop_ns`].
 pub mod hop {
@@ -87,6 +87,9 @@ pub mod rc_flags {
     /// The autopilot's latest HEARTBEAT says it is armed
     /// (MAV_MODE_FLAG_SAFETY_ARMED): the controller warns when it is not.
     pub const AUTOPILOT_ARMED: u32 = 1 << 2;
+    /// The autopilot disarmed on its own or refused to arm
+    /// (`services::stages::autopilot_cmd`): an armed stack disarms at once.
+    pub const AUTOPILOT_DISARMED: u32 = 1 << 3;
 }
 
 /// Switch position of [`RcSample::arm_switch`] / [`RcSample::mode_switch`]
@@ -217,6 +220,9 @@ pub struct ControlSample {
     /// Why the stack is not armed although the pilot or the autopilot may
     /// think it is: [`arm_notice`] bits, 0 when there is nothing to say.
     pub arm_notices: u32,
+    /// ω_d of (6.19), the outer loop's body-rate setpoint (nested law; zero
+    /// for the others); `actuator.backend = "px4_rates"` sends it.
+    pub rate_setpoint_rad_s: [f64; 3],
 }
 
 /// Bits of [`ControlSample::arm_notices`]: conditions the pilot is told
