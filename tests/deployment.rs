@@ -1151,7 +1151,8 @@ fn launch_standard_flight(
     let c = status(&run.join("controller.status.json"));
     assert_eq!(num(&c, &["counters", "arms"]), 1.0, "{c}");
     assert!(num(&c, &["counters", "disarms"]) >= 1.0, "{c}");
-    (run, sim.status(), ingest())
+    let last = ingest();
+    (run, sim.status(), last)
 }
 
 #[test]

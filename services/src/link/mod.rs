@@ -209,8 +209,11 @@ impl Link {
                     socket: udp_shared(bind, None)?,
                     peer: Some(*remote),
                     learn_peer: false,
+                    // bound to the shared port, not connected: it only sends
+                    connected: false,
                 },
                 url: url.clone(),
+                follow_any: false,
             }),
             _ => Self::open(url),
         }
