@@ -141,13 +141,6 @@ pub struct ObserverConfig {
     pub rest_accel_m_s2: f64,
     pub rest_time_s: f64,
     pub prefilter_in_gyro_frame: bool,
-    pub drag_per_s: f64,
-    pub drag_observer_rad_s: f64,
-    pub mag_yaw_only: bool,
-    pub mag_new_field_s: f64,
-    pub mag_new_field_min_rate_rad_s: f64,
-    pub mag_max_reject_s: f64,
-    pub output_lead_s: f64,
 }
 
 /// `[estimator]`: the estimator process around the observer.
@@ -774,28 +767,6 @@ impl Config {
         v.range("observer.rest_gyro_rad_s", o.rest_gyro_rad_s, 0.0, 1.0);
         v.range("observer.rest_accel_m_s2", o.rest_accel_m_s2, 0.0, 10.0);
         v.range("observer.rest_time_s", o.rest_time_s, 0.0, 60.0);
-        v.range("observer.drag_per_s", o.drag_per_s, 0.0, 10.0);
-        v.range(
-            "observer.drag_observer_rad_s",
-            o.drag_observer_rad_s,
-            0.0,
-            50.0,
-        );
-        v.range("observer.mag_new_field_s", o.mag_new_field_s, 0.0, 600.0);
-        v.range(
-            "observer.mag_new_field_min_rate_rad_s",
-            o.mag_new_field_min_rate_rad_s,
-            0.0,
-            10.0,
-        );
-        v.range("observer.mag_max_reject_s", o.mag_max_reject_s, 0.0, 3600.0);
-        v.range("observer.output_lead_s", o.output_lead_s, 0.0, 0.05);
-        if o.drag_per_s > 0.0 && o.drag_observer_rad_s <= 0.0 {
-            v.fail(
-                "observer.drag_observer_rad_s",
-                "must be > 0 when observer.drag_per_s is on",
-            );
-        }
 
         let e = &c.estimator;
         v.range("estimator.deadline_slack", e.deadline_slack, 0.05, 20.0);
@@ -1322,21 +1293,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn shipped_default_loads_and_thesis_toml_has_the_thesis_values() {
-        // default.toml flies the extended observer and α = 5.5 (README);
-        // everything else there, and all of thesis.toml, is the thesis's
-        let d = Config::default_config();
-        assert_eq!(d.controller.pd.alpha, 5.5);
-        assert!(d.observer.drag_per_s > 0.0);
-        let c = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/thesis.toml"))
-            .unwrap();
-        assert_eq!(c.observer.drag_per_s, 0.0);
-        assert!(!c.observer.prefilter_in_gyro_frame && !c.observer.mag_yaw_only);
-        assert_eq!(c.observer.output_lead_s, 0.0);
-        assert_eq!(
-            (d.vehicle.mass_kg, d.sim.aero.rotor_drag_per_s),
-            (1.3913, 0.3)
-        );
+    fn shipped_default_loads_and_has_the_thesis_values() {
+        let c = Config::default_config();
         assert_eq!(c.vehicle.mass_kg, 1.3913);
         assert_eq!(c.vehicle.inertia_kg_m2, [0.0114, 0.0129, 0.0178]);
         assert_eq!(c.vehicle.thrust_coeff, 1.0757e-5);
@@ -1474,10 +1432,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.controller.kind, ControllerKind::Nested);
-        assert_eq!(
-            c.controller.pd.alpha,
-            Config::default_config().controller.pd.alpha
-        );
+        assert_eq!(c.controller.pd.alpha, 4.5);
     }
 
     #[test]

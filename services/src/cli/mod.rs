@@ -19,7 +19,6 @@ mod identify;
 pub mod launch;
 pub mod link_session;
 pub mod plot;
-pub mod sweep;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -38,7 +37,7 @@ pub enum Command {
     /// Fly the scripted scenario on the simulated Pixhawk (the default command).
     Fly(fly::FlyArgs),
     /// Fly the scenario with each controller and compare them (Table 6.1).
-    Compare(sweep::CompareArgs),
+    Compare(fly::FlyArgs),
     /// Run the simulated Pixhawk alone (prints its link; connect your own tools or the pipeline).
     Sim(crate::process::sim::SimArgs),
     /// On the companion computer: preflight checks, then the pipeline against the real autopilot.
@@ -230,7 +229,7 @@ pub fn main() -> ExitCode {
     let result = match command {
         Command::Fly(a) => fly::run(a),
         Command::Faults(a) => faults::run(a),
-        Command::Compare(a) => sweep::run(a),
+        Command::Compare(a) => fly::compare(a),
         Command::Process(p) => crate::process::run(p),
         Command::Launch(a) => launch::run(a),
         Command::Calibrate(a) => calibrate::run(a),
