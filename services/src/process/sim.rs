@@ -119,8 +119,8 @@ pub enum SimControl {
         bytes: usize,
     },
     /// The IMU stream collapses (a starved link): for `duration_ms`,
-    /// HIGHRES_IMU goes out only `burst` samples in a row every
-    /// `period_ms`; RC and everything else as usual.
+    /// HIGHRES_IMU goes out only `burst` samples in a row at the end of
+    /// every `period_ms`; RC and everything else as usual.
     ImuStarve {
         duration_ms: f64,
         period_ms: f64,
@@ -281,8 +281,9 @@ impl LinkFaults {
     /// Whether an IMU sample due now is starved away.
     fn imu_starved(&self, now_ns: u64) -> bool {
         match self.imu_starve {
+            // the burst ends each period: starved from the first instant
             Some((from, until, period, burst)) if (from..until).contains(&now_ns) => {
-                (now_ns - from) % period.max(1) >= burst
+                (now_ns - from) % period.max(1) < period.saturating_sub(burst)
             }
             _ => false,
         }

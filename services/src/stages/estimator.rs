@@ -392,16 +392,15 @@ mod tests {
     }
 
     #[test]
-    fn a_starved_stream_is_invalid_until_it_has_been_back_at_rate() {
+    fn a_starved_stream_is_invalid_until_it_is_back_at_rate() {
         let c = Config::default_config();
         let mut s = stage();
         let first = s.process(&imu(1000, [0.0; 3])).unwrap();
         assert_ne!(
-            first.status & attitude_status::IMU_STARVED,
+            first.status & attitude_status::IMU_RATE_LOW,
             0,
             "not yet proven"
         );
-        assert_eq!(first.status & attitude_status::VALID, 0);
         let mut t = 1000;
         for _ in 0..1000 {
             t += 1000;
@@ -410,20 +409,27 @@ mod tests {
         let ok = s.process(&imu(t + 1000, [0.0; 3])).unwrap();
         t += 1000;
         assert_ne!(ok.status & attitude_status::VALID, 0);
+        assert_eq!(ok.status & attitude_status::IMU_RATE_LOW, 0);
         assert!((ok.imu_rate_hz - 1000.0).abs() < 1.0, "{}", ok.imu_rate_hz);
         // 200 ms with a sample every 10 ms (the watchdog fills the gaps)
+        let mut invalid = 0;
         for _ in 0..20 {
             for _ in 0..9 {
                 s.on_missed_deadline();
             }
             t += 10_000;
-            s.process(&imu(t, [0.0; 3]));
+            let a = s.process(&imu(t, [0.0; 3])).unwrap();
+            if a.status & attitude_status::VALID == 0 {
+                invalid += 1;
+                assert_ne!(a.status & attitude_status::IMU_STARVED, 0);
+            }
         }
+        assert!(invalid >= 14, "{invalid} of 20 real samples refused");
         assert_eq!(s.counters.starvations, 1);
-        // back at rate: invalid for rate_recover_s, then valid
-        let recover_ms = (c.estimator.rate_recover_s * 1e3) as u64;
+        // back at rate: valid again after a window at rate
+        let window_ms = c.estimator.rate_window_ms as u64;
         let mut valid_after_ms = None;
-        for k in 1..=2 * recover_ms {
+        for k in 1..=4 * window_ms {
             t += 1000;
             let a = s.process(&imu(t, [0.0; 3])).unwrap();
             if a.status & attitude_status::VALID != 0 && valid_after_ms.is_none() {
@@ -431,11 +437,7 @@ mod tests {
             }
         }
         let k = valid_after_ms.expect("valid again");
-        let window_ms = c.estimator.rate_window_ms as u64;
-        assert!(
-            (recover_ms - 1..=recover_ms + window_ms + 1).contains(&k),
-            "valid after {k} ms"
-        );
+        assert!(k <= 2 * window_ms + 1, "valid after {k} ms");
     }
 
     #[test]

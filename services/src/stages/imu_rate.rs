@@ -1,9 +1,15 @@
 //! IMU stream supervision: no flight on a starved link. The estimator counts
 //! the real samples per window of autopilot time (the watchdog's steps move
 //! that clock when samples stop); a window with too few marks the stream
-//! starved, and it recovers only after it has been back at rate for a while
-//! (hysteresis), so stray samples of a collapsed link never make the
-//! estimate usable again. Pure: no allocation, no I/O.
+//! starved. It recovers after one window back at rate the first time (a
+//! restarted process or a short outage comes back at once), but a stream
+//! that starves again within `FLAP_US` of its recovery must stay at rate
+//! for `estimator.rate_recover_s` (hysteresis): stray samples and bursts of
+//! a collapsed link never make the estimate usable again. Arming needs the
+//! last window at rate. Pure: no allocation, no I/O.
+
+/// A starvation this soon after a recovery is a flapping link.
+pub const FLAP_US: u64 = 2_000_000;
 
 use crate::config::Config;
 
@@ -18,6 +24,11 @@ pub struct ImuRateMonitor {
     window_start_us: Option<u64>,
     count: u32,
     good_in_row: u32,
+    /// Good windows this starvation needs (1, or `recover_windows` when flapping).
+    needed: u32,
+    /// Autopilot time of the last recovery.
+    recovered_us: Option<u64>,
+    clock_us: u64,
     starved: bool,
     rate_low: bool,
     last_rate_hz: f64,
@@ -38,8 +49,11 @@ impl ImuRateMonitor {
             window_start_us: None,
             count: 0,
             good_in_row: 0,
-            // A stream proves its rate before it is trusted.
-            starved: true,
+            needed: 1,
+            recovered_us: None,
+            clock_us: 0,
+            starved: false,
+            // A stream proves its rate before arming.
             rate_low: true,
             last_rate_hz: 0.0,
             starvations: 0,
@@ -56,6 +70,7 @@ impl ImuRateMonitor {
     /// just before [`sample`](Self::sample)).
     pub fn advance(&mut self, t_us: u64) {
         let start = *self.window_start_us.get_or_insert(t_us);
+        self.clock_us = self.clock_us.max(t_us);
         if t_us < start.saturating_add(self.window_us) {
             return;
         }
@@ -76,6 +91,10 @@ impl ImuRateMonitor {
         if n < self.min_count {
             if !self.starved {
                 self.starvations += 1;
+                let flapping = self
+                    .recovered_us
+                    .is_some_and(|r| self.clock_us.saturating_sub(r) < FLAP_US);
+                self.needed = if flapping { self.recover_windows } else { 1 };
             }
             self.starved = true;
             self.good_in_row = 0;
@@ -84,14 +103,16 @@ impl ImuRateMonitor {
             self.good_in_row = 0;
         } else {
             self.good_in_row = self.good_in_row.saturating_add(1);
-            if self.good_in_row >= self.recover_windows {
+            if self.starved && self.good_in_row >= self.needed {
                 self.starved = false;
+                self.recovered_us = Some(self.clock_us);
             }
         }
     }
 
     /// The stream fell below `estimator.min_rate_fraction` and has not yet
-    /// been back at rate for `estimator.rate_recover_s`.
+    /// come back (one window at rate; `estimator.rate_recover_s` of them
+    /// when it starved again within [`FLAP_US`] of its last recovery).
     pub fn starved(&self) -> bool {
         self.starved
     }
@@ -126,22 +147,38 @@ mod tests {
     }
 
     #[test]
-    fn a_stream_at_rate_is_trusted_only_after_it_proved_it() {
+    fn arming_waits_for_a_window_at_rate_and_a_flapping_stream_needs_the_recovery_time() {
         let c = Config::default_config();
         let mut m = monitor();
-        assert!(m.starved() && m.rate_low());
-        let mut t = 1_000;
-        let recover_us = (c.estimator.rate_recover_s * 1e6) as u64;
-        feed(&mut m, &mut t, 1_000, recover_us);
-        assert!(m.starved(), "not before rate_recover_s of windows");
-        feed(
-            &mut m,
-            &mut t,
-            1_000,
-            2 * (c.estimator.rate_window_ms * 1e3) as u64,
+        assert!(
+            !m.starved() && m.rate_low(),
+            "no arming before a window at rate"
         );
+        let mut t = 1_000;
+        let window_us = (c.estimator.rate_window_ms * 1e3) as u64;
+        feed(&mut m, &mut t, 1_000, 2 * window_us);
         assert!(!m.starved() && !m.rate_low());
         assert!((m.rate_hz() - 1000.0).abs() < 1.0, "{}", m.rate_hz());
+        // an outage (a restarted ingest): back after one window at rate
+        for _ in 0..200 {
+            m.advance(t);
+            t += 1_000;
+        }
+        assert!(m.starved());
+        feed(&mut m, &mut t, 1_000, 2 * window_us + 1_000);
+        assert!(!m.starved(), "the first recovery is fast");
+        // starved again within FLAP_US: rate_recover_s of windows needed
+        for _ in 0..200 {
+            m.advance(t);
+            t += 1_000;
+        }
+        assert!(m.starved());
+        let recover_us = (c.estimator.rate_recover_s * 1e6) as u64;
+        feed(&mut m, &mut t, 1_000, recover_us - window_us);
+        assert!(m.starved(), "flapping: not before rate_recover_s");
+        feed(&mut m, &mut t, 1_000, 3 * window_us);
+        assert!(!m.starved());
+        assert_eq!(m.starvations, 2);
     }
 
     #[test]
