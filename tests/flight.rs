@@ -11,7 +11,13 @@ use std::time::Duration;
 use common::*;
 use serde_json::Value;
 
+/// One recorded lockstep flight at a time: on 2 cores, parallel flights
+/// starve `quadctl fly`'s own recorder (it lost 9 % of the rows once while
+/// the pipeline itself lost none).
+static ONE_FLIGHT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn fly(name: &str, extra: &[&str]) -> (Value, std::path::PathBuf) {
+    let _one = ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(name);
     let mut args = vec![
         "fly",

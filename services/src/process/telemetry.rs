@@ -1280,7 +1280,7 @@ mod tests {
                 said.contains("refused while armed") && said.contains("77/1"),
                 "{said}"
             );
-            assert_ne!(values(&out)[0].1, v as f32, "answers the old value");
+            assert_ne!(values(&out)[0].1, v, "answers the old value");
         }
         // outside the envelope (4 × 4.5 = 18), a step over 50 %, then a small step
         let mut out = Outbox::default();
