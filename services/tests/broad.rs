@@ -1,7 +1,9 @@
-//! The observer on real IMU data with optical ground truth (BROAD subset in
-//! /work/shared/data/broad): the thesis equations, then the robustness
-//! extensions of config/observer-broad.toml. The bounds are what was
-//! measured (see the report of `bench --bin broad_eval`) with margin.
+//! The observer on real IMU data with optical ground truth (BROAD, CC BY
+//! 4.0): the thesis equations, then the robustness extensions of
+//! config/observer-broad.toml. The default test reads the two cut trials in
+//! `tests/data/broad/` (README.md there says what was cut); the ignored one
+//! needs the ten full trials in `$BROAD_DIR`. The bounds are what was
+//! measured (`broad_eval` on the same files) with margin.
 
 use std::path::PathBuf;
 
@@ -9,10 +11,19 @@ use services::config::Config;
 use services::estimation::broad::{self, Scores};
 use services::estimation::ObserverSettings;
 
+/// A cut trial kept in the repository.
 fn data(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data/broad")
+        .join("tests/data/broad")
         .join(format!("{name}.csv.gz"))
+}
+
+/// A full trial of the dataset in `$BROAD_DIR`.
+fn full(name: &str) -> PathBuf {
+    let Some(dir) = std::env::var_os("BROAD_DIR") else {
+        panic!("{}", broad::DATASET_MISSING)
+    };
+    PathBuf::from(dir).join(format!("{name}.csv.gz"))
 }
 
 fn settings(file: Option<&str>) -> ObserverSettings {
@@ -73,13 +84,13 @@ fn robustness_extensions_fix_fast_translation_and_an_attached_magnet() {
 }
 
 #[test]
-#[ignore = "all ten trials (≈ 4 s in the dev profile): cargo test -p services --test broad -- --ignored"]
+#[ignore = "all ten full trials (≈ 4 s in the dev profile): BROAD_DIR=<folder> cargo test -p services --test broad -- --ignored"]
 fn all_ten_trials_beat_madgwick() {
     let robust = settings(Some("observer-broad.toml"));
     let thesis = thesis();
     let (mut sr, mut sp) = (0.0, 0.0);
     for name in ALL {
-        let rec = broad::load(&data(name), None).unwrap();
+        let rec = broad::load(&full(name), None).unwrap();
         let r = broad::run(&rec, &robust).unwrap();
         let p = broad::run(&rec, &thesis).unwrap();
         println!(
