@@ -13,9 +13,17 @@ fn git(args: &[&str]) -> Option<String> {
 fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-env-changed=QUAD_GIT_COMMIT");
-    let commit = std::env::var("QUAD_GIT_COMMIT")
+    let given = std::env::var("QUAD_GIT_COMMIT")
         .ok()
-        .filter(|s| !s.is_empty())
+        .filter(|s| !s.is_empty());
+    // Debug builds do not follow HEAD: a new commit would rebuild the whole
+    // library each time (minutes on a 2-core machine). Release builds (the
+    // package, `cargo run --release`) name the commit.
+    if given.is_none() && std::env::var("PROFILE").as_deref() == Ok("debug") {
+        println!("cargo:rustc-env=QUAD_GIT_COMMIT=none (debug build; release builds name it)");
+        return;
+    }
+    let commit = given
         .or_else(|| git(&["rev-parse", "--short=12", "HEAD"]))
         .unwrap_or_else(|| "unknown (built without git)".to_string());
     // Rebuild when HEAD moves: HEAD itself, the branch it points at, packed refs.

@@ -33,10 +33,12 @@ fn version_names_the_commit_and_the_sample_layout() {
         .lines()
         .find_map(|l| l.strip_prefix("commit "))
         .unwrap_or_else(|| panic!("no commit line: {v}"));
-    // a hex hash where git was there at build time, else the fallback text
+    // a hex hash where git was there at build time, else the fallback
+    // text; debug builds (this test's) say they do not track it
     assert!(
-        commit.chars().all(|c| c.is_ascii_hexdigit()) && commit.len() >= 7
-            || commit.starts_with("unknown"),
+        (commit.chars().all(|c| c.is_ascii_hexdigit()) && commit.len() >= 7)
+            || commit.starts_with("unknown")
+            || commit.starts_with("none (debug build"),
         "{commit}"
     );
     assert!(

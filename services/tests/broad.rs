@@ -66,21 +66,23 @@ const ALL: [&str; 10] = [
 
 #[test]
 fn robustness_extensions_fix_fast_translation_and_an_attached_magnet() {
-    // The two trials where the thesis observer fails most (measured: total
-    // RMSE 35.9° and 18.3°, b̂ in sat_Δ 40 % of trial 15) and the extended
-    // one does well (4.3° and 1.7°, never saturated).
+    // The two trials where the thesis observer fails most, cut (README in
+    // tests/data/broad): measured on the cuts, robust 3.33° and 2.57°
+    // total RMSE, never saturated; the thesis observer 21.0° on trial 15
+    // with b̂ in sat_Δ for 16.3 % of the scored samples (full trials:
+    // robust 4.3° and 1.7°, thesis 35.9° and 40 %).
     let robust = settings(Some("observer-broad.toml"));
     let (t15, t32) = (
         "15_undisturbed_fast_translation_A",
         "32_disturbed_attached_magnet_1cm",
     );
     let (r15, r32) = (score(t15, &robust), score(t32, &robust));
-    assert!(r15.total_deg < 5.5, "{t15}: {r15:?}");
-    assert!(r32.total_deg < 2.5, "{t32}: {r32:?}");
+    assert!(r15.total_deg < 4.5, "{t15}: {r15:?}");
+    assert!(r32.total_deg < 3.2, "{t32}: {r32:?}");
     assert_eq!(r15.bias_saturated + r32.bias_saturated, 0);
     let p15 = score(t15, &thesis());
-    assert!(p15.total_deg > 25.0, "{t15} thesis: {p15:?}");
-    assert!(p15.bias_saturated * 4 > p15.samples, "{p15:?}");
+    assert!(p15.total_deg > 15.0, "{t15} thesis: {p15:?}");
+    assert!(p15.bias_saturated * 10 > p15.samples, "{p15:?}");
 }
 
 #[test]
