@@ -16,7 +16,7 @@ static ACTIVE: Mutex<Option<ProgressBar>> = Mutex::new(None);
 /// Whether progress is drawn as a bar: stderr is a terminal and `TERM` is
 /// not `dumb`.
 pub fn interactive() -> bool {
-    std::io::stderr().is_terminal() && std::env::var("TERM").map_or(true, |t| t != "dumb")
+    std::io::stderr().is_terminal() && !std::env::var("TERM").is_ok_and(|t| t == "dumb")
 }
 
 /// Prints one line on stderr, above the bar if one is shown.
