@@ -480,7 +480,8 @@ fn start_logger(dir: &Path, inst: &str, output: &str) -> Guard {
 
 #[test]
 fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
-    let Some(py) = python_or_skip() else { return };
+    // made first (it may take minutes): the logger must not wait on it
+    let py = python_or_skip();
     let dir = scratch("gcs-logger");
     let inst = instance("gcsl");
     let file = dir.join("flight.ulg");
@@ -554,14 +555,16 @@ fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
         .iter()
         .any(|(l, t, m)| *l == b'5' && m == "Armed" && *t == 2_000_000 + 200_000));
 
-    // pyulog, an independent reader, sees the same.
-    let out = match python(&py, &["ulog", &file.display().to_string()]).output() {
-        Ok(o) => Some(o),
-        Err(e) => {
-            skip_or_fail(&format!("cannot run {}: {e}", py.display()));
-            None
+    // pyulog, an independent reader, sees the same (unless skipped).
+    let out = py.as_ref().and_then(|py| {
+        match python(py, &["ulog", &file.display().to_string()]).output() {
+            Ok(o) => Some(o),
+            Err(e) => {
+                skip_or_fail(&format!("cannot run {}: {e}", py.display()));
+                None
+            }
         }
-    };
+    });
     if let Some(v) = out.and_then(python_json) {
         let t = &v["topics"];
         for name in [
