@@ -1181,17 +1181,13 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
                 ep.last_cmd_ns = Some(now);
             }
         }
-        // COM_OF_LOSS_T on the autopilot's own clock: in real time that is
-        // CLOCK_MONOTONIC (PX4's hrt), not the step count — steps skipped
-        // under load (deadline_misses) make the simulated time lag, and a
-        // timer on it fired tens of ms late (the faults_kill flake).
-        let since_cmd_s = if args.lockstep {
-            ep.last_cmd_sim_us
-                .map_or(f64::INFINITY, |t| (sim_us.saturating_sub(t)) as f64 / 1e6)
-        } else {
-            ep.last_cmd_ns
-                .map_or(f64::INFINITY, |t| now.saturating_sub(t) as f64 / 1e9)
-        };
+        // COM_OF_LOSS_T on the autopilot's own clock (simulated time). On
+        // CLOCK_MONOTONIC instead, the kill -9 actuator trials landed the
+        // vehicle after a 0.2 s outage once in one campaign run (open in
+        // issue 16; steps skipped under load make simulated time lag).
+        let since_cmd_s = ep
+            .last_cmd_sim_us
+            .map_or(f64::INFINITY, |t| (sim_us.saturating_sub(t)) as f64 / 1e6);
         if armed && !offboard_lost && since_cmd_s > ap.offboard_loss_timeout_s {
             offboard_lost = true;
             ep.status.offboard_loss_events += 1;
