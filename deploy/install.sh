@@ -31,7 +31,10 @@ chgrp quadrotor "$ETC"
 chmod 0775 "$ETC"
 
 install -D -m 0644 docs/deployment.md "$PREFIX/share/doc/quadrotor/deployment.md"
-install -m 0644 deploy/systemd/quadrotor.service /etc/systemd/system/quadrotor.service
+# the unit names the package's paths (/usr/bin, /usr/share/doc): point them at PREFIX
+sed -e "s#/usr/bin/quadctl#$PREFIX/bin/quadctl#" -e "s#/usr/share/doc/quadrotor#$PREFIX/share/doc/quadrotor#" \
+    deploy/systemd/quadrotor.service >/etc/systemd/system/quadrotor.service
+chmod 0644 /etc/systemd/system/quadrotor.service
 systemctl daemon-reload
 
 cat <<MSG

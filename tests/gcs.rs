@@ -62,16 +62,13 @@ fn skip_or_fail(why: &str) -> Option<Value> {
         eprintln!("SKIPPED (QUAD_SKIP_PYTHON=1): {why}");
         None
     } else {
-        panic!(
-            "{why}: install them with `python3 -m pip install pymavlink==2.4.50 pyulog==1.3.0` \
-             (or set QUAD_SKIP_PYTHON=1 to skip)"
-        );
+        panic!("{why} (set QUAD_SKIP_PYTHON=1 to skip)");
     }
 }
 
-fn python(args: &[&str]) -> Command {
+fn python(py: &Path, args: &[&str]) -> Command {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/gcs_check.py");
-    let mut c = Command::new("python3");
+    let mut c = Command::new(py);
     c.arg(script)
         .args(args)
         .stdout(Stdio::piped())
@@ -138,6 +135,7 @@ fn tilted_imu(seq: u64) -> ImuSample {
 
 #[test]
 fn pymavlink_tunes_the_running_controller_and_estimator() {
+    let Some(py) = python_or_skip() else { return };
     let dir = scratch("gcs-params");
     let inst = instance("gcsp");
     let port = free_udp_port();
@@ -212,11 +210,11 @@ fn pymavlink_tunes_the_running_controller_and_estimator() {
         })
     };
 
-    let mut py = match python(&["gcs", &port.to_string()]).spawn() {
+    let mut gcs = match python(&py, &["gcs", &port.to_string()]).spawn() {
         Ok(c) => Guard(Some(c)),
         Err(e) => {
             running.store(false, Ordering::Relaxed);
-            skip_or_fail(&format!("cannot run python3: {e}"));
+            skip_or_fail(&format!("cannot run {}: {e}", py.display()));
             return;
         }
     };
@@ -230,7 +228,7 @@ fn pymavlink_tunes_the_running_controller_and_estimator() {
         while let Ok(Some(p)) = par_sub.receive() {
             params.push(p);
         }
-        if py.0.as_mut().unwrap().try_wait().unwrap().is_some() {
+        if gcs.0.as_mut().unwrap().try_wait().unwrap().is_some() {
             break;
         }
         assert!(
@@ -239,7 +237,7 @@ fn pymavlink_tunes_the_running_controller_and_estimator() {
         );
         std::thread::sleep(Duration::from_millis(2));
     }
-    let out = py.0.take().unwrap().wait_with_output().unwrap();
+    let out = gcs.0.take().unwrap().wait_with_output().unwrap();
     // let the last changes and status files settle while the sensors run
     std::thread::sleep(Duration::from_millis(1300));
     while let Ok(Some(c)) = ctl_sub.receive() {
@@ -482,6 +480,8 @@ fn start_logger(dir: &Path, inst: &str, output: &str) -> Guard {
 
 #[test]
 fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
+    // made first (it may take minutes): the logger must not wait on it
+    let py = python_or_skip();
     let dir = scratch("gcs-logger");
     let inst = instance("gcsl");
     let file = dir.join("flight.ulg");
@@ -555,14 +555,16 @@ fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
         .iter()
         .any(|(l, t, m)| *l == b'5' && m == "Armed" && *t == 2_000_000 + 200_000));
 
-    // pyulog, an independent reader, sees the same.
-    let out = match python(&["ulog", &file.display().to_string()]).output() {
-        Ok(o) => Some(o),
-        Err(e) => {
-            skip_or_fail(&format!("cannot run python3: {e}"));
-            None
+    // pyulog, an independent reader, sees the same (unless skipped).
+    let out = py.as_ref().and_then(|py| {
+        match python(py, &["ulog", &file.display().to_string()]).output() {
+            Ok(o) => Some(o),
+            Err(e) => {
+                skip_or_fail(&format!("cannot run {}: {e}", py.display()));
+                None
+            }
         }
-    };
+    });
     if let Some(v) = out.and_then(python_json) {
         let t = &v["topics"];
         for name in [
@@ -851,7 +853,10 @@ fn signing_required_keeps_out_a_ground_station_without_the_key() {
             st.display().to_string(),
         ],
     );
-    let mut py = match python(&["signing", &port.to_string(), &hex]).spawn() {
+    let Some(interp) = python_or_skip() else {
+        return;
+    };
+    let mut py = match python(&interp, &["signing", &port.to_string(), &hex]).spawn() {
         Ok(c) => Guard(Some(c)),
         Err(e) => {
             skip_or_fail(&format!("cannot run python3: {e}"));

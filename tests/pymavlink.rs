@@ -7,15 +7,16 @@
 
 mod common;
 
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use common::*;
 use serde_json::Value;
 
-fn python_check(args: &[String]) -> Option<Value> {
+fn python_check(py: &Path, args: &[String]) -> Option<Value> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/pymavlink_check.py");
-    let out = Command::new("python3")
+    let out = Command::new(py)
         .arg(script)
         .args(args)
         .stdout(Stdio::piped())
@@ -24,7 +25,7 @@ fn python_check(args: &[String]) -> Option<Value> {
     let out = match out {
         Ok(o) => o,
         Err(e) => {
-            return skip_or_fail(&format!("cannot run python3: {e}"));
+            return skip_or_fail(&format!("cannot run {}: {e}", py.display()));
         }
     };
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -45,7 +46,7 @@ fn skip_or_fail(why: &str) -> Option<Value> {
         eprintln!("SKIPPED (QUAD_SKIP_PYTHON=1): {why}");
         None
     } else {
-        panic!("{why}: install it with `python3 -m pip install pymavlink==2.4.50 pyserial` (or set QUAD_SKIP_PYTHON=1 to skip)");
+        panic!("{why} (set QUAD_SKIP_PYTHON=1 to skip)");
     }
 }
 
@@ -87,17 +88,19 @@ fn start_sim(name: &str, extra: &[String]) -> (Guard, String) {
 
 #[test]
 fn pymavlink_decodes_the_simulated_pixhawk_over_a_pseudo_terminal() {
+    let Some(py) = python_or_skip() else { return };
     let (_sim, url) = start_sim("pymav-pty", &[]);
     // serial:/dev/pts/N:921600
     let rest = url.strip_prefix("serial:").expect("a serial URL");
     let (dev, baud) = rest.rsplit_once(':').unwrap();
-    if let Some(v) = python_check(&[dev.to_string(), baud.to_string()]) {
+    if let Some(v) = python_check(&py, &[dev.to_string(), baud.to_string()]) {
         assert_all_checks(&v);
     }
 }
 
 #[test]
 fn pymavlink_decodes_the_simulated_pixhawk_over_udp() {
+    let Some(py) = python_or_skip() else { return };
     // Ports from the pid so parallel runs do not collide.
     let base = 20_000 + (std::process::id() % 20_000) as u16;
     let (sim_port, gcs_port) = (base, base + 1);
@@ -113,7 +116,7 @@ fn pymavlink_decodes_the_simulated_pixhawk_over_udp() {
         ],
     );
     assert_eq!(url, format!("udpin:127.0.0.1:{gcs_port}"));
-    if let Some(v) = python_check(&[format!("udpin:127.0.0.1:{gcs_port}")]) {
+    if let Some(v) = python_check(&py, &[format!("udpin:127.0.0.1:{gcs_port}")]) {
         assert_all_checks(&v);
     }
 }

@@ -24,6 +24,7 @@ pub mod math;
 pub mod model;
 pub mod params;
 pub mod process;
+pub mod progress;
 pub mod report;
 pub mod runtime;
 pub mod sim;

@@ -1,7 +1,9 @@
-//! The observer on real IMU data with optical ground truth (BROAD subset in
-//! /work/shared/data/broad): the thesis equations, then the robustness
-//! extensions of config/observer-broad.toml. The bounds are what was
-//! measured (see the report of `bench --bin broad_eval`) with margin.
+//! The observer on real IMU data with optical ground truth (BROAD, CC BY
+//! 4.0): the thesis equations, then the robustness extensions of
+//! config/observer-broad.toml. The default test reads the two cut trials in
+//! `tests/data/broad/` (README.md there says what was cut); the ignored one
+//! needs the ten full trials in `$BROAD_DIR`. The bounds are what was
+//! measured (`broad_eval` on the same files) with margin.
 
 use std::path::PathBuf;
 
@@ -9,10 +11,19 @@ use services::config::Config;
 use services::estimation::broad::{self, Scores};
 use services::estimation::ObserverSettings;
 
+/// A cut trial kept in the repository.
 fn data(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/data/broad")
+        .join("tests/data/broad")
         .join(format!("{name}.csv.gz"))
+}
+
+/// A full trial of the dataset in `$BROAD_DIR`.
+fn full(name: &str) -> PathBuf {
+    let Some(dir) = std::env::var_os("BROAD_DIR") else {
+        panic!("{}", broad::DATASET_MISSING)
+    };
+    PathBuf::from(dir).join(format!("{name}.csv.gz"))
 }
 
 fn settings(file: Option<&str>) -> ObserverSettings {
@@ -55,31 +66,33 @@ const ALL: [&str; 10] = [
 
 #[test]
 fn robustness_extensions_fix_fast_translation_and_an_attached_magnet() {
-    // The two trials where the thesis observer fails most (measured: total
-    // RMSE 35.9° and 18.3°, b̂ in sat_Δ 40 % of trial 15) and the extended
-    // one does well (4.3° and 1.7°, never saturated).
+    // The two trials where the thesis observer fails most, cut (README in
+    // tests/data/broad): measured on the cuts, robust 3.33° and 2.57°
+    // total RMSE, never saturated; the thesis observer 21.0° on trial 15
+    // with b̂ in sat_Δ for 16.3 % of the scored samples (full trials:
+    // robust 4.3° and 1.7°, thesis 35.9° and 40 %).
     let robust = settings(Some("observer-broad.toml"));
     let (t15, t32) = (
         "15_undisturbed_fast_translation_A",
         "32_disturbed_attached_magnet_1cm",
     );
     let (r15, r32) = (score(t15, &robust), score(t32, &robust));
-    assert!(r15.total_deg < 5.5, "{t15}: {r15:?}");
-    assert!(r32.total_deg < 2.5, "{t32}: {r32:?}");
+    assert!(r15.total_deg < 4.5, "{t15}: {r15:?}");
+    assert!(r32.total_deg < 3.2, "{t32}: {r32:?}");
     assert_eq!(r15.bias_saturated + r32.bias_saturated, 0);
     let p15 = score(t15, &thesis());
-    assert!(p15.total_deg > 25.0, "{t15} thesis: {p15:?}");
-    assert!(p15.bias_saturated * 4 > p15.samples, "{p15:?}");
+    assert!(p15.total_deg > 15.0, "{t15} thesis: {p15:?}");
+    assert!(p15.bias_saturated * 10 > p15.samples, "{p15:?}");
 }
 
 #[test]
-#[ignore = "all ten trials (≈ 4 s in the dev profile): cargo test -p services --test broad -- --ignored"]
+#[ignore = "all ten full trials (≈ 4 s in the dev profile): BROAD_DIR=<folder> cargo test -p services --test broad -- --ignored"]
 fn all_ten_trials_beat_madgwick() {
     let robust = settings(Some("observer-broad.toml"));
     let thesis = thesis();
     let (mut sr, mut sp) = (0.0, 0.0);
     for name in ALL {
-        let rec = broad::load(&data(name), None).unwrap();
+        let rec = broad::load(&full(name), None).unwrap();
         let r = broad::run(&rec, &robust).unwrap();
         let p = broad::run(&rec, &thesis).unwrap();
         println!(

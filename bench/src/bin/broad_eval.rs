@@ -1,5 +1,5 @@
 //! Runs the thesis observer over the BROAD recordings (real IMU data with
-//! optical ground truth, /work/shared/data/broad) and prints per-trial
+//! optical ground truth; a folder from `--dir` or `BROAD_DIR`) and prints per-trial
 //! total / heading / inclination RMSE with the dataset README's reference
 //! figures, plus a rough cost per `update`.
 //!
@@ -44,9 +44,9 @@ const REFERENCE: [(&str, f64, f64, f64); 10] = [
 struct Args {
     /// Recordings (BROAD-form CSV/.csv.gz) [default: every file in --dir]
     files: Vec<PathBuf>,
-    /// Directory of the recordings
-    #[arg(long, default_value = "/work/shared/data/broad")]
-    dir: PathBuf,
+    /// Directory of the recordings [default: $BROAD_DIR]
+    #[arg(long)]
+    dir: Option<PathBuf>,
     /// Configuration whose [observer] section is used [default: the built-in
     /// default.toml, i.e. the thesis gains (4.18) with every extension off]
     #[arg(long)]
@@ -96,8 +96,9 @@ fn run(args: &Args) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let settings = ObserverSettings::from_config(&config.observer, config.vehicle.gravity_m_s2);
     let files = if args.files.is_empty() {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(&args.dir)
-            .map_err(|e| format!("{}: {e}", args.dir.display()))?
+        let dir = broad::dataset_dir(args.dir.as_deref())?;
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .map_err(|e| format!("{}: {e}\n{}", dir.display(), broad::DATASET_MISSING))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.to_string_lossy().ends_with(".csv.gz"))
             .collect();
@@ -107,7 +108,10 @@ fn run(args: &Args) -> Result<(), String> {
         args.files.clone()
     };
     if files.is_empty() {
-        return Err("no recordings".into());
+        return Err(format!(
+            "no *.csv.gz recordings\n{}",
+            broad::DATASET_MISSING
+        ));
     }
     if args.timing_only {
         let rec = broad::load(&files[0], None).map_err(|e| e.to_string())?;

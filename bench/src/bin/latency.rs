@@ -495,6 +495,7 @@ fn write_hgrm(h: &Histogram<u64>, path: &Path) {
 
 fn plot(results: &[RunResult], floor: &Floor, path: &Path) -> Result<(), String> {
     use plotters::prelude::*;
+    services::report::plots::register_fonts();
     let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let max_us = results
@@ -834,12 +835,15 @@ fn main() {
         )
     });
     let mut results = vec![];
+    let mut progress = services::progress::Progress::new("latency", variants.len());
     for v in variants {
-        eprintln!("{}…", v.label());
+        progress.start(&v.label());
         let r = run_variant(&base, v, seconds, &dir);
         write_hgrm(&r.e2e, &dir.join(format!("{}.hgrm", v.key())));
         results.push(r);
+        progress.finish_step();
     }
+    progress.finish();
     if let Some(l) = &long {
         write_hgrm(&l.e2e, &dir.join(format!("{}.hgrm", l.variant.key())));
     }

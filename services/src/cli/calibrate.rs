@@ -555,6 +555,8 @@ fn mag(
     let mut samples: Vec<Vec3> = Vec::with_capacity(want);
     let started = monotonic_ns();
     let mut next_progress = started + 2_000_000_000;
+    let mut progress = crate::progress::Progress::new("magnetometer samples", want);
+    progress.start("turn the vehicle");
     session.run_for(Duration::from_secs_f64(timeout_s), |_, m, rx| {
         if let MavMessage::HIGHRES_IMU(d) = m {
             let f = messages::read_highres_imu(d);
@@ -566,7 +568,8 @@ fn mag(
                 ));
             }
         }
-        if rx >= next_progress {
+        progress.set_position(samples.len());
+        if rx >= next_progress && !progress.is_bar() {
             next_progress = rx + 2_000_000_000;
             eprintln!("  {}/{want} magnetometer samples", samples.len());
         }
@@ -576,6 +579,7 @@ fn mag(
             ControlFlow::Continue(())
         }
     })?;
+    progress.finish();
     if samples.len() < want {
         return Err(CliError::Usage(format!(
             "only {} fresh magnetometer samples in {timeout_s} s (need {want}): is the magnetometer streaming?",

@@ -589,11 +589,26 @@ pub fn run(args: &FlyArgs) -> Result<(), CliError> {
 /// `quadctl compare`: the three controllers on the same scenario.
 pub fn compare(args: &FlyArgs) -> Result<(), CliError> {
     let mut results = vec![];
-    for c in [ControllerArg::Pd, ControllerArg::Pid, ControllerArg::Nested] {
+    let controllers = [ControllerArg::Pd, ControllerArg::Pid, ControllerArg::Nested];
+    // On a terminal the bar (controller, elapsed, ETA) replaces each
+    // flight's live status line; elsewhere both print plain lines.
+    let bar = crate::progress::interactive();
+    let mut progress =
+        (!args.quiet).then(|| crate::progress::Progress::new("compare", controllers.len()));
+    for c in controllers {
         let mut a = args.clone();
         a.controller = Some(c);
-        let r = fly(&a, !args.quiet)?;
+        if let Some(p) = &mut progress {
+            p.start(&format!("{c:?} controller").to_lowercase());
+        }
+        let r = fly(&a, !args.quiet && !bar)?;
+        if let Some(p) = &mut progress {
+            p.finish_step();
+        }
         results.push(r);
+    }
+    if let Some(p) = progress {
+        p.finish();
     }
     if args.json {
         let all: Vec<&Summary> = results.iter().map(|r| &r.summary).collect();

@@ -20,10 +20,27 @@ pub mod launch;
 pub mod link_session;
 pub mod plot;
 
+/// `quadctl --version`: the crate version, the git commit it was built
+/// from (build.rs) and the layout version of the shared-memory samples
+/// (processes of different layouts refuse each other's samples).
+pub fn long_version() -> &'static str {
+    static V: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    V.get_or_init(|| {
+        format!(
+            "{}\ncommit {}\nsample layout version {}",
+            env!("CARGO_PKG_VERSION"),
+            env!("QUAD_GIT_COMMIT"),
+            ipc_types::LAYOUT_VERSION
+        )
+    })
+}
+
 #[derive(Debug, Parser)]
 #[command(
     name = "quadctl",
     version,
+    long_version = long_version(),
+    after_help = "Examples:\n  quadctl                         fly the default scenario (same as `quadctl fly`)\n  quadctl fly --lockstep --controller nested\n  quadctl <command> --help        options and an example of each command",
     about = "Quadrotor attitude estimation and control: fly, replay, calibrate, identify"
 )]
 pub struct Cli {
@@ -35,35 +52,74 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Fly the scripted scenario on the simulated Pixhawk (the default command).
+    #[command(
+        after_help = "Example:\n  quadctl fly --lockstep --controller pid --set observer.k1=1.2"
+    )]
     Fly(fly::FlyArgs),
     /// Fly the scenario with each controller and compare them (Table 6.1).
+    #[command(
+        after_help = "Example:\n  quadctl compare --lockstep --config config/flight-robust.toml"
+    )]
     Compare(fly::FlyArgs),
     /// Run the simulated Pixhawk alone (prints its link; connect your own tools or the pipeline).
+    #[command(after_help = "Example:\n  quadctl sim --lockstep")]
     Sim(crate::process::sim::SimArgs),
     /// On the companion computer: preflight checks, then the pipeline against the real autopilot.
+    #[command(after_help = "Example:\n  quadctl launch --config /etc/quadrotor/companion.toml")]
     Launch(launch::LaunchArgs),
     /// Calibrate on the vehicle over the live link (Section 4.2, Table 5.1); writes the config.
+    #[command(
+        after_help = "Example:\n  quadctl calibrate gyro --config /etc/quadrotor/companion.toml"
+    )]
     Calibrate(calibrate::CalibrateArgs),
     /// The fault-injection campaign (docs/failsafe.md): kill, cut, corrupt; prints the table.
+    #[command(after_help = "Example:\n  quadctl faults --only kill --kill-trials 5")]
     Faults(faults::FaultsArgs),
     /// Run one process of the stack (the launcher starts these).
     #[command(subcommand, hide = true)]
     Process(crate::process::ProcessCommand),
     /// Run the nonlinear observer (4.7)/(4.8) over an IMU recording.
+    #[command(
+        after_help = "Example:\n  quadctl estimate --input imu.csv.gz --output attitude.csv"
+    )]
     Estimate(EstimateArgs),
     /// Fit the magnetometer model (4.11) to a recording, (4.13)–(4.16).
+    #[command(after_help = "Example:\n  quadctl calibrate-mag --input mag.csv")]
     CalibrateMag(CalibrateMagArgs),
     /// Moment of inertia from a bifilar-pendulum oscillation record, (3.18).
+    #[command(
+        after_help = "Example:\n  quadctl inertia --input pendulum.csv --axis roll --d 0.285 --l 0.540 --m 1.3913"
+    )]
     Inertia(InertiaArgs),
     /// Thrust and torque coefficients from propeller data, (3.16)/(3.17).
+    #[command(
+        after_help = "Example:\n  quadctl identify-prop --thrust-kg 0.527 --torque-nm 0.08 --rpm 6620"
+    )]
     IdentifyProp(IdentifyPropArgs),
     /// PNGs like Figs. 4.2, 6.2, 6.3, 6.9–6.13 and a latency histogram from a flight log.
+    #[command(after_help = "Example:\n  quadctl plot runs/20261212-111518/flight.ulg")]
     Plot(plot::PlotArgs),
+    /// Shell completions on stdout: `quadctl completions bash > /etc/bash_completion.d/quadctl`.
+    #[command(after_help = "Example:\n  quadctl completions zsh > ~/.zfunc/_quadctl")]
+    Completions(CompletionsArgs),
     /// A flight log (ULog) as one CSV file per topic.
+    #[command(
+        after_help = "Example:\n  quadctl export runs/20261212-111518/flight.ulg --csv out/"
+    )]
     Export(plot::ExportArgs),
     /// The MAVLink 2 signing key of the ground-station link (`telemetry.signing`).
-    #[command(subcommand)]
+    #[command(
+        subcommand,
+        after_help = "Example:\n  quadctl gcs-key new --out /etc/quadrotor/gcs.key && quadctl gcs-key show /etc/quadrotor/gcs.key"
+    )]
     GcsKey(gcs_key::GcsKeyCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct CompletionsArgs {
+    /// The shell
+    #[arg(value_enum)]
+    pub shell: clap_complete::Shell,
 }
 
 #[derive(Debug, Args)]
@@ -241,6 +297,16 @@ pub fn main() -> ExitCode {
         Command::Plot(a) => plot::plot(a),
         Command::Export(a) => plot::export(a),
         Command::GcsKey(c) => gcs_key::run(c),
+        Command::Completions(a) => {
+            use clap::CommandFactory;
+            clap_complete::generate(
+                a.shell,
+                &mut Cli::command(),
+                "quadctl",
+                &mut std::io::stdout(),
+            );
+            Ok(())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,5 +1,5 @@
 //! Offline evaluation of the observer on recordings with optical ground
-//! truth in the BROAD benchmark's form (`/work/shared/data/broad/README.md`):
+//! truth in the BROAD benchmark's form (`services/tests/data/broad/README.md`):
 //! header `t_s,gx,gy,gz,ax,ay,az,mx,my,mz,qw,qx,qy,qz,movement`, truth
 //! rotating sensor vectors into ENU, errors of `q_err = q_est ⊗ q_gt⁻¹`
 //! (total `2 acos|w|`, heading `2 atan(|z|/|w|)`, inclination
@@ -15,6 +15,26 @@ use crate::estimation::observer::{
 };
 use crate::io::{read_columns, InputError};
 use crate::math::{Quat, Vec3};
+
+/// What to do when no folder of BROAD trials is given.
+pub const DATASET_MISSING: &str =
+    "no BROAD recordings: pass --dir DIR or set BROAD_DIR to a folder \
+of the trials as gzipped CSV (the columns are in services/tests/data/broad/README.md). \
+The dataset: D. Laidig, M. Caruso, A. Cereatti, T. Seel, \"BROAD — A Benchmark for Robust \
+Inertial Orientation Estimation\", Data 6(7):72, 2021, https://github.com/dlaidig/broad \
+(CC BY 4.0). Two cut trials ship in services/tests/data/broad/.";
+
+/// The folder of the full evaluation: `dir` if given, else `$BROAD_DIR`;
+/// Err([`DATASET_MISSING`]) when neither is set.
+pub fn dataset_dir(dir: Option<&Path>) -> Result<std::path::PathBuf, String> {
+    match dir {
+        Some(d) => Ok(d.to_path_buf()),
+        None => std::env::var_os("BROAD_DIR")
+            .filter(|d| !d.is_empty())
+            .map(std::path::PathBuf::from)
+            .ok_or_else(|| DATASET_MISSING.to_string()),
+    }
+}
 
 /// q_EN: NED → ENU, `[0, 1/√2, 1/√2, 0]`.
 pub fn q_enu_from_ned() -> Quat {

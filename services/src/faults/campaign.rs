@@ -76,7 +76,7 @@ impl Options {
 
     fn say(&self, msg: &str) {
         if self.progress {
-            eprintln!("[faults] {msg}");
+            crate::progress::line(&format!("[faults] {msg}"));
         }
     }
 }
@@ -1289,7 +1289,13 @@ pub fn run(o: &Options, parts: &[Part]) -> Result<Report, FlightError> {
         stall_detector: det.running(),
         ..Report::default()
     };
+    let mut bar = o
+        .progress
+        .then(|| crate::progress::Progress::new("faults", parts.len()));
     for p in parts {
+        if let Some(b) = &mut bar {
+            b.start(&format!("{p:?}").to_lowercase());
+        }
         let part = match p {
             Part::Kill => kill_flight(o, &det)?,
             Part::Link => link_flight(o, &det)?,
@@ -1302,6 +1308,12 @@ pub fn run(o: &Options, parts: &[Part]) -> Result<Report, FlightError> {
             Part::Stale => super::checks::stale_shared_memory(o)?,
         };
         r.merge(part);
+        if let Some(b) = &mut bar {
+            b.finish_step();
+        }
+    }
+    if let Some(b) = bar {
+        b.finish();
     }
     r.stalls = det.stalls();
     if let Ok(j) = serde_json::to_string_pretty(&r) {

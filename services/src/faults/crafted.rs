@@ -347,6 +347,15 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
             att.push(x);
         }
     };
+    // The estimator's own IMU queue holds ESTIMATOR_IMU_QUEUE samples:
+    // bursts faster than real time must not outrun a loaded estimator (the
+    // counters are compared exactly), so the writer waits while the
+    // estimator is more than a quarter queue behind ingest.
+    let behind = |imu: &[ImuSample], att: &[AttitudeSample]| {
+        let published = imu.last().map_or(0, |s| s.trace.imu_seq);
+        let done = att.last().map_or(0, |a| a.trace.imu_seq);
+        published.saturating_sub(done) as usize > ipc_types::topics::ESTIMATOR_IMU_QUEUE / 4
+    };
     for (i, bytes) in s.writes.iter().enumerate() {
         write_all(&pty, bytes)?;
         if i % 4 == 3 {
@@ -354,6 +363,12 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
             std::thread::sleep(Duration::from_millis(1));
             let _ = pty.read(&mut sink);
             drain(&mut imu, &mut attitude);
+            let give_up = monotonic_ns() + 1_000_000_000;
+            while behind(&imu, &attitude) && monotonic_ns() < give_up {
+                std::thread::sleep(Duration::from_millis(1));
+                let _ = pty.read(&mut sink);
+                drain(&mut imu, &mut attitude);
+            }
         }
     }
     let until = monotonic_ns() + 2_500_000_000;

@@ -11,6 +11,19 @@ use super::summary::Row;
 
 type PlotResult = Result<(), String>;
 
+/// DejaVu Sans (a subset; licence in services/assets/fonts/LICENSE.md).
+static SANS_TTF: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-subset.ttf");
+
+/// Registers the bundled font as plotters' "sans-serif" (its `ab_glyph`
+/// backend knows no system fonts). Every figure calls it; once is enough.
+pub fn register_fonts() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // the bytes are compiled in and parsed by a test: cannot fail at run time
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, SANS_TTF);
+    });
+}
+
 fn err(e: impl std::fmt::Display) -> String {
     e.to_string()
 }
@@ -20,6 +33,7 @@ pub fn attitude_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
     if rows.is_empty() {
         return Err("no samples to plot".into());
     }
+    register_fonts();
     let root = BitMapBackend::new(path, (1400, 1300)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (top, rest) = root.split_vertically(40);
@@ -140,6 +154,7 @@ pub fn estimation_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
     if rows.is_empty() {
         return Err("no samples to plot".into());
     }
+    register_fonts();
     let root = BitMapBackend::new(path, (1400, 1300)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (top, rest) = root.split_vertically(40);
@@ -253,6 +268,7 @@ pub fn latency_figure(latencies_us: &[f64], title: &str, path: &Path) -> PlotRes
         counts[b.min(bins - 1)] += 1;
     }
     let max = *counts.iter().max().unwrap_or(&1) as f64;
+    register_fonts();
     let root = BitMapBackend::new(path, (1000, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
@@ -286,4 +302,30 @@ pub fn latency_figure(latencies_us: &[f64], title: &str, path: &Path) -> PlotRes
         .map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bundled_font_draws_text() {
+        assert!(plotters::style::register_font("test-sans", FontStyle::Normal, SANS_TTF).is_ok());
+        register_fonts();
+        let (w, h) = (400u32, 60u32);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            root.draw_text(
+                "latency (µs) → −20°",
+                &("sans-serif", 26).into_font().color(&BLACK),
+                (5, 15),
+            )
+            .unwrap();
+            root.present().unwrap();
+        }
+        let dark = buf.chunks(3).filter(|p| p[0] < 128).count();
+        // measured ~1500 of 24 000 pixels; no text at all would be 0
+        assert!(dark > 300, "{dark} dark pixels");
+    }
 }

@@ -1,0 +1,151 @@
+//! `quadctl` as a tool: `--version` (version, git commit, sample layout),
+//! shell completions, an example in every subcommand's `--help`, and the
+//! progress of a long command in both forms (bar on a terminal, plain
+//! lines otherwise).
+
+mod common;
+
+use std::process::Command;
+use std::time::Duration;
+
+use clap::CommandFactory;
+use common::*;
+
+fn stdout(args: &[&str]) -> String {
+    let out = run_quadctl(args, &std::env::temp_dir(), Duration::from_secs(30));
+    assert!(
+        out.status.success(),
+        "quadctl {args:?}: {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+#[test]
+fn version_names_the_commit_and_the_sample_layout() {
+    let v = stdout(&["--version"]);
+    assert!(
+        v.starts_with(&format!("quadctl {}\n", env!("CARGO_PKG_VERSION"))),
+        "{v}"
+    );
+    let commit = v
+        .lines()
+        .find_map(|l| l.strip_prefix("commit "))
+        .unwrap_or_else(|| panic!("no commit line: {v}"));
+    // a hex hash where git was there at build time, else the fallback
+    // text; debug builds (this test's) say they do not track it
+    assert!(
+        (commit.chars().all(|c| c.is_ascii_hexdigit()) && commit.len() >= 7)
+            || commit.starts_with("unknown")
+            || commit.starts_with("none (debug build"),
+        "{commit}"
+    );
+    assert!(
+        v.contains(&format!(
+            "sample layout version {}",
+            ipc_types::LAYOUT_VERSION
+        )),
+        "{v}"
+    );
+    // -V stays the short form
+    assert_eq!(
+        stdout(&["-V"]).trim(),
+        format!("quadctl {}", env!("CARGO_PKG_VERSION"))
+    );
+}
+
+#[test]
+fn completions_for_bash_zsh_and_fish_know_the_subcommands() {
+    for (shell, marker) in [
+        ("bash", "complete -F"),
+        ("zsh", "#compdef quadctl"),
+        ("fish", "complete -c quadctl"),
+    ] {
+        let s = stdout(&["completions", shell]);
+        assert!(s.contains(marker), "{shell}: no {marker:?}");
+        for sub in ["fly", "compare", "calibrate-mag", "faults"] {
+            assert!(s.contains(sub), "{shell}: no {sub}");
+        }
+    }
+    let out = run_quadctl(
+        &["completions", "tcsh"],
+        &std::env::temp_dir(),
+        Duration::from_secs(30),
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "an unknown shell is a usage error"
+    );
+}
+
+#[test]
+fn every_subcommand_help_has_an_example() {
+    let cli = services::cli::Cli::command();
+    let mut n = 0;
+    for sub in cli.get_subcommands().filter(|s| !s.is_hide_set()) {
+        let name = sub.get_name();
+        let help = stdout(&[name, "--help"]);
+        let example = help
+            .split_once("Example")
+            .map(|(_, rest)| rest)
+            .unwrap_or_else(|| panic!("quadctl {name} --help has no example:\n{help}"));
+        assert!(
+            example.contains(&format!("quadctl {name}")),
+            "quadctl {name}: the example does not run {name}:\n{help}"
+        );
+        n += 1;
+    }
+    assert!(n >= 12, "only {n} subcommands");
+}
+
+/// `quadctl faults --only refusals,stale` (a few seconds) with stderr on a
+/// pseudo-terminal (`script`) and on a pipe.
+#[test]
+fn a_long_command_draws_a_bar_on_a_terminal_and_plain_lines_otherwise() {
+    let dir = scratch("progress");
+    let runs = dir.join("runs");
+    let args = [
+        "faults",
+        "--only",
+        "refusals,stale",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ];
+
+    let plain = run_quadctl(&args, &dir, Duration::from_secs(120));
+    let err = String::from_utf8_lossy(&plain.stderr);
+    assert!(plain.status.success(), "{err}");
+    assert!(err.contains("[faults] 1/2 refusals (elapsed"), "{err}");
+    assert!(err.contains("[faults] 2/2 stale (elapsed"), "{err}");
+    assert!(err.contains(", ETA "), "{err}");
+    assert!(err.contains("[faults] 2/2 done in"), "{err}");
+    assert!(!err.contains('\r') && !err.contains('\x1b'), "{err:?}");
+
+    if Command::new("script").arg("--version").output().is_err() {
+        eprintln!("SKIPPED the terminal half: no `script` (util-linux) to make a pty");
+        return;
+    }
+    // script -q: no banner; -e: its exit status; -c: the command. The
+    // terminal's output is what `script` prints on its stdout.
+    let cmd = format!(
+        "TERM=xterm COLUMNS=120 {} {} 2>&1 >/dev/null",
+        quadctl().display(),
+        args.join(" ")
+    );
+    let out = Command::new("script")
+        .args(["-qec", &cmd, "/dev/null"])
+        .current_dir(&dir)
+        .output()
+        .expect("script");
+    let tty = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{tty}");
+    assert!(tty.contains("faults ["), "no bar drawn: {tty:?}");
+    assert!(tty.contains("ETA"), "{tty:?}");
+    assert!(tty.contains('\x1b'), "the bar redraws in place: {tty:?}");
+    assert!(
+        !tty.contains("[faults] 1/2"),
+        "plain lines on a terminal: {tty:?}"
+    );
+}
