@@ -1058,11 +1058,19 @@ fn truth_rows(dir: &Path, from: f64, to: f64) -> Vec<(f64, f64, f64, bool)> {
 /// `quadctl launch` against the simulated Pixhawk set up as a standard PX4
 /// vehicle flies arm → take-off → hover (within 2°) → land → disarm.
 /// Returns the run folder and the sim's and ingest's last status.
+/// One standard launch flight at a time: each is a real-time simulator and
+/// seven processes on 2 cores. On a loaded machine (parallel builds) these
+/// flights saw ingest reconnect on its 2 s HEARTBEAT timeout with the IMU
+/// at 0 Hz; on an idle machine they pass alone and four at once, so the
+/// likely cause is the simulator starved of CPU, not the link.
+static ONE_LAUNCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn launch_standard_flight(
     name: &str,
     sim_sets: &[&str],
     launch_sets: &[&str],
 ) -> (PathBuf, Value, Value) {
+    let _one = ONE_LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(name);
     // Arm at 25 s of sim time: preflight and start-up take ~5–10 s here.
     let t_arm = 25.0;
@@ -1156,7 +1164,6 @@ fn launch_standard_flight(
 }
 
 #[test]
-#[ignore = "fails: ingest reconnects 1-3 times per flight (HEARTBEAT timeout while the IMU shows 0 Hz in the status); open in issue 14"]
 fn launch_flies_a_standard_px4_vehicle_arming_from_the_autopilots_switch() {
     let (_, sim, ingest) = launch_standard_flight("dep-std-switch", &[], &[]);
     assert_eq!(num(&sim, &["arm_commands"]), 0.0, "{sim}");
@@ -1167,7 +1174,6 @@ fn launch_flies_a_standard_px4_vehicle_arming_from_the_autopilots_switch() {
 }
 
 #[test]
-#[ignore = "fails: ingest reconnects 1-3 times per flight (HEARTBEAT timeout while the IMU shows 0 Hz in the status); open in issue 14"]
 fn launch_flies_px4_v1_14_arming_by_command_without_an_rc_arm_switch() {
     let (_, sim, ingest) = launch_standard_flight(
         "dep-std-command",
@@ -1212,7 +1218,6 @@ fn launch_over_udp(policy: &str, port: u16) {
 }
 
 #[test]
-#[ignore = "fails: ingest reconnects 1-3 times per flight (HEARTBEAT timeout while the IMU shows 0 Hz in the status); open in issue 14"]
 fn launch_over_udp_to_an_autopilot_answering_the_last_sender() {
     launch_over_udp(
         "last_sender",
@@ -1221,7 +1226,6 @@ fn launch_over_udp_to_an_autopilot_answering_the_last_sender() {
 }
 
 #[test]
-#[ignore = "fails: ingest reconnects 1-3 times per flight (HEARTBEAT timeout while the IMU shows 0 Hz in the status); open in issue 14"]
 fn launch_over_udp_to_an_autopilot_locking_onto_the_first_sender() {
     launch_over_udp(
         "first_sender",
