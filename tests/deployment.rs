@@ -1124,8 +1124,16 @@ fn launch_standard_flight(
     let _ = launch.wait(Duration::from_secs(10));
     let t = launch_text();
     assert_eq!(reconnects, 0.0, "no reconnects:\n{t}");
+    // ingest's rate is a 1 s window, sampled twice a second. A real-time
+    // simulator sharing 2 cores with the rest of the test binary once fell
+    // to 861 Hz for one window (its own pace, no reconnect): one window
+    // may dip, none may starve (a link that follows the wrong socket
+    // delivered ~1 Hz).
     let slow: Vec<_> = rates.iter().filter(|r| **r < 900.0).collect();
-    assert!(slow.is_empty(), "IMU below 900 Hz at times {slow:?}:\n{t}");
+    assert!(
+        slow.len() <= 2 && slow.iter().all(|r| **r >= 500.0),
+        "IMU below 900 Hz at times {slow:?}:\n{t}"
+    );
 
     let armed_rows = truth_rows(&dir, t_arm, t_arm + 17.5);
     assert!(

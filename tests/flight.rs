@@ -89,7 +89,8 @@ fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) {
             "{kind}: hover {axis} max error {err:.2}° > the thesis's ±{bound}°"
         );
         let est = f(&hover[*axis]["estimator_max_err_deg"]);
-        assert!(est < 2.0, "{kind}: hover {axis} estimator error {est:.2}°");
+        // measured 0.34–0.36° with the default observer (README)
+        assert!(est < 1.0, "{kind}: hover {axis} estimator error {est:.2}°");
     }
 
     let steps = s["steps"].as_array().unwrap();
@@ -114,13 +115,39 @@ fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) {
             "{kind}: step {} ({swing:.0}° swing) ends {err:.2}° from the reference",
             st["name"]
         );
-        // and the true attitude went the right way and did not run away
+        // and the true attitude went the right way and did not overshoot
+        // much: with the drag-aware default observer the true overshoot is
+        // ≤ 2 % (PD), 0 % (PID), ≤ 16 % (nested); the thesis observer had
+        // 73–88 % (README)
         let ov = f(&st["true_overshoot_pct"]);
+        // px4_rates: PX4's own rate loop (not ours) under the nested outer
+        // loop overshoots 17–25 % (the thesis observer there: 85–87 %)
+        let px4_rates = args.iter().any(|a| a.contains("px4_rates"));
+        let ov_bound = match kind {
+            "pd" => 15.0,
+            _ if px4_rates => 30.0,
+            _ => 25.0,
+        };
         assert!(
-            ov < 100.0,
+            ov < ov_bound,
             "{kind}: step {} true overshoot {ov:.0} %",
             st["name"]
         );
+        if kind == "pd" {
+            let rise = st["true_rise_s"].as_f64().unwrap_or(f64::INFINITY);
+            assert!(rise <= 0.35, "pd: step {} true rise {rise} s", st["name"]);
+        }
+    }
+    // The estimator is not fooled by the manoeuvre (measured ≤ 0.53°; the
+    // thesis observer 14–19°), and the heading holds (true yaw ≤ 0.64°).
+    for name in ["roll_step", "roll_reverse", "pitch_step", "pitch_reverse"] {
+        let p = phase(&s, name);
+        for axis in ["roll", "pitch"] {
+            let e = f(&p[axis]["estimator_max_err_deg"]);
+            assert!(e < 2.0, "{kind}: {name} {axis} estimator error {e:.2}°");
+        }
+        let yaw = f(&p["yaw"]["max_err_deg"]);
+        assert!(yaw < 3.0, "{kind}: {name} true yaw excursion {yaw:.2}°");
     }
     // The yaw turn is tracked too.
     let yaw = phase(&s, "yaw_hover");
@@ -265,4 +292,62 @@ fn a_mixed_start_order_and_the_dedicated_binaries_fly_too() {
     );
     let hover = phase(&s, "hover");
     assert!(f(&hover["roll"]["max_err_deg"]) < 3.0);
+}
+
+/// The shipped thesis configuration (config/thesis.toml: (4.18), 40 Hz /
+/// 10 Hz prefilters, no extension) still flies the scenario within the
+/// thesis's hover bounds, so the thesis can be reproduced.
+#[test]
+fn the_thesis_configuration_still_flies_within_the_thesis_bounds() {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/thesis.toml");
+    let (s, _) = fly("thesis-pd", &["--config", config, "--controller", "pd"]);
+    assert!(f(&s["flight_s"]) > 49.0);
+    let hover = phase(&s, "hover");
+    for (axis, bound) in ["roll", "pitch", "yaw"].iter().zip([3.0, 5.0, 2.0]) {
+        let err = f(&hover[*axis]["max_err_deg"]);
+        assert!(err <= bound, "thesis.toml: hover {axis} {err:.2}°");
+    }
+}
+
+/// `quadctl compare --sweep` on a reduced set: a heavier vehicle, slower
+/// motors and twice the rotor drag (the pipeline's config unchanged);
+/// every flight stays upright, lands, and holds the thesis's hover bounds.
+/// (The gyro-bias and misaligned-IMU variations land too but miss the yaw
+/// bound: README.)
+#[test]
+fn a_reduced_sweep_flies_and_lands() {
+    let dir = scratch("sweep");
+    let out = run_quadctl(
+        &[
+            "compare",
+            "--sweep",
+            "--controller",
+            "pd",
+            "--variations",
+            "mass +20%,motor tau +50%,drag x2",
+            "--json",
+            "--quiet",
+            "--runs-dir",
+            "runs",
+        ],
+        &dir,
+        Duration::from_secs(600),
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "sweep failed\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    let rows: Value = serde_json::from_str(stdout.trim()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in rows {
+        assert_eq!(r["flew_and_landed"], true, "{r}");
+        assert!(f(&r["max_tilt_deg"]) < 40.0, "{r}");
+        let h = r["hover_max_err_deg"].as_array().unwrap();
+        for (e, bound) in h.iter().zip([3.0, 5.0, 2.0]) {
+            assert!(f(e) <= bound, "{r}");
+        }
+    }
 }

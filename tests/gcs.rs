@@ -289,18 +289,22 @@ fn pymavlink_tunes_the_running_controller_and_estimator() {
         .map(|c| (at(c), c.torque_nm[0]))
         .collect();
     let t0 = *before.last().expect("control before the change");
-    // (6.10) at rest: τ = −α q_e, the 10° roll asks for about −0.39 N·m
-    assert!(t0 < -0.3 && t0 > -0.5, "{t0}");
-    // the cycle running while it was published may be old; every later one is new
+    // (6.10) at rest: τ = −α q_e, the 10° roll asks for about −0.48 N·m
+    // with the shipped α = 5.5
+    let alpha = Config::default_config().controller.pd.alpha;
+    let want = -alpha * (5f64.to_radians()).sin();
+    assert!((t0 / want - 1.0).abs() < 0.1, "{t0} vs {want}");
+    // the cycle running while it was published may be old; every later one
+    // is new: α 5.5 → 9 (gcs_check.py)
     for (i, (_, t)) in after.iter().enumerate().skip(1).take(20) {
         assert!(
-            (t / t0 - 2.0).abs() < 0.02,
+            (t / t0 - 9.0 / alpha).abs() < 0.02,
             "control {i} after the change: {t} vs {t0}"
         );
     }
     let first_new = after
         .iter()
-        .find(|(_, t)| (t / t0 - 2.0).abs() < 0.02)
+        .find(|(_, t)| (t / t0 - 9.0 / alpha).abs() < 0.02)
         .unwrap();
     eprintln!(
         "ParamSample published → first ControlSample with the new α: {:.0} µs",
@@ -545,7 +549,8 @@ fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
             .map(|s| s.channels_us[2] as f64)
             .collect::<Vec<_>>()
     );
-    assert_eq!(col("params", "pd_alpha"), [4.5, 9.0]);
+    let shipped = Config::default_config().controller.pd.alpha;
+    assert_eq!(col("params", "pd_alpha"), [shipped, 9.0]);
     assert!(log
         .changed_params
         .iter()
@@ -614,7 +619,10 @@ fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
         );
         assert_eq!(v["start"], 2_000_000);
         assert_eq!(v["info"]["sys_name"], "quadctl");
-        assert_eq!(v["initial_params"]["ATT_PD_ALPHA"], 4.5);
+        assert_eq!(
+            v["initial_params"]["ATT_PD_ALPHA"],
+            Config::default_config().controller.pd.alpha
+        );
         assert!(
             v["changed_params"]
                 .as_array()

@@ -124,8 +124,9 @@ def gcs(port):
     checks["names_unique_and_short"] = len(set(names)) == len(names) and all(len(n) <= 16 for n in names)
     checks["all_real32"] = all(v.param_type == mavutil.mavlink.MAV_PARAM_TYPE_REAL32 for v in values.values())
     by_name = {v.param_id: v for v in values.values()}
-    checks["thesis_values_listed"] = (
-        abs(by_name["ATT_PD_ALPHA"].param_value - 4.5) < 1e-6
+    # config/default.toml: α = 5.5 (README; (6.11) has 4.5), (4.18), nested k
+    checks["shipped_values_listed"] = (
+        abs(by_name["ATT_PD_ALPHA"].param_value - 5.5) < 1e-6
         and abs(by_name["OBS_K3"].param_value - 0.025) < 1e-7
         and abs(by_name["ATT_NST_K"].param_value - 18.0) < 1e-6
     )
@@ -220,7 +221,7 @@ def signing(port, keyhex):
     m.setup_signing(bytes.fromhex(keyhex), sign_outgoing=True, link_id=1)
     m.mav.param_request_read_send(1, 1, b"ATT_PD_ALPHA", -1)
     r = pump(alpha(), 3)
-    checks["value_unchanged_without_the_key"] = r is not None and abs(r.param_value - 4.5) < 1e-6
+    checks["value_unchanged_without_the_key"] = r is not None and abs(r.param_value - 5.5) < 1e-6
     checks["vehicle_frames_signed_with_the_key"] = r is not None and r.get_signed() and m.mav.signing.goodsig_count > 0
     m.mav.param_set_send(1, 1, b"ATT_PD_ALPHA", 7.0, real32)
     checks["signed_set_accepted"] = pump(alpha(7.0), 3) is not None

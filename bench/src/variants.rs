@@ -216,6 +216,8 @@ pub fn inproc(c: &Config, pty: &str, s: &Sockets) {
                 a.trace.hop_ns[hop::ESTIMATOR] = monotonic_ns();
                 let mut cs = ctl.process(&a, monotonic_ns());
                 cs.trace.hop_ns[hop::CONTROLLER] = monotonic_ns();
+                // the airborne flag back, as the estimator process polls it
+                est.on_control(&cs);
                 commands.push(act.process(&cs, monotonic_ns()));
             }
             MavMessage::RC_CHANNELS(d) => {

@@ -13,6 +13,8 @@ use serde::{Deserialize, Serialize};
 /// The configuration shipped in the repository, compiled in so the binaries
 /// run from anywhere.
 pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+/// `config/thesis.toml`: laid over the default, the exact thesis settings.
+pub const THESIS_TOML: &str = include_str!("../../config/thesis.toml");
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -141,6 +143,13 @@ pub struct ObserverConfig {
     pub rest_accel_m_s2: f64,
     pub rest_time_s: f64,
     pub prefilter_in_gyro_frame: bool,
+    pub drag_per_s: f64,
+    pub drag_observer_rad_s: f64,
+    pub mag_yaw_only: bool,
+    pub mag_new_field_s: f64,
+    pub mag_new_field_min_rate_rad_s: f64,
+    pub mag_max_reject_s: f64,
+    pub output_lead_s: f64,
 }
 
 /// `[estimator]`: the estimator process around the observer.
@@ -595,11 +604,25 @@ pub struct LoggerConfig {
 }
 
 impl Config {
-    /// The shipped default (thesis values).
+    /// The shipped default (the settings that fly best; README).
     pub fn default_config() -> Config {
         // The shipped file is tested; failing here is a build defect.
         Self::from_toml_str(DEFAULT_TOML, "config/default.toml")
             .unwrap_or_else(|e| panic!("the built-in config/default.toml is invalid: {e}"))
+    }
+
+    /// The exact thesis settings (`config/thesis.toml` over the default):
+    /// (4.18) with the Section 4.3 prefilters and no extension, α of (6.11).
+    /// Tests of the thesis's own numbers start from it.
+    pub fn thesis_config() -> Config {
+        let built_in = || -> Result<Config, ConfigError> {
+            let mut thesis = parse(THESIS_TOML, "config/thesis.toml")?;
+            take_base(&mut thesis, "config/thesis.toml")?;
+            let mut merged = parse(DEFAULT_TOML, "config/default.toml")?;
+            overlay(&mut merged, thesis);
+            Self::from_value(merged, "config/thesis.toml")
+        };
+        built_in().unwrap_or_else(|e| panic!("the built-in config/thesis.toml is invalid: {e}"))
     }
 
     /// Loads `path`, laying it over its `base` file if it names one.
@@ -767,6 +790,28 @@ impl Config {
         v.range("observer.rest_gyro_rad_s", o.rest_gyro_rad_s, 0.0, 1.0);
         v.range("observer.rest_accel_m_s2", o.rest_accel_m_s2, 0.0, 10.0);
         v.range("observer.rest_time_s", o.rest_time_s, 0.0, 60.0);
+        v.range("observer.drag_per_s", o.drag_per_s, 0.0, 10.0);
+        v.range(
+            "observer.drag_observer_rad_s",
+            o.drag_observer_rad_s,
+            0.0,
+            50.0,
+        );
+        v.range("observer.mag_new_field_s", o.mag_new_field_s, 0.0, 600.0);
+        v.range(
+            "observer.mag_new_field_min_rate_rad_s",
+            o.mag_new_field_min_rate_rad_s,
+            0.0,
+            10.0,
+        );
+        v.range("observer.mag_max_reject_s", o.mag_max_reject_s, 0.0, 3600.0);
+        v.range("observer.output_lead_s", o.output_lead_s, 0.0, 0.05);
+        if o.drag_per_s > 0.0 && o.drag_observer_rad_s <= 0.0 {
+            v.fail(
+                "observer.drag_observer_rad_s",
+                "must be > 0 when observer.drag_per_s is on",
+            );
+        }
 
         let e = &c.estimator;
         v.range("estimator.deadline_slack", e.deadline_slack, 0.05, 20.0);
@@ -1293,8 +1338,21 @@ mod tests {
     use super::*;
 
     #[test]
-    fn shipped_default_loads_and_has_the_thesis_values() {
-        let c = Config::default_config();
+    fn shipped_default_loads_and_thesis_toml_has_the_thesis_values() {
+        // default.toml flies the extended observer and α = 5.5 (README);
+        // everything else there, and all of thesis.toml, is the thesis's
+        let d = Config::default_config();
+        assert_eq!(d.controller.pd.alpha, 5.5);
+        assert!(d.observer.drag_per_s > 0.0);
+        let c = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/thesis.toml"))
+            .unwrap();
+        assert_eq!(c.observer.drag_per_s, 0.0);
+        assert!(!c.observer.prefilter_in_gyro_frame && !c.observer.mag_yaw_only);
+        assert_eq!(c.observer.output_lead_s, 0.0);
+        assert_eq!(
+            (d.vehicle.mass_kg, d.sim.aero.rotor_drag_per_s),
+            (1.3913, 0.3)
+        );
         assert_eq!(c.vehicle.mass_kg, 1.3913);
         assert_eq!(c.vehicle.inertia_kg_m2, [0.0114, 0.0129, 0.0178]);
         assert_eq!(c.vehicle.thrust_coeff, 1.0757e-5);
@@ -1432,7 +1490,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.controller.kind, ControllerKind::Nested);
-        assert_eq!(c.controller.pd.alpha, 4.5);
+        assert_eq!(
+            c.controller.pd.alpha,
+            Config::default_config().controller.pd.alpha
+        );
     }
 
     #[test]

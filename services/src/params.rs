@@ -544,7 +544,7 @@ mod tests {
 
     #[test]
     fn the_thesis_values_are_served() {
-        let c = Config::default_config();
+        let c = Config::thesis_config();
         let v = |n: &str| find(n).unwrap().1.get(&c);
         assert_eq!(v("ATT_PD_ALPHA"), 4.5);
         assert_eq!(v("ATT_PD_G1_R"), 0.375);

@@ -39,9 +39,10 @@ fn settings(file: Option<&str>) -> ObserverSettings {
     ObserverSettings::from_config(&c.observer, c.vehicle.gravity_m_s2)
 }
 
-/// The thesis observer in the BROAD site's field (only its direction matters).
+/// The thesis observer (config/thesis.toml) in the BROAD site's field
+/// (only its direction matters).
 fn thesis() -> ObserverSettings {
-    let mut s = settings(None);
+    let mut s = settings(Some("thesis.toml"));
     s.mag_ref = nalgebra::Vector3::new(15.0, 0.0, 41.0);
     s
 }

@@ -17,9 +17,12 @@ use crate::math::{Quat, Vec3};
 const COLUMNS: [&str; 10] = ["t_s", "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz"];
 
 pub fn run(args: &EstimateArgs) -> Result<(), CliError> {
+    // A recording is not known to be a multirotor in flight: without a
+    // file, the thesis observer (what the options' defaults describe), not
+    // the flying default's rotor-drag model.
     let config = match &args.config {
         Some(p) => Config::load(p)?,
-        None => Config::default_config(),
+        None => Config::thesis_config(),
     };
     let observer = observer_config(&config, args)?;
     let rows = estimate_file(
@@ -175,7 +178,7 @@ mod tests {
     }
 
     fn observer() -> ObserverConfig {
-        Config::default_config().observer
+        Config::thesis_config().observer
     }
 
     /// A level, resting IMU turned 40° in yaw, 1 kHz, `n` rows.

@@ -93,6 +93,38 @@ pub enum TransportArg {
 pub struct FlightResult {
     pub summary: Summary,
     pub run_dir: PathBuf,
+    pub outcome: Outcome,
+}
+
+/// Whether the vehicle stayed upright and came back down (true state).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    /// Largest true tilt (angle of the body z axis from the vertical), deg.
+    pub max_tilt_deg: f64,
+    /// The last true state is on the ground (within 0.1 m) and at rest
+    /// (below 0.3 m/s).
+    pub landed: bool,
+}
+
+impl Outcome {
+    pub fn from_truth(truth: &[TruthSample]) -> Self {
+        let max_tilt_deg = truth
+            .iter()
+            .map(|t| {
+                let q = crate::math::Quat::from_array(t.q);
+                let z = q.rotate(&crate::math::Vec3::z());
+                z.z.clamp(-1.0, 1.0).acos().to_degrees()
+            })
+            .fold(0.0, f64::max);
+        let landed = truth.last().is_some_and(|t| {
+            let v = t.velocity_m_s;
+            t.position_m[2] > -0.1 && (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() < 0.3
+        });
+        Self {
+            max_tilt_deg,
+            landed,
+        }
+    }
 }
 
 fn runtime_err(e: impl std::fmt::Display) -> CliError {
@@ -413,6 +445,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     Ok(FlightResult {
         summary: s,
         run_dir,
+        outcome: Outcome::from_truth(&rec.truth),
     })
 }
 

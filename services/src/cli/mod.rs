@@ -19,6 +19,7 @@ mod identify;
 pub mod launch;
 pub mod link_session;
 pub mod plot;
+pub mod sweep;
 
 /// `quadctl --version`: the crate version, the git commit it was built
 /// from (build.rs) and the layout version of the shared-memory samples
@@ -57,10 +58,8 @@ pub enum Command {
     )]
     Fly(fly::FlyArgs),
     /// Fly the scenario with each controller and compare them (Table 6.1).
-    #[command(
-        after_help = "Example:\n  quadctl compare --lockstep --config config/flight-robust.toml"
-    )]
-    Compare(fly::FlyArgs),
+    #[command(after_help = "Example:\n  quadctl compare --sweep --controller pd")]
+    Compare(sweep::CompareArgs),
     /// Run the simulated Pixhawk alone (prints its link; connect your own tools or the pipeline).
     #[command(after_help = "Example:\n  quadctl sim --lockstep")]
     Sim(crate::process::sim::SimArgs),
@@ -151,7 +150,7 @@ pub struct EstimateArgs {
     /// Magnetometer prefilter cutoff, Hz [default 10]
     #[arg(long)]
     pub mag_cutoff_hz: Option<f64>,
-    /// Configuration file whose [observer] section gives the defaults
+    /// Configuration file whose [observer] section gives the defaults (without one: config/thesis.toml, the thesis observer)
     #[arg(long)]
     pub config: Option<PathBuf>,
 }
@@ -285,7 +284,7 @@ pub fn main() -> ExitCode {
     let result = match command {
         Command::Fly(a) => fly::run(a),
         Command::Faults(a) => faults::run(a),
-        Command::Compare(a) => fly::compare(a),
+        Command::Compare(a) => sweep::run(a),
         Command::Process(p) => crate::process::run(p),
         Command::Launch(a) => launch::run(a),
         Command::Calibrate(a) => calibrate::run(a),

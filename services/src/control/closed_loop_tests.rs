@@ -48,7 +48,7 @@ fn rk4(
 }
 
 fn config() -> Config {
-    Config::default_config()
+    Config::thesis_config()
 }
 
 /// Controller + mixer + rigid body, stepped at the controller rate.

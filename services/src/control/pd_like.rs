@@ -58,7 +58,7 @@ mod tests {
 
     #[test]
     fn gains_6_11_and_the_law_6_10() {
-        let c = Config::default_config().controller;
+        let c = Config::thesis_config().controller;
         let mut pd = PdLike::new(&c.pd, [10.0; 3]);
         assert_eq!((pd.alpha, pd.gamma1), (4.5, Vec3::new(0.375, 0.375, 0.375)));
         let q_hat = Quat::from_euler(0.1, -0.2, 0.3);

@@ -17,6 +17,7 @@ pub mod broad;
 pub mod calibration;
 pub mod filters;
 pub mod initial;
+pub mod mag_field;
 pub mod observer;
 
 #[cfg(test)]

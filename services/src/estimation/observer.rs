@@ -24,13 +24,16 @@
 //! see one representative and outputs do not flip between samples.
 //!
 //! ## Robustness extensions
-//! Off (zero) in `config/default.toml`, which is then exactly the thesis
-//! observer; each one is a key of `[observer]` (see [`Robustness`]).
+//! Each one is a key of `[observer]` (see [`Robustness`]), off at zero;
+//! `config/thesis.toml` turns them all off and is exactly the thesis
+//! observer, `config/default.toml` flies with the rotor-drag model, the
+//! yaw-only magnetometer correction and the magnetometer tests.
 
 use ipc_types::attitude_status;
 
 use crate::config::ObserverConfig;
 use crate::estimation::filters::{BodyTurn, LowPass3};
+use crate::estimation::mag_field::{MagFieldSettings, MagFieldTracker, NormDip};
 use crate::math::{proj_orthogonal, Quat, Vec3};
 
 const E3: Vec3 = Vec3::new(0.0, 0.0, 1.0);
@@ -186,6 +189,23 @@ impl Observer {
         w_u: f64,
         w_v: f64,
     ) -> Corrections {
+        self.corrections_with(u_b, m_b, w_u, w_v, false)
+    }
+
+    /// [`corrections`](Self::corrections); with `yaw_only` the field is
+    /// projected on the estimated vertical û_B (4.2) instead of the measured
+    /// u_B, and the k4 bias term acts about û_B only, so an accelerometer
+    /// error (a manoeuvre) cannot turn into a heading error, and the
+    /// magnetometer cannot move the tilt or the tilt-axis biases.
+    #[inline]
+    pub fn corrections_with(
+        &self,
+        u_b: Option<&Vec3>,
+        m_b: Option<&Vec3>,
+        w_u: f64,
+        w_v: f64,
+        yaw_only: bool,
+    ) -> Corrections {
         let g = &self.gains;
         // (4.2)
         let u_hat = self.q.rotate_inverse(&E3);
@@ -202,7 +222,11 @@ impl Observer {
             c.used_u = true;
         }
         if let Some(m) = m_b.filter(|_| w_v > 0.0) {
-            let axis = u_b.unwrap_or(&u_hat);
+            let axis = if yaw_only {
+                &u_hat
+            } else {
+                u_b.unwrap_or(&u_hat)
+            };
             let p = proj_orthogonal(axis, m);
             let n = p.norm();
             // a field (nearly) along gravity has no heading information
@@ -212,7 +236,11 @@ impl Observer {
                 let e = v_b.cross(&v_hat);
                 // û_B û_Bᵀ (v_B × v̂_B): the yaw correction acts about û_B only
                 c.sigma_r += u_hat * (g.k2 * w_v * u_hat.dot(&e));
-                c.sigma_b -= e * (g.k4 * w_v);
+                if yaw_only {
+                    c.sigma_b -= u_hat * (g.k4 * w_v * u_hat.dot(&e));
+                } else {
+                    c.sigma_b -= e * (g.k4 * w_v);
+                }
                 c.used_v = true;
             }
         }
@@ -299,6 +327,37 @@ pub struct Robustness {
     /// almost-inertial frame, Laidig & Seel 2023). false: the thesis
     /// body-frame filters.
     pub prefilter_in_gyro_frame: bool,
+    /// Rotor-drag accelerometer model: μ̂, the body-horizontal specific
+    /// force per m/s of body-horizontal velocity, 1/s (Martin & Salaün
+    /// 2010; Leishman et al. 2014). A multirotor's accelerometer reads
+    /// `a_xy ≈ −μ v_xy`, not gravity, while it accelerates; with μ̂ > 0 the
+    /// estimator carries a body velocity v̂_B and the gravity direction
+    /// handed to (4.5)/(4.6) is corrected by the velocity innovation (see
+    /// [`AttitudeEstimator`]'s drag model). 0: off (u_B = −a_B/g of (4.1)).
+    pub drag_per_s: f64,
+    /// Natural frequency of the velocity–tilt loop of the drag model,
+    /// rad/s (damping 1/√2).
+    pub drag_observer_rad_s: f64,
+    /// The magnetometer corrects the heading about the estimated vertical
+    /// only ([`Observer::corrections_with`]). false: (4.5)/(4.6) as written.
+    pub mag_yaw_only: bool,
+    /// Track the field ([`MagFieldTracker`]): a field that differs from the
+    /// reference (norm `mag_norm_reject`, dip `mag_dip_reject_rad`) gets
+    /// no weight at all; one that has stayed within those tolerances of
+    /// itself this long while the sensor turns becomes the new reference,
+    /// s. 0: off (the fixed ramps against m_I above).
+    pub mag_new_field_s: f64,
+    /// "Turns": above this rate, rad/s.
+    pub mag_new_field_min_rate_rad_s: f64,
+    /// Disturbed longer than this, the magnetometer is used again at half
+    /// weight, s (0: never).
+    pub mag_max_reject_s: f64,
+    /// The published Q̂ is carried forward by this much along ω_B − b̂, s:
+    /// the group delay of the autopilot's IMU filter (PX4's 30 Hz
+    /// second-order low-pass, Section 5.2.2: ≈ 7.5 ms), which otherwise
+    /// shows as an attitude lag of rate × delay in fast manoeuvres. The
+    /// observer's own state is not changed. 0: off.
+    pub output_lead_s: f64,
 }
 
 impl Robustness {
@@ -311,10 +370,25 @@ impl Robustness {
             ("rest_gyro_rad_s", self.rest_gyro_rad_s),
             ("rest_accel_m_s2", self.rest_accel_m_s2),
             ("rest_time_s", self.rest_time_s),
+            ("drag_per_s", self.drag_per_s),
+            ("drag_observer_rad_s", self.drag_observer_rad_s),
+            ("mag_new_field_s", self.mag_new_field_s),
+            (
+                "mag_new_field_min_rate_rad_s",
+                self.mag_new_field_min_rate_rad_s,
+            ),
+            ("mag_max_reject_s", self.mag_max_reject_s),
+            ("output_lead_s", self.output_lead_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(ObserverError::Setting(name, format!("{v} must be ≥ 0")));
             }
+        }
+        if self.drag_per_s > 0.0 && self.drag_observer_rad_s <= 0.0 {
+            return Err(ObserverError::Setting(
+                "drag_observer_rad_s",
+                "must be > 0 when drag_per_s is on".into(),
+            ));
         }
         Ok(())
     }
@@ -363,6 +437,13 @@ impl ObserverSettings {
                 rest_accel_m_s2: c.rest_accel_m_s2,
                 rest_time_s: c.rest_time_s,
                 prefilter_in_gyro_frame: c.prefilter_in_gyro_frame,
+                drag_per_s: c.drag_per_s,
+                drag_observer_rad_s: c.drag_observer_rad_s,
+                mag_yaw_only: c.mag_yaw_only,
+                mag_new_field_s: c.mag_new_field_s,
+                mag_new_field_min_rate_rad_s: c.mag_new_field_min_rate_rad_s,
+                mag_max_reject_s: c.mag_max_reject_s,
+                output_lead_s: c.output_lead_s,
             },
         }
     }
@@ -393,6 +474,9 @@ pub struct Estimate {
     pub status: u32,
 }
 
+/// Largest tilt innovation ‖κ e‖ of the drag model (sin 30°).
+const DRAG_MAX_INNOVATION: f64 = 0.5;
+
 /// Low-pass used by the rest detector (fixed: it only smooths sensor noise).
 const REST_FILTER_HZ: f64 = 2.0;
 
@@ -414,6 +498,12 @@ pub struct AttitudeEstimator {
     rest_accel_lp: LowPass3,
     rest_anchor: Vec3,
     rest_s: f64,
+    /// v̂_B of the rotor-drag model, m/s.
+    drag_v_b: Vec3,
+    /// The rotors carry the vehicle ([`set_airborne`](Self::set_airborne)):
+    /// only then does the drag model hold.
+    airborne: bool,
+    mag_field: MagFieldTracker,
 }
 
 impl AttitudeEstimator {
@@ -459,6 +549,9 @@ impl AttitudeEstimator {
             rest_accel_lp: LowPass3::new(REST_FILTER_HZ),
             rest_anchor: Vec3::zeros(),
             rest_s: 0.0,
+            drag_v_b: Vec3::zeros(),
+            airborne: true,
+            mag_field: MagFieldTracker::new(mag_field_settings(&s.robust), reference_field(&s)),
         })
     }
 
@@ -517,6 +610,8 @@ impl AttitudeEstimator {
         self.rest_gyro_lp.reset();
         self.rest_accel_lp.reset();
         self.rest_s = 0.0;
+        self.drag_v_b = Vec3::zeros();
+        self.mag_field.reset(reference_field(&self.settings));
     }
 
     /// Q̂ (sensor → NED), η ≥ 0.
@@ -540,8 +635,17 @@ impl AttitudeEstimator {
     }
 
     pub fn estimate(&self) -> Estimate {
+        let lead = self.settings.robust.output_lead_s;
+        let q = if lead > 0.0 {
+            self.observer
+                .q
+                .integrate_body_rate(&self.rate, lead)
+                .positive()
+        } else {
+            self.q()
+        };
         Estimate {
-            q: self.q(),
+            q,
             bias_rad_s: self.bias(),
             rate_rad_s: self.rate,
             status: self.status,
@@ -591,13 +695,23 @@ impl AttitudeEstimator {
         let g = s.gravity_m_s2;
         if s.robust.prefilter_in_gyro_frame {
             let turn = BodyTurn::new(&((omega - self.observer.b) * dt));
-            self.accel_lp.turn(&turn);
+            // the drag model reads the specific force in the body frame
+            // (thrust and rotor drag are body-fixed): its filter stays there
+            if s.robust.drag_per_s <= 0.0 {
+                self.accel_lp.turn(&turn);
+            }
             self.mag_lp.turn(&turn);
         }
 
         let accel = accel.filter(finite);
         let a_f = accel.map(|a| self.accel_lp.update(a, dt));
-        let u_b = a_f.map(|a| a * (-1.0 / g));
+        let u_b = match a_f {
+            Some(f) if s.robust.drag_per_s > 0.0 && self.airborne => {
+                Some(self.drag_gravity(&f, &(omega - self.observer.b), dt))
+            }
+            a => a.map(|a| a * (-1.0 / g)),
+        };
+        let s = &self.settings;
 
         self.mag_age_s += dt;
         let m_f = match mag {
@@ -621,13 +735,22 @@ impl AttitudeEstimator {
             None => 0.0,
         };
         let w_v = match m_f {
+            Some(m) if s.robust.mag_new_field_s > 0.0 => {
+                let rate = (omega - self.observer.b).norm();
+                self.track_field(&m, rate, dt)
+            }
             Some(m) => self.mag_weight(&m),
             None => 0.0,
         };
+        let s = &self.settings;
 
-        let c = self
-            .observer
-            .corrections(u_b.as_ref(), m_f.as_ref(), w_u, w_v);
+        let c = self.observer.corrections_with(
+            u_b.as_ref(),
+            m_f.as_ref(),
+            w_u,
+            w_v,
+            s.robust.mag_yaw_only,
+        );
         let before = self.observer;
         self.rate = self.observer.step(&omega, &c, dt);
         if let Some(a) = accel {
@@ -670,7 +793,9 @@ impl AttitudeEstimator {
         };
         if self.settings.robust.prefilter_in_gyro_frame {
             let turn = BodyTurn::new(&((self.last_gyro - self.observer.b) * dt));
-            self.accel_lp.turn(&turn);
+            if self.settings.robust.drag_per_s <= 0.0 {
+                self.accel_lp.turn(&turn);
+            }
             self.mag_lp.turn(&turn);
         }
         self.mag_age_s += dt;
@@ -680,6 +805,76 @@ impl AttitudeEstimator {
             self.status |= attitude_status::BIAS_SATURATED;
         }
         self.estimate()
+    }
+
+    /// The drag model's gravity direction for (4.5)/(4.6), and one step of
+    /// its velocity v̂_B.
+    ///
+    /// Body-frame kinematics with the specific force f = a_B (prefiltered):
+    /// `v̇_B = g R̂ᵀe₃ + f − ω × v_B` ((3.9) in the body frame), and the
+    /// rotor drag gives a measurement of the body-horizontal velocity,
+    /// `Π v_B = −Π f/μ̂`. The innovation `e = −Π f/μ̂ − Π v̂_B` corrects v̂_B
+    /// (gain √2 ω_n) and the tilt: u = û_B + κ e enters (4.5) in place of
+    /// −a_B/g, so σ_R = k1 κ e × û_B. Linearised per axis the velocity and
+    /// tilt errors obey `s² + √2 ω_n s + g k1 κ = 0`; κ = ω_n²/(g k1).
+    /// In any steady flight (v̇ = 0) the fixed point is û_B = R̂ᵀe₃ = Rᵀe₃,
+    /// whatever μ̂: a wrong μ̂ only shapes the transients. The vertical
+    /// (NED) velocity is pulled to zero at ω_n (nothing measures it; a
+    /// hovering vehicle holds its height).
+    #[inline]
+    fn drag_gravity(&mut self, f: &Vec3, rate: &Vec3, dt: f64) -> Vec3 {
+        let r = &self.settings.robust;
+        let g = self.settings.gravity_m_s2;
+        let wn = r.drag_observer_rad_s;
+        let k_v = core::f64::consts::SQRT_2 * wn;
+        let kappa = wn * wn / (g * self.observer.gains.k1.max(1e-6));
+        let u_hat = self.observer.q.rotate_inverse(&E3);
+        let v = self.drag_v_b;
+        let inv_mu = 1.0 / r.drag_per_s;
+        let e = Vec3::new(-f.x * inv_mu - v.x, -f.y * inv_mu - v.y, 0.0);
+        let v_dot = u_hat * g + f - rate.cross(&v) + e * k_v - u_hat * (wn * u_hat.dot(&v));
+        self.drag_v_b = v + v_dot * dt;
+        // a tilt innovation beyond 30° is a spike or a crash, not a manoeuvre
+        u_hat + sat(&(e * kappa), DRAG_MAX_INNOVATION)
+    }
+
+    /// Whether the rotors carry the vehicle (the pipeline: the controller's
+    /// airborne flag). The rotor-drag model holds only then: on the ground
+    /// the accelerometer's body-horizontal reading is gravity on a slope,
+    /// not drag (a vehicle at rest rolled 10° read as 24° after 1 s, and
+    /// lifting off level after 8 s there left a 15° error). On the ground
+    /// the gravity direction is −a_B/g of (4.1) and v̂_B = 0, the velocity
+    /// at lift-off. Offline (recordings) it stays true.
+    pub fn set_airborne(&mut self, airborne: bool) {
+        if !airborne {
+            self.drag_v_b = Vec3::zeros();
+        }
+        self.airborne = airborne;
+    }
+
+    /// v̂_B of the drag model, m/s (zero when it is off).
+    pub fn drag_velocity(&self) -> Vec3 {
+        self.drag_v_b
+    }
+
+    /// Weight of the magnetic terms from the field tracker.
+    #[inline]
+    fn track_field(&mut self, m: &Vec3, rate_rad_s: f64, dt: f64) -> f64 {
+        let nm = m.norm();
+        if nm <= 0.0 {
+            return 0.0;
+        }
+        let u_hat = self.observer.q.rotate_inverse(&E3);
+        let now = NormDip {
+            norm: nm,
+            sin_dip: u_hat.dot(m) / nm,
+        };
+        self.mag_field.update(now, rate_rad_s, dt)
+    }
+
+    /// Whether the field tracker holds the magnetometer as disturbed.
+    pub fn mag_disturbed(&self) -> bool {
+        self.settings.robust.mag_new_field_s > 0.0 && self.mag_field.disturbed()
     }
 
     /// Weight of the magnetic terms from the field's norm and dip.
@@ -728,6 +923,26 @@ impl AttitudeEstimator {
     /// True while the rest detector holds.
     pub fn at_rest(&self) -> bool {
         self.settings.robust.rest_bias_gain > 0.0 && self.rest_s >= self.settings.robust.rest_time_s
+    }
+}
+
+fn mag_field_settings(r: &Robustness) -> MagFieldSettings {
+    let tol = |x: f64| if x > 0.0 { x } else { f64::INFINITY };
+    MagFieldSettings {
+        norm_tol: tol(r.mag_norm_reject),
+        dip_tol: tol(r.mag_dip_reject_rad),
+        new_field_s: r.mag_new_field_s,
+        new_field_min_rate_rad_s: r.mag_new_field_min_rate_rad_s,
+        max_reject_s: r.mag_max_reject_s,
+    }
+}
+
+/// m_I's norm and dip (NED: the dip's sine is m_z/‖m‖).
+fn reference_field(s: &ObserverSettings) -> NormDip {
+    let n = s.mag_ref.norm();
+    NormDip {
+        norm: n,
+        sin_dip: if n > 0.0 { s.mag_ref.z / n } else { 0.0 },
     }
 }
 

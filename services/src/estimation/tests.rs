@@ -15,9 +15,11 @@ const M_I: [f64; 3] = [0.158177, -0.010346, 0.537342];
 /// b̂(0) of Section 4.3, deg/s.
 const B0_DEG_S: [f64; 3] = [-0.0015, 0.0007, -0.0002];
 
-/// The thesis observer (default.toml: gains (4.18), extensions off).
+/// The thesis observer (config/thesis.toml: gains (4.18), extensions off).
 fn thesis_settings() -> ObserverSettings {
-    let c = Config::default_config();
+    let text = include_str!("../../../config/thesis.toml")
+        .replace("base = \"default.toml\"", "base = \"default\"");
+    let c = Config::from_toml_str(&text, "config/thesis.toml").unwrap();
     ObserverSettings::from_config(&c.observer, c.vehicle.gravity_m_s2)
 }
 
@@ -437,10 +439,16 @@ fn a_slower_magnetometer_held_between_samples_converges_alike() {
 // ---- the robustness extensions (off in default.toml) ----
 
 #[test]
-fn the_shipped_default_is_the_pure_thesis_observer() {
+fn the_shipped_thesis_config_is_the_pure_thesis_observer() {
     let s = thesis_settings();
     assert_eq!(s.robust, crate::estimation::Robustness::default());
     assert_eq!(s.gains, Gains::THESIS);
+    assert_eq!((s.accel_cutoff_hz, s.mag_cutoff_hz), (40.0, 10.0));
+    // the default keeps the gains (4.18) and adds the extensions
+    let c = Config::default_config();
+    let d = ObserverSettings::from_config(&c.observer, c.vehicle.gravity_m_s2);
+    assert_eq!(d.gains, Gains::THESIS);
+    assert!(d.robust.drag_per_s > 0.0);
 }
 
 /// Heading error (deg) after `seconds` of turning about the vertical at
@@ -607,4 +615,65 @@ fn accel_norm_gate_drops_the_gravity_terms_under_acceleration() {
         1e-3,
     );
     assert_ne!(e.status & ipc_types::attitude_status::ACCEL_UNUSED, 0);
+}
+
+/// Largest tilt error (deg) of `s` on a vehicle with rotor drag `mu_per_s`
+/// that rolls to 20° in 0.2 s at t = 1 s, holds, and rolls back at
+/// t = `hold_end_s` (truth from v̇_I = g e₃ + R f, f_xy = −μ v_B,xy and the
+/// thrust holding the height). Noise-free; the estimator starts on the
+/// truth. Returns (worst over the whole run, error at the end).
+fn drag_flight_tilt_error(s: ObserverSettings, mu_per_s: f64, hold_end_s: f64) -> (f64, f64) {
+    let mut est = start(s, Quat::IDENTITY, Vec3::zeros());
+    let dt = 1e-3;
+    let roll_rate = 20f64.to_radians() / 0.2;
+    let mut q = Quat::IDENTITY;
+    let mut v_i = Vec3::zeros();
+    let (mut worst, mut last): (f64, f64) = (0.0, 0.0);
+    let end_s = hold_end_s + 6.0;
+    for k in 0..(end_s / dt) as usize {
+        let t = k as f64 * dt;
+        let p = if (1.0..1.2).contains(&t) {
+            roll_rate
+        } else if (hold_end_s..hold_end_s + 0.2).contains(&t) {
+            -roll_rate
+        } else {
+            0.0
+        };
+        let omega = Vec3::new(p, 0.0, 0.0);
+        let v_b = q.rotate_inverse(&v_i);
+        let r = q.to_rotation();
+        let (fx, fy) = (-mu_per_s * v_b.x, -mu_per_s * v_b.y);
+        let fz = (-G - r[(2, 0)] * fx - r[(2, 1)] * fy) / r[(2, 2)];
+        let f = Vec3::new(fx, fy, fz);
+        let m = q.rotate_inverse(&Vec3::from(M_I));
+        let e = est.update(&omega, Some(&f), Some(&m), dt);
+        // truth one step on
+        v_i += (Vec3::new(0.0, 0.0, G) + q.rotate(&f)) * dt;
+        q = q.integrate_body_rate(&omega, dt);
+        let up = |q: &Quat| q.rotate_inverse(&Vec3::new(0.0, 0.0, 1.0));
+        last = up(&e.q).angle(&up(&q)).to_degrees();
+        worst = worst.max(last);
+    }
+    (worst, last)
+}
+
+fn drag_settings(mu_hat: f64) -> ObserverSettings {
+    let mut s = thesis_settings();
+    s.robust.drag_per_s = mu_hat;
+    s.robust.drag_observer_rad_s = 2.0;
+    s.accel_cutoff_hz = 10.0;
+    s
+}
+
+#[test]
+fn drag_model_keeps_the_tilt_under_sustained_acceleration() {
+    // a 20° bank held 10 s: the vehicle accelerates towards g tan 20°/μ ≈
+    // 12 m/s; meanwhile the accelerometer reads the thrust axis, not gravity
+    let (thesis, _) = drag_flight_tilt_error(thesis_settings(), 0.3, 11.0);
+    let (drag, drag_end) = drag_flight_tilt_error(drag_settings(0.3), 0.3, 11.0);
+    assert!(thesis > 10.0, "thesis observer {thesis}°");
+    assert!(drag < 1.0, "drag model {drag}°");
+    // 6 s after rolling back level the drag model is level again (the
+    // thesis observer is still 5° off: measured 5.4°)
+    assert!(drag_end < 0.1, "{drag_end}°");
 }

@@ -10,7 +10,9 @@
 use std::time::Duration;
 
 use clap::Args;
-use ipc_types::{hop, AttitudeSample, ImuSample, ParamSample, TopicPublisher, TopicSubscriber};
+use ipc_types::{
+    hop, AttitudeSample, ControlSample, ImuSample, ParamSample, TopicPublisher, TopicSubscriber,
+};
 use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
@@ -60,6 +62,11 @@ pub fn run(args: &EstimatorArgs) -> Result<(), CliError> {
     // Live observer gains: polled (a shared-memory read), never waited on.
     let params_sub =
         TopicSubscriber::<ParamSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
+    // The controller's airborne flag (the rotor-drag model holds only in
+    // flight): polled like the parameters, never waited on. In lockstep the
+    // command of sample k is out before sample k+1 exists.
+    let control_sub =
+        TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
     let mut stage = EstimatorStage::new(&config).map_err(|e| CliError::Usage(e.to_string()))?;
     let mut status_file = StatusFile::new(args.common.status_file.as_deref());
     let mut status = EstimatorStatus {
@@ -98,6 +105,9 @@ pub fn run(args: &EstimatorArgs) -> Result<(), CliError> {
                     &format!("parameters revision {} refused: {e}", p.revision),
                 ),
             }
+        }
+        if let Ok(Some((c, _))) = control_sub.latest() {
+            stage.on_control(&c);
         }
         let mut got = false;
         loop {

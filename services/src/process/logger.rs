@@ -858,7 +858,7 @@ mod tests {
 
     #[test]
     fn every_format_matches_its_rows() {
-        let c = Config::default_config();
+        let c = Config::thesis_config();
         let mut r = RowEncoder::new(true, 50.0, 1 << 16);
         r.definitions(1000, &c, "SIM");
         let trace = Trace {

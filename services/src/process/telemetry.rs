@@ -1266,7 +1266,7 @@ mod tests {
         let mut s = ParamServer::new(&c, None);
         let alpha = |s: &ParamServer| s.config().controller.pd.alpha;
         s.set_armed(true);
-        // the attack: 4.5 -> 0 and a new law while armed
+        // the attack: α -> 0 and a new law while armed
         for (name, v) in [
             ("ATT_PD_ALPHA", 0.0),
             ("ATT_CTRL_KIND", 2.0),
@@ -1282,21 +1282,21 @@ mod tests {
             );
             assert_ne!(values(&out)[0].1, v, "answers the old value");
         }
-        // outside the envelope (4 × 4.5 = 18), a step over 50 %, then a small step
+        // outside the envelope (4 × 5.5 = 22), a step over 50 %, then a small step
         let mut out = Outbox::default();
-        s.handle((255, 190), &set("ATT_PD_ALPHA", 20.0), 0, &mut out);
+        s.handle((255, 190), &set("ATT_PD_ALPHA", 25.0), 0, &mut out);
         assert!(
             out.texts[0].1.contains("flight envelope"),
             "{:?}",
             out.texts
         );
         s.handle((255, 190), &set("ATT_PD_ALPHA", 9.0), 0, &mut out);
-        assert_eq!(alpha(&s), 4.5);
+        assert_eq!(alpha(&s), 5.5);
         let mut out = Outbox::default();
-        s.handle((255, 190), &set("ATT_PD_ALPHA", 6.0), 0, &mut out);
-        assert_eq!(alpha(&s), 6.0);
+        s.handle((255, 190), &set("ATT_PD_ALPHA", 7.0), 0, &mut out);
+        assert_eq!(alpha(&s), 7.0);
         assert!(
-            out.texts[0].1.contains("4.5 -> 6") && out.texts[0].1.contains("from 255/190, armed"),
+            out.texts[0].1.contains("5.5 -> 7") && out.texts[0].1.contains("from 255/190, armed"),
             "{:?}",
             out.texts
         );
@@ -1311,7 +1311,7 @@ mod tests {
             ..Default::default()
         });
         s.handle((255, 190), &reset, 0, &mut out);
-        assert_eq!(alpha(&s), 6.0);
+        assert_eq!(alpha(&s), 7.0);
         s.set_armed(false);
         s.handle((255, 190), &set("ATT_CTRL_KIND", 2.0), 0, &mut out);
         s.handle((255, 190), &set("ATT_PD_ALPHA", 0.5), 0, &mut out);
@@ -1348,19 +1348,19 @@ mod tests {
             assert_eq!((*count as usize, *index as usize), (PARAMS.len() + 1, i));
         }
         assert_eq!(v[4].0, "ATT_PD_ALPHA");
-        assert_eq!(v[4].1, 4.5);
+        assert_eq!(v[4].1, 5.5);
 
         // accepted: published with the next revision, the new value answered
         let mut out = Outbox::default();
-        s.handle((255, 190), &set("ATT_PD_ALPHA", 5.5), 7, &mut out);
-        assert_eq!(values(&out), [("ATT_PD_ALPHA".into(), 5.5, 31, 4)]);
+        s.handle((255, 190), &set("ATT_PD_ALPHA", 6.5), 7, &mut out);
+        assert_eq!(values(&out), [("ATT_PD_ALPHA".into(), 6.5, 31, 4)]);
         let p = out.publish.unwrap();
-        assert_eq!((p.revision, p.pd_alpha, p.publish_ns), (1, 5.5, 7));
+        assert_eq!((p.revision, p.pd_alpha, p.publish_ns), (1, 6.5, 7));
 
         // refused: the old value answered, the reason in a STATUSTEXT
         let mut out = Outbox::default();
         s.handle((255, 190), &set("ATT_PD_ALPHA", -3.0), 8, &mut out);
-        assert_eq!(values(&out), [("ATT_PD_ALPHA".into(), 5.5, 31, 4)]);
+        assert_eq!(values(&out), [("ATT_PD_ALPHA".into(), 6.5, 31, 4)]);
         assert!(out.publish.is_none());
         assert!(
             out.texts[0].1.contains("controller.pd.alpha"),
@@ -1383,7 +1383,7 @@ mod tests {
         s.handle((255, 190), &set(SAVE_PARAM, 1.0), 10, &mut out);
         assert_eq!(values(&out), [(SAVE_PARAM.into(), 0.0, 31, 30)]);
         let saved = Config::load(&path).unwrap();
-        assert_eq!(saved.controller.pd.alpha, 5.5);
+        assert_eq!(saved.controller.pd.alpha, 6.5);
         assert_eq!(&saved, s.config());
 
         // MAV_CMD_PREFLIGHT_STORAGE 2: back to the start values, acknowledged
@@ -1395,7 +1395,7 @@ mod tests {
             1,
         );
         s.handle((255, 190), &cmd, 11, &mut out);
-        assert_eq!(out.publish.unwrap().pd_alpha, 4.5);
+        assert_eq!(out.publish.unwrap().pd_alpha, 5.5);
         assert!(
             matches!(&out.send[0], MavMessage::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED && a.target_system == 255)
         );
@@ -1403,7 +1403,7 @@ mod tests {
         let mut out = Outbox::default();
         let cmd = messages::command_long(MavCmd::MAV_CMD_PREFLIGHT_STORAGE, [0.0; 7], 1, 1);
         s.handle((255, 190), &cmd, 12, &mut out);
-        assert_eq!(out.publish.unwrap().pd_alpha, 5.5);
+        assert_eq!(out.publish.unwrap().pd_alpha, 6.5);
         let _ = std::fs::remove_dir_all(dir);
     }
 

@@ -29,6 +29,22 @@ pub struct SimConfig {
     pub pilot: PilotConfig,
     pub transmitter: TransmitterConfig,
     pub script: ScriptConfig,
+    pub variation: VariationConfig,
+}
+
+/// `[sim.variation]`: how the simulated vehicle differs from the `[vehicle]`
+/// the pipeline is configured for (`quadctl compare --sweep`); 1, 1, 0 is
+/// the configured vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariationConfig {
+    /// True mass = `[vehicle] mass_kg` × this.
+    pub mass_scale: f64,
+    /// True inertia = `[vehicle] inertia_kg_m2` × this.
+    pub inertia_scale: f64,
+    /// The IMU board turned against the body by this rotation vector (body
+    /// frame), rad: the gyro and accelerometer measure in the turned frame.
+    pub imu_misalignment_rad: [f64; 3],
 }
 
 /// `[sim.motor]`: the speed dynamics (3.12) as a first-order lag.
@@ -194,6 +210,17 @@ impl SimConfig {
             100.0,
         );
         range("sim.initial_yaw_deg", self.initial_yaw_deg, -360.0, 360.0);
+        let v = &self.variation;
+        range("sim.variation.mass_scale", v.mass_scale, 0.2, 5.0);
+        range("sim.variation.inertia_scale", v.inertia_scale, 0.2, 5.0);
+        for (i, x) in v.imu_misalignment_rad.iter().enumerate() {
+            range(
+                &format!("sim.variation.imu_misalignment_rad[{i}]"),
+                *x,
+                -0.5,
+                0.5,
+            );
+        }
         range(
             "sim.motor.time_constant_s",
             self.motor.time_constant_s,

@@ -176,7 +176,9 @@ impl Simulator {
             return Err(SimError::Config(problems));
         }
         let s = &c.sim;
-        let vehicle = Vehicle::from_config(&c.vehicle);
+        let mut vehicle = Vehicle::from_config(&c.vehicle);
+        vehicle.mass_kg *= s.variation.mass_scale;
+        vehicle.inertia *= s.variation.inertia_scale;
         let params = PlantParams {
             vehicle,
             motor_time_constant_s: s.motor.time_constant_s,
@@ -192,7 +194,8 @@ impl Simulator {
             vehicle,
             esc: PwmMap::new(&c.pwm, &vehicle),
             plant,
-            imu: Imu::new(&s.imu, s.seed, hover),
+            imu: Imu::new(&s.imu, s.seed, hover)
+                .misaligned(&Vec3::from(s.variation.imu_misalignment_rad)),
             mag: Magnetometer::new(&s.mag, s.seed),
             script: Script::new(&s.script, &c.rc, &s.transmitter, &s.pilot),
             pilot: VirtualPilot::new(&s.pilot),

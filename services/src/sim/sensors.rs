@@ -141,9 +141,19 @@ pub struct Imu {
     rng_gyro: StdRng,
     rng_accel: StdRng,
     rng_vibration: StdRng,
+    /// Body → IMU board (None: aligned).
+    misalignment: Option<Quat>,
 }
 
 impl Imu {
+    /// The same IMU with its board turned by the rotation vector `phi`
+    /// (body frame, rad) against the body.
+    pub fn misaligned(mut self, phi: &Vec3) -> Self {
+        let angle = phi.norm();
+        self.misalignment = (angle > 0.0).then(|| Quat::from_axis_angle(phi / angle, angle));
+        self
+    }
+
     pub fn new(c: &ImuConfig, seed: u64, hover_speed_rad_s: f64) -> Self {
         let fs = c.rate_hz;
         let per_sample = (0.5 * fs).sqrt();
@@ -171,6 +181,7 @@ impl Imu {
             rng_gyro: rng_for(seed, stream::GYRO),
             rng_accel: rng_for(seed, stream::ACCEL),
             rng_vibration,
+            misalignment: None,
         }
     }
 
@@ -224,6 +235,10 @@ impl Imu {
             }
         }
 
+        let (omega, f_b) = match &self.misalignment {
+            Some(q) => (q.rotate_inverse(omega), q.rotate_inverse(f_b)),
+            None => (*omega, *f_b),
+        };
         let g_raw = omega
             + self.gyro_bias
             + extra_gyro_bias

@@ -699,7 +699,7 @@ mod tests {
 
     #[test]
     fn live_gains_reach_the_law_and_bad_ones_are_refused() {
-        let c = Config::default_config();
+        let c = Config::thesis_config();
         let mut s = ControllerStage::new(&c);
         let ok = attitude_status::VALID;
         s.on_rc(&rc(1000, false, 971));

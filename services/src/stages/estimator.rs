@@ -4,7 +4,8 @@
 //! last gyro when a sample misses its deadline.
 
 use ipc_types::{
-    attitude_status, imu_valid, AttitudeSample, ImuSample, ParamSample, Trace, LAYOUT_VERSION,
+    attitude_status, imu_valid, AttitudeSample, ControlSample, ImuSample, ParamSample, Trace,
+    LAYOUT_VERSION,
 };
 use serde::Serialize;
 
@@ -79,8 +80,11 @@ fn usable(v: &[f64; 3], limit: f64) -> Option<Vec3> {
 
 impl EstimatorStage {
     pub fn new(c: &Config) -> Result<Self, ObserverError> {
+        let mut est = AttitudeEstimator::new(&c.observer, c.vehicle.gravity_m_s2)?;
+        // on the ground until the controller says otherwise
+        est.set_airborne(false);
         Ok(Self {
-            est: AttitudeEstimator::new(&c.observer, c.vehicle.gravity_m_s2)?,
+            est,
             mag_ref: Vec3::from(c.observer.mag_ref),
             initial_bias: Vec3::from(c.observer.initial_bias_rad_s),
             gyro_limit: c.estimator.gyro_limit_rad_s,
@@ -101,6 +105,15 @@ impl EstimatorStage {
             config: c.clone(),
             counters: EstimatorCounters::default(),
         })
+    }
+
+    /// The controller's latest command: its airborne flag
+    /// (`control_flags::INTEGRATING`: armed, thrust above
+    /// `controller.airborne_thrust_ratio`, valid input) switches the
+    /// observer's rotor-drag model ([`AttitudeEstimator::set_airborne`]).
+    pub fn on_control(&mut self, c: &ControlSample) {
+        self.est
+            .set_airborne(c.flags & ipc_types::control_flags::INTEGRATING != 0);
     }
 
     /// Applies live observer gains and prefilter cutoffs (from the
@@ -303,6 +316,47 @@ mod tests {
 
     fn stage() -> EstimatorStage {
         EstimatorStage::new(&Config::default_config()).unwrap()
+    }
+
+    #[test]
+    fn on_the_ground_the_drag_model_is_off_and_a_tilted_vehicle_reads_its_tilt() {
+        let c = Config::default_config();
+        assert!(
+            c.observer.drag_per_s > 0.0,
+            "the default flies the drag model"
+        );
+        let mut s = EstimatorStage::new(&c).unwrap();
+        // at rest, rolled 10°: (4.9)/(4.10) without noise
+        let q = Quat::from_euler(10f64.to_radians(), 0.0, 0.0);
+        let a = -q.rotate_inverse(&Vec3::new(0.0, 0.0, c.vehicle.gravity_m_s2));
+        let m = q.rotate_inverse(&Vec3::from(c.observer.mag_ref));
+        let mut k = 0u64;
+        let mut worst_roll_err_deg = |s: &mut EstimatorStage, n: u64| {
+            let mut worst: f64 = 0.0;
+            for _ in 0..n {
+                k += 1;
+                let mut x = imu(1000 * k, [0.0; 3]);
+                x.accel_m_s2 = [a.x, a.y, a.z];
+                x.mag_gauss = [m.x, m.y, m.z];
+                let out = s.process(&x).unwrap();
+                worst = worst.max((out.euler_rad[0].to_degrees() - 10.0).abs());
+            }
+            worst
+        };
+        // no controller yet: the thesis's gravity direction −a_B/g (4.1)
+        assert!(worst_roll_err_deg(&mut s, 3000) < 0.1);
+        // the controller's airborne flag: the drag model takes the slope's
+        // horizontal specific force for drift (what it did on the ground)
+        s.on_control(&ControlSample {
+            flags: ipc_types::control_flags::INTEGRATING,
+            ..ControlSample::default()
+        });
+        assert!(worst_roll_err_deg(&mut s, 1000) > 3.0);
+        // back on the ground: v̂_B = 0 and −a_B/g again, the tilt returns
+        s.on_control(&ControlSample::default());
+        // ((4.5) with k1 = 0.8: a time constant of about 1.25 s)
+        worst_roll_err_deg(&mut s, 8000);
+        assert!(worst_roll_err_deg(&mut s, 100) < 0.5);
     }
 
     #[test]
