@@ -162,18 +162,27 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
 
     // rows[variation][controller]
     let mut rows: Vec<Vec<FlightResult>> = vec![];
+    // a bar on a terminal, a line per flight elsewhere
+    let mut progress = (!args.fly.quiet)
+        .then(|| crate::progress::Progress::new("sweep", chosen.len() * controllers.len()));
     for v in &chosen {
         let mut row = vec![];
         for &c in &controllers {
             let mut a = base.clone();
             a.controller = Some(c);
             a.overrides.extend(v.overrides.iter().cloned());
-            if !args.fly.quiet {
-                eprintln!("sweep: {} / {:?}", v.name, c);
+            if let Some(p) = &mut progress {
+                p.start(&format!("{} / {c:?}", v.name).to_lowercase());
             }
             row.push(fly::fly(&a, false)?);
+            if let Some(p) = &mut progress {
+                p.finish_step();
+            }
         }
         rows.push(row);
+    }
+    if let Some(p) = progress {
+        p.finish();
     }
 
     if args.fly.json {

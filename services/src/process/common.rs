@@ -66,11 +66,29 @@ impl StatusFile {
             return;
         };
         let tmp = path.with_extension("json.tmp");
-        // A full disk must not stop a flight process: the status is best effort.
-        if std::fs::write(&tmp, text).is_ok() {
+        // A full disk must not stop a flight process: the status is best
+        // effort. Owner-only (0600): it names the link, the peers and the
+        // counters of a flying vehicle.
+        let written = owner_only_file(&tmp).and_then(|mut f| {
+            use std::io::Write;
+            f.write_all(text.as_bytes())
+        });
+        if written.is_ok() {
             let _ = std::fs::rename(&tmp, path);
         }
     }
+}
+
+/// Creates (or truncates) `path` for writing with mode 0600 (a new file;
+/// an existing one keeps its mode, so a file made here stays owner-only).
+pub fn owner_only_file(path: &Path) -> std::io::Result<std::fs::File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(path)
 }
 
 /// Reads a status file written by [`StatusFile`].
@@ -82,4 +100,23 @@ pub fn read_status(path: &Path) -> Option<serde_json::Value> {
 /// never inside the 1 kHz cycle).
 pub fn log(role: &str, message: &str) {
     eprintln!("[{role}] {message}");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn status_files_are_owner_only_and_read_back() {
+        let dir = std::env::temp_dir().join(format!("quad-status-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("x.status.json");
+        let mut f = StatusFile::new(Some(&path));
+        f.write(1, &serde_json::json!({"role": "x", "n": 3}));
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{mode:o}");
+        assert_eq!(read_status(&path).unwrap()["n"], 3);
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

@@ -585,11 +585,8 @@ pub fn run(args: &LoggerArgs) -> Result<(), CliError> {
         log("logger", &w);
     }
     let path = fresh_path(&args.output);
-    let file = std::fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .open(&path)
+    // owner-only (0600), like the status files: a flight log of the vehicle
+    let file = super::common::owner_only_file(&path)
         .map_err(|e| CliError::Runtime(format!("cannot open {}: {e}", path.display())))?;
     let instance = config.instance();
     let (node, _) = runtime::node::create(&format!("logger-{}", std::process::id()))
