@@ -1055,16 +1055,15 @@ fn truth_rows(dir: &Path, from: f64, to: f64) -> Vec<(f64, f64, f64, bool)> {
         .collect()
 }
 
+/// One standard launch flight at a time: each is a real-time simulator and
+/// seven processes on 2 cores. The pty flights pass alone, together and in
+/// the whole binary; the UDP ones are ignored for a stream loss of their
+/// own (see their `ignore` reason).
+static ONE_LAUNCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// `quadctl launch` against the simulated Pixhawk set up as a standard PX4
 /// vehicle flies arm → take-off → hover (within 2°) → land → disarm.
 /// Returns the run folder and the sim's and ingest's last status.
-/// One standard launch flight at a time: each is a real-time simulator and
-/// seven processes on 2 cores. On a loaded machine (parallel builds) these
-/// flights saw ingest reconnect on its 2 s HEARTBEAT timeout with the IMU
-/// at 0 Hz; on an idle machine they pass alone and four at once, so the
-/// likely cause is the simulator starved of CPU, not the link.
-static ONE_LAUNCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 fn launch_standard_flight(
     name: &str,
     sim_sets: &[&str],

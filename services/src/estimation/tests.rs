@@ -17,9 +17,7 @@ const B0_DEG_S: [f64; 3] = [-0.0015, 0.0007, -0.0002];
 
 /// The thesis observer (config/thesis.toml: gains (4.18), extensions off).
 fn thesis_settings() -> ObserverSettings {
-    let text = include_str!("../../../config/thesis.toml")
-        .replace("base = \"default.toml\"", "base = \"default\"");
-    let c = Config::from_toml_str(&text, "config/thesis.toml").unwrap();
+    let c = Config::thesis_config();
     ObserverSettings::from_config(&c.observer, c.vehicle.gravity_m_s2)
 }
 
