@@ -529,6 +529,17 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
         received(&sim) > before
     });
 
+    // HEARTBEATs lost longer than link.heartbeat_timeout_ms (1.2 s) while the
+    // IMU flows: counted, and no reconnect throws the live stream away.
+    sim.control(r#"{"cmd":"heartbeat_loss","duration_ms":3500}"#);
+    eventually(Duration::from_secs(10), "the heartbeat gap seen", || {
+        num(&ingest(), &["heartbeat_gaps"]) >= 1.0
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    let i = ingest();
+    assert_eq!(num(&i, &["reconnects"]), 0.0, "{i}");
+    assert!(num(&i, &["imu_rate_hz"]) >= 900.0, "{i}");
+
     // The autopilot falls silent longer than link.heartbeat_timeout_ms.
     sim.control(r#"{"cmd":"link_outage","duration_ms":2500}"#);
     eventually(
@@ -1056,9 +1067,10 @@ fn truth_rows(dir: &Path, from: f64, to: f64) -> Vec<(f64, f64, f64, bool)> {
 }
 
 /// One standard launch flight at a time: each is a real-time simulator and
-/// seven processes on 2 cores. The pty flights pass alone, together and in
-/// the whole binary; the UDP ones are ignored for a stream loss of their
-/// own (see their `ignore` reason).
+/// seven processes on 2 cores. Their earlier stream losses (CI, and 1 in 5
+/// whole-binary runs here) were HEARTBEAT reconnects while the IMU flowed:
+/// the simulator's heartbeat ran on simulated time, which lags the wall
+/// clock when a loaded host skips steps, past the 1.2 s timeout.
 static ONE_LAUNCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// `quadctl launch` against the simulated Pixhawk set up as a standard PX4
@@ -1109,7 +1121,16 @@ fn launch_standard_flight(
         "the pipeline came up at {up_at:.1} s, after the arm switch ({t_arm} s): the machine is too slow for this test\n{}",
         launch_text()
     );
-    // The IMU rate stays up through the flight; sampled every 0.5 s.
+    // From here on the link loses nothing: no MAVLink sequence gap and no
+    // jump in the IMU's own timestamps at ingest.
+    let losses = |i: &Value| {
+        (
+            num(i, &["parser", "sequence_gaps"]),
+            num(i, &["counters", "imu_time_gaps"]),
+        )
+    };
+    let losses_up = losses(&ingest());
+    // The IMU rate through the flight; sampled every 0.5 s.
     let mut rates = vec![];
     let mut reconnects = 0.0f64;
     eventually(Duration::from_secs(60), "the end of the script", || {
@@ -1122,16 +1143,60 @@ fn launch_standard_flight(
     launch.signal_leader(libc::SIGTERM);
     let _ = launch.wait(Duration::from_secs(10));
     let t = launch_text();
-    assert_eq!(reconnects, 0.0, "no reconnects:\n{t}");
-    // ingest's rate is a 1 s window, sampled twice a second. A real-time
-    // simulator sharing 2 cores with the rest of the test binary once fell
-    // to 861 Hz for one window (its own pace, no reconnect): one window
-    // may dip, none may starve (a link that follows the wrong socket
-    // delivered ~1 Hz).
-    let slow: Vec<_> = rates.iter().filter(|r| **r < 900.0).collect();
+    // What tells a stalled simulator from a link that lost frames.
+    let diag = || {
+        let (i, s) = (ingest(), sim.status());
+        let pick = |v: &Value, keys: &[&str]| {
+            keys.iter()
+                .map(|k| format!("{k} {}", v[*k]))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        format!(
+            "ingest: {}\nsim: {}\ningest.log:\n{}",
+            pick(
+                &i,
+                &[
+                    "last_reconnect",
+                    "longest_rx_gap_ms",
+                    "autopilot_heartbeats",
+                    "parser"
+                ]
+            ),
+            pick(
+                &s,
+                &[
+                    "sim_time_s",
+                    "steps",
+                    "deadline_misses",
+                    "longest_step_gap_ms",
+                    "longest_step_gap_at_s",
+                    "frames_sent",
+                    "frames_dropped_uart",
+                    "send_errors",
+                ]
+            ),
+            std::fs::read_to_string(run.join("ingest.log")).unwrap_or_default()
+        )
+    };
+    assert_eq!(reconnects, 0.0, "no reconnects:\n{t}\n{}", diag());
+    // Whatever the autopilot sent arrived: a stream that follows the wrong
+    // socket (it delivered ~1 Hz) or a reconnect leaves gaps in both the
+    // frames' sequence and the IMU's timestamps. ingest's rate is not the
+    // test: under load a real-time simulator skips steps (its own pace,
+    // down to ~450 Hz for one 1 s window with a CPU hog beside it).
+    let losses_end = losses(&ingest());
+    assert_eq!(
+        losses_end,
+        losses_up,
+        "(sequence gaps, IMU time gaps) from the pipeline's start to the end:\n{t}\n{}",
+        diag()
+    );
+    let mean_hz = rates.iter().sum::<f64>() / rates.len().max(1) as f64;
     assert!(
-        slow.len() <= 2 && slow.iter().all(|r| **r >= 500.0),
-        "IMU below 900 Hz at times {slow:?}:\n{t}"
+        mean_hz >= 700.0,
+        "IMU at {mean_hz:.0} Hz on average (windows {rates:?}): the simulator could not keep pace\n{t}\n{}",
+        diag()
     );
 
     let armed_rows = truth_rows(&dir, t_arm, t_arm + 17.5);
@@ -1225,7 +1290,6 @@ fn launch_over_udp(policy: &str, port: u16) {
 }
 
 #[test]
-#[ignore = "flaky: in 1 of 5 whole-binary runs first_sender lost the IMU stream ~18 s after launch (750 Hz, then 0 Hz, 1 HEARTBEAT reconnect, sim udp_peer_changes 1) and in another dipped to 861 Hz at the same moment; cause not found (both policies see one companion address); open in issue 14. cargo test --test deployment -- --ignored launch_over_udp"]
 fn launch_over_udp_to_an_autopilot_answering_the_last_sender() {
     launch_over_udp(
         "last_sender",
@@ -1234,7 +1298,6 @@ fn launch_over_udp_to_an_autopilot_answering_the_last_sender() {
 }
 
 #[test]
-#[ignore = "flaky: in 1 of 5 whole-binary runs first_sender lost the IMU stream ~18 s after launch (750 Hz, then 0 Hz, 1 HEARTBEAT reconnect, sim udp_peer_changes 1) and in another dipped to 861 Hz at the same moment; cause not found (both policies see one companion address); open in issue 14. cargo test --test deployment -- --ignored launch_over_udp"]
 fn launch_over_udp_to_an_autopilot_locking_onto_the_first_sender() {
     launch_over_udp(
         "first_sender",

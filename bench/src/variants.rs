@@ -56,7 +56,7 @@ impl Sockets {
     }
 }
 
-fn send_to(sock: &UnixDatagram, path: &Path, bytes: &[u8]) {
+pub(crate) fn send_to(sock: &UnixDatagram, path: &Path, bytes: &[u8]) {
     // A receiver that is not up yet (or a full queue) loses the sample,
     // as a datagram socket does; the harness counts what arrives.
     let _ = sock.send_to(bytes, path);
@@ -65,13 +65,13 @@ fn send_to(sock: &UnixDatagram, path: &Path, bytes: &[u8]) {
 /// A non-blocking socket for the report to the collector: the harness
 /// drains it every 10 ms and a full queue (net.unix.max_dgram_qlen, 10 by
 /// default) must not stall the stage.
-fn reporter() -> UnixDatagram {
+pub(crate) fn reporter() -> UnixDatagram {
     let s = UnixDatagram::unbound().expect("socket");
     s.set_nonblocking(true).expect("nonblocking");
     s
 }
 
-fn link(pty: &str) -> Link {
+pub(crate) fn link(pty: &str) -> Link {
     let url: LinkUrl = format!("serial:{pty}:921600").parse().expect("pty url");
     Link::open(&url).expect("open pty")
 }

@@ -406,7 +406,9 @@ pub struct LinkConfig {
     pub rc_stream_hz: f64,
     /// SERVO_OUTPUT_RAW rate requested for the read-back.
     pub servo_stream_hz: f64,
-    /// No autopilot HEARTBEAT for this long: link lost, reconnect.
+    /// No sign of the autopilot (HEARTBEAT, IMU or RC) for this long: link
+    /// lost, reconnect. HEARTBEATs alone missing this long while the IMU
+    /// flows are counted (`heartbeat_gaps` in ingest's status), not a loss.
     pub heartbeat_timeout_ms: u32,
     /// Arm and disarm the autopilot by command (MAV_CMD_COMPONENT_ARM_DISARM,
     /// ACK checked and retried) when the stack arms and disarms; off: the

@@ -23,6 +23,7 @@ use std::time::Duration;
 
 use bench::floor::{self, Floor, Hog, StallDetector};
 use bench::procstat::ProcSample;
+use bench::relay;
 use bench::source::{self, histogram};
 use bench::variants::{self, from_bytes, Sockets};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -67,6 +68,9 @@ enum Role {
         pty: String,
         #[arg(long)]
         sock_dir: PathBuf,
+        /// The bare relay's run tag (its slot files in /dev/shm).
+        #[arg(long, default_value = "")]
+        tag: String,
     },
 }
 
@@ -77,6 +81,10 @@ enum Stage {
     UdsController,
     UdsActuator,
     Inproc,
+    RelayIngest,
+    RelayEstimator,
+    RelayController,
+    RelayActuator,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -92,6 +100,9 @@ enum Transport {
     Uds,
     /// (d) plain function calls in one process.
     InProcess,
+    /// (f) the machine's IPC floor: four processes, one shared-memory slot
+    /// and a futex per hop, no iceoryx2, no stage math.
+    BareRelay,
 }
 
 impl Transport {
@@ -102,6 +113,7 @@ impl Transport {
             Transport::IoxKeepAlive => "(b) iceoryx2, events, core kept busy (SCHED_IDLE spinner)",
             Transport::Uds => "(c) UNIX domain sockets",
             Transport::InProcess => "(d) function calls, one process",
+            Transport::BareRelay => "(f) bare relay: shared-memory slot + futex",
         }
     }
     fn key(self) -> &'static str {
@@ -111,6 +123,7 @@ impl Transport {
             Transport::IoxKeepAlive => "iox-keepalive",
             Transport::Uds => "uds",
             Transport::InProcess => "inproc",
+            Transport::BareRelay => "relay",
         }
     }
 }
@@ -262,6 +275,7 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
     let cfg_path = work.join("config.toml");
     std::fs::write(&cfg_path, toml::to_string(&cfg).expect("toml")).expect("write config");
     let socks = Sockets { dir: work.clone() };
+    let relay_tag = format!("{}_{}", v.key(), std::process::id());
 
     // The source runs where the simulated Pixhawk would: its core, FIFO 70.
     let stop = Arc::new(AtomicBool::new(false));
@@ -327,6 +341,23 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
                 .arg(&work);
             spawn(&mut cmd, "inproc", &mut children);
         }
+        Transport::BareRelay => {
+            let me = std::env::current_exe().expect("exe");
+            for (stage, name) in [
+                ("relay-actuator", "actuator"),
+                ("relay-controller", "controller"),
+                ("relay-estimator", "estimator"),
+                ("relay-ingest", "ingest"),
+            ] {
+                let mut cmd = Command::new(&me);
+                cmd.args(["run", stage, "--config"])
+                    .arg(&cfg_path)
+                    .args(["--pty", &pty.path().display().to_string(), "--sock-dir"])
+                    .arg(&work)
+                    .args(["--tag", &relay_tag]);
+                spawn(&mut cmd, name, &mut children);
+            }
+        }
     }
     // Let the processes come up and wire themselves.
     std::thread::sleep(Duration::from_millis(700));
@@ -384,6 +415,7 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
     drop(children);
     drop(node_keep);
     ipc_types::doorbell::remove_bells(&cfg.pipeline.instance);
+    bench::relay::remove_slots(&relay_tag);
 
     let (mut cpu, mut switches) = (0.0, 0.0);
     for (b, a) in before.iter().zip(&after) {
@@ -585,6 +617,35 @@ fn report(
         fl.max() as f64 / 1e3,
         fl.len()
     );
+    // (f) under the same placement and load, else the pinned idle one.
+    let relay_for = |r: &RunResult| {
+        let same = |b: &&RunResult| {
+            b.variant.transport == Transport::BareRelay
+                && b.variant.realtime == r.variant.realtime
+                && b.variant.hog == r.variant.hog
+        };
+        results.iter().find(same).or_else(|| {
+            results.iter().find(|b| {
+                b.variant.transport == Transport::BareRelay && b.variant.realtime && !b.variant.hog
+            })
+        })
+    };
+    for f in results
+        .iter()
+        .filter(|r| r.variant.transport == Transport::BareRelay)
+    {
+        let _ = writeln!(
+            s,
+            "{}: per hop p50 → estimator {:.1} µs, → controller {:.1}, → actuator sent {:.1}; ready p50 {:.1} µs, p99 {:.1}, over {} samples.\n",
+            f.variant.label(),
+            us(&f.hops[hop::ESTIMATOR], 0.5),
+            us(&f.hops[hop::CONTROLLER], 0.5),
+            us(&f.hops[hop::ACTUATOR], 0.5),
+            us(&f.ready, 0.5),
+            us(&f.ready, 0.99),
+            f.samples
+        );
+    }
     let _ = writeln!(
         s,
         "## End to end: ingest receives the IMU sample → actuator has written the motor command\n"
@@ -679,6 +740,30 @@ fn report(
             r.sent
         );
     }
+    let _ = writeln!(
+        s,
+        "\n## Per hop ÷ the bare relay (f), p50 (same placement and load; else the pinned idle relay)\n"
+    );
+    let _ = writeln!(
+        s,
+        "| configuration | → estimator | → controller | → actuator sent | ready p50 | ready p99 |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for r in results.iter().chain(long) {
+        let Some(f) = relay_for(r) else { continue };
+        let q =
+            |a: &Histogram<u64>, b: &Histogram<u64>, p: f64| format!("{:.2}", us(a, p) / us(b, p));
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} |",
+            r.variant.label(),
+            q(&r.hops[hop::ESTIMATOR], &f.hops[hop::ESTIMATOR], 0.5),
+            q(&r.hops[hop::CONTROLLER], &f.hops[hop::CONTROLLER], 0.5),
+            q(&r.hops[hop::ACTUATOR], &f.hops[hop::ACTUATOR], 0.5),
+            q(&r.ready, &f.ready, 0.5),
+            q(&r.ready, &f.ready, 0.99)
+        );
+    }
     // Targets
     let a = results.iter().find(|r| {
         r.variant.transport == Transport::IoxEvent
@@ -728,6 +813,31 @@ fn report(
                 "- end-to-end p99 ≥ 2× lower than the socket baseline: {r:.2}× — {}",
                 pass(r >= 2.0)
             );
+            let (r50, r99) = (
+                us(&a.ready, 0.5) / us(&c.ready, 0.5),
+                us(&a.ready, 0.99) / us(&c.ready, 0.99),
+            );
+            let _ = writeln!(
+                s,
+                "- ready p50 ≤ 0.6× the socket variant's: {r50:.2}× — {}; ready p99 ≤ the socket variant's: {r99:.2}× — {}",
+                pass(r50 <= 0.6),
+                pass(r99 <= 1.0)
+            );
+        }
+        if let Some(f) = relay_for(a) {
+            for (name, k) in [
+                ("→ estimator", hop::ESTIMATOR),
+                ("→ controller", hop::CONTROLLER),
+                ("→ actuator sent", hop::ACTUATOR),
+            ] {
+                let (p, b) = (us(&a.hops[k], 0.5), us(&f.hops[k], 0.5));
+                let _ = writeln!(
+                    s,
+                    "- per hop p50 ≤ 1.5× the bare relay's, {name}: {p:.1} vs {b:.1} µs = {:.2}× — {}",
+                    p / b,
+                    pass(p <= 1.5 * b)
+                );
+            }
         }
     }
     let _ = writeln!(
@@ -736,20 +846,20 @@ fn report(
     );
     let _ = writeln!(
         s,
-        "Files: `<configuration>.hgrm` (HdrHistogram percentile distributions, µs), `latency.png`. Configurations: (a) the real processes with iceoryx2 and event wake-ups, (b) the same with a futex doorbell in shared memory instead of iceoryx2's event (`pipeline.wake = \"futex\"`), (c) the same stages as four processes over UNIX datagram sockets, (d) the same stages as function calls in one process."
+        "Files: `<configuration>.hgrm` (HdrHistogram percentile distributions, µs), `latency.png`. Configurations: (a) the real processes with iceoryx2 and event wake-ups, (b) the same with a futex doorbell in shared memory instead of iceoryx2's event (`pipeline.wake = \"futex\"`), (c) the same stages as four processes over UNIX datagram sockets, (d) the same stages as function calls in one process, (f) the bare relay: four processes with the pipeline's pinning and priorities passing samples of the pipeline's types (their traces only) through one shared-memory slot and a futex per hop, the machine's IPC floor."
     );
     let _ = std::fs::write(dir.join("report.md"), &s);
     s
 }
 
-fn run_role(stage: Stage, config: &Path, pty: &str, sock_dir: &Path) {
+fn run_role(stage: Stage, config: &Path, pty: &str, sock_dir: &Path, tag: &str) {
     let c = Config::load(config).expect("config");
     runtime::signals::install();
     let placement = match stage {
-        Stage::UdsIngest => &c.processes.ingest,
-        Stage::UdsEstimator | Stage::Inproc => &c.processes.estimator,
-        Stage::UdsController => &c.processes.controller,
-        Stage::UdsActuator => &c.processes.actuator,
+        Stage::UdsIngest | Stage::RelayIngest => &c.processes.ingest,
+        Stage::UdsEstimator | Stage::Inproc | Stage::RelayEstimator => &c.processes.estimator,
+        Stage::UdsController | Stage::RelayController => &c.processes.controller,
+        Stage::UdsActuator | Stage::RelayActuator => &c.processes.actuator,
     };
     let _ = runtime::rt::apply(placement);
     let s = Sockets {
@@ -761,6 +871,10 @@ fn run_role(stage: Stage, config: &Path, pty: &str, sock_dir: &Path) {
         Stage::UdsController => variants::uds_controller(&c, &s),
         Stage::UdsActuator => variants::uds_actuator(&c, pty, &s),
         Stage::Inproc => variants::inproc(&c, pty, &s),
+        Stage::RelayIngest => relay::relay_ingest(pty, tag),
+        Stage::RelayEstimator => relay::relay_estimator(tag),
+        Stage::RelayController => relay::relay_controller(tag),
+        Stage::RelayActuator => relay::relay_actuator(&c, pty, tag, &s),
     }
 }
 
@@ -771,9 +885,10 @@ fn main() {
         config,
         pty,
         sock_dir,
+        tag,
     }) = &args.role
     {
-        run_role(*stage, config, pty, sock_dir);
+        run_role(*stage, config, pty, sock_dir, tag);
         return;
     }
     services::runtime::node::quiet_iceoryx_log();
@@ -804,6 +919,7 @@ fn main() {
                 Transport::IoxKeepAlive,
                 Transport::Uds,
                 Transport::InProcess,
+                Transport::BareRelay,
             ] {
                 // The quick run keeps the baselines to the headline cases.
                 if args.quick && transport != Transport::IoxEvent && (hog || !realtime) {

@@ -3,8 +3,10 @@
 //! [`IngestStage`], and publishes them. It also keeps the link alive: a
 //! companion HEARTBEAT at 1 Hz, stream requests (SET_MESSAGE_INTERVAL) until
 //! the IMU arrives at the configured rate, TIMESYNC for the autopilot's clock
-//! offset, and a reconnect when the autopilot falls silent or the device
-//! goes away. Read-back: it compares SERVO_OUTPUT_RAW with the commands the
+//! offset, and a reconnect when the autopilot falls silent (no HEARTBEAT
+//! and no IMU or RC from it) or the device goes away. A lossy link that
+//! drops HEARTBEATs while the IMU flows is counted, not reconnected: a
+//! reconnect would throw away a second of a live stream in flight. Read-back: it compares SERVO_OUTPUT_RAW with the commands the
 //! actuator published ([`ReadbackMonitor`]) and publishes the verdict as a
 //! [`ReadbackSample`] (without a wake-up: the actuator polls it each cycle).
 
@@ -40,6 +42,13 @@ pub struct IngestStatus {
     pub link: String,
     pub connected: bool,
     pub reconnects: u64,
+    /// Why the last reconnect happened (None before the first).
+    pub last_reconnect: Option<String>,
+    /// Times no HEARTBEAT came for `link.heartbeat_timeout_ms` while the
+    /// autopilot's IMU or RC kept arriving (a lossy link, not a lost one).
+    pub heartbeat_gaps: u64,
+    /// The longest time without a byte from the link while connected, ms.
+    pub longest_rx_gap_ms: f64,
     pub autopilot_heartbeats: u64,
     pub autopilot_armed: bool,
     pub imu_rate_hz: f64,
@@ -132,6 +141,11 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
         status.imu_rate_hz = 0.0;
         let opened_ns = monotonic_ns();
         let mut last_hb_ns = opened_ns;
+        let mut last_rx_ns = opened_ns;
+        let mut imu_since_hb = 0u64;
+        // The autopilot's last sign of life: a HEARTBEAT, IMU or RC from it.
+        let mut last_alive_ns = opened_ns;
+        let mut in_heartbeat_gap = false;
         let mut next_housekeeping = opened_ns;
         let mut next_stream_request = opened_ns;
         let mut rate_window = (opened_ns, 0u64);
@@ -158,10 +172,28 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
             }
             // Checked every wake-up (at least every 100 ms), not only at the
             // 1 Hz housekeeping: a sub-second timeout must mean what it says.
-            if now.saturating_sub(last_hb_ns) > hb_timeout_ns {
-                log("ingest", "no autopilot HEARTBEAT: reconnecting");
+            if now.saturating_sub(last_alive_ns) > hb_timeout_ns {
+                let why = format!(
+                    "autopilot silent: no HEARTBEAT for {} ms, no IMU or RC for {} ms, last byte {} ms ago",
+                    now.saturating_sub(last_hb_ns) / 1_000_000,
+                    now.saturating_sub(last_alive_ns) / 1_000_000,
+                    now.saturating_sub(last_rx_ns) / 1_000_000,
+                );
+                log("ingest", &format!("{why}: reconnecting"));
+                status.last_reconnect = Some(why);
                 status.reconnects += 1;
                 continue 'connect;
+            }
+            if now.saturating_sub(last_hb_ns) > hb_timeout_ns && !in_heartbeat_gap {
+                in_heartbeat_gap = true;
+                status.heartbeat_gaps += 1;
+                log(
+                    "ingest",
+                    &format!(
+                        "no autopilot HEARTBEAT for {} ms while {imu_since_hb} IMU frames arrived: a lossy link, staying connected",
+                        now.saturating_sub(last_hb_ns) / 1_000_000
+                    ),
+                );
             }
             // Ask for the streams until they arrive at the configured rate.
             if now >= next_stream_request
@@ -211,6 +243,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 Ok(n) => n,
                 Err(e) => {
                     log("ingest", &format!("link error: {e}; reconnecting"));
+                    status.last_reconnect = Some(format!("link error: {e}"));
                     status.reconnects += 1;
                     continue 'connect;
                 }
@@ -219,6 +252,9 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 continue;
             }
             let rx_ns = monotonic_ns();
+            let rx_gap_ms = rx_ns.saturating_sub(last_rx_ns) as f64 / 1e6;
+            status.longest_rx_gap_ms = status.longest_rx_gap_ms.max(rx_gap_ms);
+            last_rx_ns = rx_ns;
             // The commands sent so far, before the outputs that answer them.
             let _ = act_sub.drain_events();
             while let Ok(Some(a)) = act_sub.receive() {
@@ -246,8 +282,10 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 MavMessage::HIGHRES_IMU(d) => {
                     let f = messages::read_highres_imu(&d);
                     latest_imu_time_us = latest_imu_time_us.max(f.time_usec);
+                    last_alive_ns = rx_ns;
                     if let Some(s) = stage.imu(&f, rx_ns, monotonic_ns()) {
                         rate_window.1 += 1;
+                        imu_since_hb += 1;
                         if imu_pub.publish(&s).is_err() {
                             status.publish_errors += 1;
                         }
@@ -258,6 +296,7 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                     }
                 }
                 MavMessage::RC_CHANNELS(d) => {
+                    last_alive_ns = rx_ns;
                     let ch = messages::read_rc_channels(&d);
                     let mut s = stage.rc(
                         &ch,
@@ -276,6 +315,9 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                 }
                 MavMessage::HEARTBEAT(hb) => {
                     last_hb_ns = rx_ns;
+                    last_alive_ns = rx_ns;
+                    imu_since_hb = 0;
+                    in_heartbeat_gap = false;
                     status.autopilot_heartbeats += 1;
                     status.autopilot_armed = messages::heartbeat_armed(&hb);
                     stage.heartbeat(status.autopilot_armed);

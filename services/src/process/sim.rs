@@ -126,6 +126,11 @@ pub enum SimControl {
         period_ms: f64,
         burst: u32,
     },
+    /// No HEARTBEAT goes out for `duration_ms`; every other stream as usual
+    /// (a lossy link that happens to drop the 1 Hz frames).
+    HeartbeatLoss {
+        duration_ms: f64,
+    },
     /// The USB cable pulled: the pty closes (the companion's device reads
     /// hang-up, its path disappears) and a new one appears after
     /// `duration_ms` behind `--device-link`, with the streams at their defaults.
@@ -169,6 +174,10 @@ pub struct SimStatus {
     pub frames_dropped_uart: u64,
     pub send_errors: u64,
     pub deadline_misses: u64,
+    /// The longest wall-clock gap between two steps (the sim descheduled), ms,
+    /// and the simulated time it ended at: a stalled link is told from a lost one.
+    pub longest_step_gap_ms: f64,
+    pub longest_step_gap_at_s: f64,
     pub link_faults_injected: u64,
     pub truth_log_lost_rows: u64,
     pub parser: crate::link::frame::ParserStats,
@@ -275,6 +284,7 @@ struct LinkFaults {
     truncate: (f64, u64),
     /// `ImuStarve`: (from, until, period, burst) ns.
     imu_starve: Option<(u64, u64, u64, u64)>,
+    heartbeat_loss_until_ns: u64,
 }
 
 impl LinkFaults {
@@ -1159,6 +1169,11 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         let now = monotonic_ns();
         let sim_us = sim.time_us();
         ep.sim_now_ns = sim_us * 1000;
+        let gap_ms = now.saturating_sub(last_step_ns) as f64 / 1e6;
+        if gap_ms > ep.status.longest_step_gap_ms {
+            ep.status.longest_step_gap_ms = gap_ms;
+            ep.status.longest_step_gap_at_s = sim.time_s();
+        }
         // RC_MAP_ARM_SW: the switch's edges arm and disarm (a command can
         // change the state in between).
         let switch = sim.sticks().armed;
@@ -1256,9 +1271,15 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
         let sent_imu = ep.imu_decimation > 0
             && seq % ep.imu_decimation as u64 == 0
             && !ep.faults.imu_starved(now);
-        if sim_us >= next_hb_us {
-            ep.send(&ep.heartbeat(armed), now);
-            next_hb_us = sim_us + 1_000_000;
+        // HEARTBEAT at 1 Hz of the autopilot's clock: simulated time in
+        // lockstep, the wall clock in real time (simulated time lags it when
+        // the host skips steps, and a real autopilot's heartbeat does not).
+        let hb_clock_us = if args.lockstep { sim_us } else { now / 1000 };
+        if hb_clock_us >= next_hb_us {
+            if now >= ep.faults.heartbeat_loss_until_ns {
+                ep.send(&ep.heartbeat(armed), now);
+            }
+            next_hb_us = hb_clock_us + 1_000_000;
         }
         if ep.rc_period_us != u64::MAX && sim_us >= next_rc_us {
             let ch = sim.rc_channels();
@@ -1422,6 +1443,9 @@ fn handle_control(
                 probability,
                 duration_ms,
             } => ep.faults.truncate = (probability.clamp(0.0, 1.0), ms(duration_ms)),
+            SimControl::HeartbeatLoss { duration_ms } => {
+                ep.faults.heartbeat_loss_until_ns = ms(duration_ms)
+            }
             SimControl::ImuStarve {
                 duration_ms,
                 period_ms,
