@@ -1083,8 +1083,9 @@ fn launch_standard_flight(
 ) -> (PathBuf, Value, Value) {
     let _one = ONE_LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(name);
-    // Arm at 25 s of sim time: preflight and start-up take ~5–10 s here.
-    let t_arm = 25.0;
+    // Arm at 17 s of sim time: the sim starts first, then the preflight and
+    // the pipeline's start-up; it was up at ~4 s here (printed below).
+    let t_arm = 17.0;
     let script = standard_script(t_arm);
     let mut sets: Vec<&str> = STANDARD_RC.to_vec();
     sets.extend(script.iter().map(String::as_str));
@@ -1116,6 +1117,7 @@ fn launch_standard_flight(
             ) > 500.0
     });
     let up_at = num(&sim.status(), &["sim_time_s"]);
+    eprintln!("{name}: the pipeline was up at {up_at:.1} s of sim time (arming at {t_arm} s)");
     assert!(
         up_at < t_arm - 1.0,
         "the pipeline came up at {up_at:.1} s, after the arm switch ({t_arm} s): the machine is too slow for this test\n{}",
