@@ -92,12 +92,14 @@ impl Topic {
             Topic::Imu => TopicSettings::new(0, 512),
             // A late controller gets the current sticks.
             Topic::Rc => TopicSettings::new(1, 64),
-            // Deep enough for a logger or the launcher's collector to fall
-            // half a second behind without losing a sample.
-            Topic::Attitude => TopicSettings::new(1, 512),
+            // Deep enough for a logger or `quadctl fly`'s collector to fall
+            // 0.4 s behind a lockstep run (~10× real time) without losing a
+            // sample: at 512 the collector lost 333 of 50 000 in one of three
+            // lockstep flights on 2 busy cores, and the summary changed.
+            Topic::Attitude => TopicSettings::new(1, 4096),
             // Never history: an old command must not be applied late.
-            Topic::Control => TopicSettings::new(0, 512),
-            Topic::Actuator => TopicSettings::new(1, 512),
+            Topic::Control => TopicSettings::new(0, 4096),
+            Topic::Actuator => TopicSettings::new(1, 4096),
             // Test and bench readers may fall behind a lockstep run.
             Topic::Truth => TopicSettings::new(0, 4096),
             // The actuator reads the latest verdict; a late reader gets the current one.

@@ -74,6 +74,10 @@ fn main() {
     row("has_samples() on an empty topic", &mut || {
         std::hint::black_box(param_sub.has_samples().ok());
     });
+    // What the controller does each cycle for RC, a topic it never waits on.
+    row("drain_events() with nothing pending, event", &mut || {
+        std::hint::black_box(param_sub.drain_events().ok());
+    });
 
     for (mode, label) in [(WakeMode::Event, "event"), (WakeMode::Futex, "futex")] {
         let inst = format!("{instance}{label}");

@@ -955,6 +955,14 @@ fn main() {
     for v in variants {
         progress.start(&v.label());
         let r = run_variant(&base, v, seconds, &dir);
+        if r.samples == 0 {
+            // Seen when quadctl next to this binary was built from other
+            // sources: its topics' settings differ and every process exits.
+            eprintln!(
+                "warning: {} delivered no samples: its processes did not run (a quadctl built from other sources than this binary? run `cargo build --release --workspace`)",
+                v.label()
+            );
+        }
         write_hgrm(&r.e2e, &dir.join(format!("{}.hgrm", v.key())));
         results.push(r);
         progress.finish_step();

@@ -422,6 +422,21 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
             s.notes.push(format!("{} {:?}", e.role.name(), e.what));
         }
     }
+    // Every step publishes one truth sample and, once the pipeline answers,
+    // one attitude, control and actuator sample: fewer means the collector
+    // fell behind its queues and the summary lacks those samples.
+    let truth_n = rec.truth.len();
+    for (what, n) in [
+        ("attitude", rec.attitude.len()),
+        ("control", rec.control.len()),
+        ("actuator", rec.actuator.len()),
+    ] {
+        if n + 2 < truth_n {
+            s.notes.push(format!(
+                "collector lost {what} samples: {n} of {truth_n} steps (summary incomplete)"
+            ));
+        }
+    }
     if let Some(st) = read_status(&run_dir.join("sim.status.json")) {
         for key in [
             "lockstep_waits_timed_out",

@@ -98,9 +98,9 @@ pub fn run(args: &ControllerArgs) -> Result<(), CliError> {
 
     while !runtime::signals::stop_requested() {
         att_sub.wait(Duration::from_millis(100)).map_err(rt)?;
-        // RC frames are not a wake-up source: drain them (no syscall: the
-        // subscriber reads shared memory) and let the attitude drive the loop.
-        let _ = rc_sub.drain_events();
+        // RC frames are not a wake-up source: ingest publishes them without
+        // a notification, so reading them is a shared-memory read (no
+        // listener drain: 1.3 µs warm, 2.3 µs cold per cycle, `ipc_cost`).
         loop {
             match rc_sub.receive() {
                 Ok(Some(rc)) => stage.on_rc(&rc),

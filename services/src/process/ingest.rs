@@ -309,7 +309,10 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
                     if commands.wants_stack_disarmed() {
                         s.flags |= ipc_types::rc_flags::AUTOPILOT_DISARMED;
                     }
-                    if rc_pub.publish(&s).is_err() {
+                    // Silent: nobody waits on RC (the controller reads it
+                    // when the attitude wakes it), and an unread
+                    // notification costs each of its readers a drain.
+                    if rc_pub.publish_silent(&s).is_err() {
                         status.publish_errors += 1;
                     }
                 }
