@@ -10,8 +10,6 @@
 //! and no crate offers a cross-process futex on a named shared page.
 
 use std::cell::UnsafeCell;
-use std::fs::OpenOptions;
-use std::os::fd::AsRawFd;
 use std::path::PathBuf;
 use std::sync::atomic::{fence, AtomicU32, Ordering};
 use std::time::Duration;
@@ -58,34 +56,12 @@ pub fn remove_slots(tag: &str) {
 impl<T: Copy> Slot<T> {
     /// Opens (creating if needed) the slot `name` of run `tag`.
     pub fn open(tag: &str, name: &str) -> std::io::Result<Slot<T>> {
-        use std::os::unix::fs::OpenOptionsExt as _;
-        let path = slot_path(tag, name);
-        let f = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .mode(0o600)
-            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
-            .open(&path)?;
-        let len = core::mem::size_of::<SlotMem<T>>();
-        f.set_len(len as u64)?;
-        // SAFETY: a fresh shared mapping of a file of `len` bytes; the file
-        // starts zeroed (a valid SlotMem: sequence 0, every sample type is
-        // plain numbers) and is only accessed through `Slot`.
-        let p = unsafe {
-            libc::mmap(
-                core::ptr::null_mut(),
-                len,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                f.as_raw_fd(),
-                0,
-            )
-        };
-        if p == libc::MAP_FAILED {
-            return Err(std::io::Error::last_os_error());
-        }
+        // A new file is zero-filled: a valid SlotMem (sequence 0, every
+        // sample type is plain numbers), only accessed through `Slot`.
+        let p = ipc_types::doorbell::map_private_shm(
+            &slot_path(tag, name),
+            core::mem::size_of::<SlotMem<T>>(),
+        )?;
         let mem = p.cast::<SlotMem<T>>();
         // SAFETY: mapped above, aligned (mmap returns page-aligned memory).
         let last = unsafe { (*mem).seq.load(Ordering::Acquire) };

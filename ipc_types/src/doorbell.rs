@@ -55,54 +55,61 @@ pub fn remove_bells(instance: &str) {
     }
 }
 
+/// Opens (or creates) `path` as a private shared-memory file of at least
+/// `len` bytes and maps it read-write (`MAP_SHARED`). Mode 0600 and no
+/// symbolic link, owner checked: another user must neither ring, silence nor
+/// redirect it (/dev/shm is world-writable). A new file is zero-filled.
+pub fn map_private_shm(path: &std::path::Path, len: usize) -> std::io::Result<*mut libc::c_void> {
+    use std::os::unix::fs::{MetadataExt as _, OpenOptionsExt as _};
+    let f = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path)?;
+    let meta = f.metadata()?;
+    // SAFETY: geteuid has no preconditions.
+    let euid = unsafe { libc::geteuid() };
+    if meta.uid() != euid || !meta.file_type().is_file() || meta.mode() & 0o077 != 0 {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::PermissionDenied,
+            format!(
+                "{}: owned by uid {} with mode {:o}, not a private file of uid {euid}: refused",
+                path.display(),
+                meta.uid(),
+                meta.mode() & 0o7777
+            ),
+        ));
+    }
+    if meta.len() < len as u64 {
+        f.set_len(len as u64)?;
+    }
+    // SAFETY: a shared read-write mapping of a file of at least `len` bytes;
+    // the fd may be closed after mmap.
+    let p = unsafe {
+        libc::mmap(
+            core::ptr::null_mut(),
+            len,
+            libc::PROT_READ | libc::PROT_WRITE,
+            libc::MAP_SHARED,
+            f.as_raw_fd(),
+            0,
+        )
+    };
+    if p == libc::MAP_FAILED {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(p)
+}
+
 impl Doorbell {
     /// Opens (or creates) the doorbell of `service` (`<instance>/<topic>`).
     pub fn open(service: &str) -> std::io::Result<Doorbell> {
-        use std::os::unix::fs::{MetadataExt as _, OpenOptionsExt as _};
         let path = bell_path(service);
-        // Mode 0600 and no symbolic link: another user must neither ring,
-        // silence nor redirect our doorbell (/dev/shm is world-writable).
-        let f = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .mode(0o600)
-            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
-            .open(&path)?;
-        let meta = f.metadata()?;
-        // SAFETY: geteuid has no preconditions.
-        let euid = unsafe { libc::geteuid() };
-        if meta.uid() != euid || !meta.file_type().is_file() || meta.mode() & 0o077 != 0 {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::PermissionDenied,
-                format!(
-                    "{}: owned by uid {} with mode {:o}, not a private file of uid {euid}: refused",
-                    path.display(),
-                    meta.uid(),
-                    meta.mode() & 0o7777
-                ),
-            ));
-        }
-        if meta.len() < BELL_BYTES as u64 {
-            // Zero-filled: seq 0, no waiters.
-            f.set_len(BELL_BYTES as u64)?;
-        }
-        // SAFETY: a shared read-write mapping of a file we just sized; the
-        // fd may be closed after mmap.
-        let p = unsafe {
-            libc::mmap(
-                core::ptr::null_mut(),
-                BELL_BYTES,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                f.as_raw_fd(),
-                0,
-            )
-        };
-        if p == libc::MAP_FAILED {
-            return Err(std::io::Error::last_os_error());
-        }
+        // Zero-filled when new: seq 0, no waiters.
+        let p = map_private_shm(&path, BELL_BYTES)?;
         Ok(Doorbell {
             ptr: p.cast(),
             path,
