@@ -683,7 +683,8 @@ impl Config {
             let key = e.path().to_string();
             ConfigError::Key {
                 origin: origin.into(),
-                key: if key == "." {
+                // An unknown key named "" at the top reports an empty path.
+                key: if key == "." || key.is_empty() {
                     "(top level)".into()
                 } else {
                     key
