@@ -1090,8 +1090,9 @@ fn launch_standard_flight(
     let _one = ONE_LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(name);
     // Arm at 25 s of sim time: the sim starts first, then the preflight and
-    // the pipeline's start-up; it was up at 4–5.3 s (printed below). At 17 s
-    // one CI-like run (my builds beside it) hovered below 1 m at t_arm + 5 s.
+    // the pipeline's start-up; it was up at 4–5.3 s (printed below). Arming
+    // at 17 s was tried: one run on a loaded machine hovered below 1 m at
+    // t_arm + 5 s.
     let t_arm = 25.0;
     let script = standard_script(t_arm);
     let mut sets: Vec<&str> = STANDARD_RC.to_vec();

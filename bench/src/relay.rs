@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{fence, AtomicU32, Ordering};
 use std::time::Duration;
 
-use ipc_types::{hop, ActuatorSample, AttitudeSample, ControlSample, ImuSample};
+use ipc_types::{hop, ActuatorSample, AttitudeSample, ControlSample, ImuSample, Trace};
 use services::config::Config;
 use services::link::frame::{FrameEncoder, FrameParser};
 use services::link::messages::{self, MavMessage};
@@ -168,32 +168,50 @@ pub fn relay_ingest(pty: &str, tag: &str) {
     }
 }
 
-/// The estimator's and controller's ends: the trace copied on, the own hop
-/// stamped.
-pub fn relay_estimator(tag: &str) {
-    let mut input = open::<ImuSample>(tag, "imu");
-    let out = open::<AttitudeSample>(tag, "attitude");
-    while let Some(imu) = input.receive() {
-        let mut a = AttitudeSample {
-            trace: imu.trace,
-            ..AttitudeSample::default()
-        };
-        a.trace.hop_ns[hop::ESTIMATOR] = monotonic_ns();
-        out.publish(&a);
+/// One middle hop: the trace copied on into the next sample type, the own
+/// hop stamped.
+fn relay_hop<I: Copy, O: Copy>(
+    tag: &str,
+    (from, to): (&str, &str),
+    stage: usize,
+    trace_of: fn(&I) -> Trace,
+    make: fn(Trace) -> O,
+) {
+    let mut input = open::<I>(tag, from);
+    let out = open::<O>(tag, to);
+    while let Some(s) = input.receive() {
+        let mut trace = trace_of(&s);
+        trace.hop_ns[stage] = monotonic_ns();
+        out.publish(&make(trace));
     }
 }
 
+/// The estimator's end: `ImuSample` → `AttitudeSample`.
+pub fn relay_estimator(tag: &str) {
+    relay_hop(
+        tag,
+        ("imu", "attitude"),
+        hop::ESTIMATOR,
+        |s: &ImuSample| s.trace,
+        |trace| AttitudeSample {
+            trace,
+            ..AttitudeSample::default()
+        },
+    );
+}
+
+/// The controller's end: `AttitudeSample` → `ControlSample`.
 pub fn relay_controller(tag: &str) {
-    let mut input = open::<AttitudeSample>(tag, "attitude");
-    let out = open::<ControlSample>(tag, "control");
-    while let Some(att) = input.receive() {
-        let mut c = ControlSample {
-            trace: att.trace,
+    relay_hop(
+        tag,
+        ("attitude", "control"),
+        hop::CONTROLLER,
+        |s: &AttitudeSample| s.trace,
+        |trace| ControlSample {
+            trace,
             ..ControlSample::default()
-        };
-        c.trace.hop_ns[hop::CONTROLLER] = monotonic_ns();
-        out.publish(&c);
-    }
+        },
+    );
 }
 
 /// The actuator's end: the same command frame the pipeline writes (disarmed

@@ -316,19 +316,21 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
                 spawn(&mut cmd, role, &mut children);
             }
         }
-        Transport::Uds => {
+        // Consumers first: each stage's input is up before its producer.
+        Transport::Uds | Transport::BareRelay => {
             let me = std::env::current_exe().expect("exe");
-            for (stage, name) in [
-                ("uds-actuator", "actuator"),
-                ("uds-controller", "controller"),
-                ("uds-estimator", "estimator"),
-                ("uds-ingest", "ingest"),
-            ] {
+            let prefix = if v.transport == Transport::Uds {
+                "uds"
+            } else {
+                "relay"
+            };
+            for name in ["actuator", "controller", "estimator", "ingest"] {
                 let mut cmd = Command::new(&me);
-                cmd.args(["run", stage, "--config"])
+                cmd.args(["run", &format!("{prefix}-{name}"), "--config"])
                     .arg(&cfg_path)
                     .args(["--pty", &pty.path().display().to_string(), "--sock-dir"])
-                    .arg(&work);
+                    .arg(&work)
+                    .args(["--tag", &relay_tag]);
                 spawn(&mut cmd, name, &mut children);
             }
         }
@@ -340,23 +342,6 @@ fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult
                 .args(["--pty", &pty.path().display().to_string(), "--sock-dir"])
                 .arg(&work);
             spawn(&mut cmd, "inproc", &mut children);
-        }
-        Transport::BareRelay => {
-            let me = std::env::current_exe().expect("exe");
-            for (stage, name) in [
-                ("relay-actuator", "actuator"),
-                ("relay-controller", "controller"),
-                ("relay-estimator", "estimator"),
-                ("relay-ingest", "ingest"),
-            ] {
-                let mut cmd = Command::new(&me);
-                cmd.args(["run", stage, "--config"])
-                    .arg(&cfg_path)
-                    .args(["--pty", &pty.path().display().to_string(), "--sock-dir"])
-                    .arg(&work)
-                    .args(["--tag", &relay_tag]);
-                spawn(&mut cmd, name, &mut children);
-            }
         }
     }
     // Let the processes come up and wire themselves.

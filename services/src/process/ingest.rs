@@ -6,8 +6,9 @@
 //! offset, and a reconnect when the autopilot falls silent (no HEARTBEAT
 //! and no IMU or RC from it) or the device goes away. A lossy link that
 //! drops HEARTBEATs while the IMU flows is counted, not reconnected: a
-//! reconnect would throw away a second of a live stream in flight. Read-back: it compares SERVO_OUTPUT_RAW with the commands the
-//! actuator published ([`ReadbackMonitor`]) and publishes the verdict as a
+//! reconnect would throw away a second of a live stream in flight.
+//! Read-back: it compares SERVO_OUTPUT_RAW with the commands the actuator
+//! published ([`ReadbackMonitor`]) and publishes the verdict as a
 //! [`ReadbackSample`] (without a wake-up: the actuator polls it each cycle).
 
 use std::time::Duration;

@@ -174,8 +174,9 @@ pub struct SimStatus {
     pub frames_dropped_uart: u64,
     pub send_errors: u64,
     pub deadline_misses: u64,
-    /// The longest wall-clock gap between two steps (the sim descheduled), ms,
-    /// and the simulated time it ended at: a stalled link is told from a lost one.
+    /// The longest wall-clock gap between two steps, ms, and the simulated
+    /// time it ended at: in real time a descheduled sim (a stalled link is
+    /// told from a lost one); in lockstep it includes the wait for commands.
     pub longest_step_gap_ms: f64,
     pub longest_step_gap_at_s: f64,
     pub link_faults_injected: u64,
