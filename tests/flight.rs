@@ -62,16 +62,75 @@ fn f(v: &Value) -> f64 {
 
 /// Flies the whole scenario and checks the thesis's bounds in the 10 s hover
 /// (true attitude against the reference), and that every step was tracked.
+///
+/// And the flight is the recorded one: every field of the summary that does
+/// not measure wall-clock time equals `tests/data/lockstep/<kind>.json`
+/// (issue 15's guard: a refactor must not change what the stack computes).
+/// After a change that is meant to change the flight, record it again with
+/// `target/release/quadctl fly --lockstep --json --quiet --no-plots
+/// --controller <kind> > tests/data/lockstep/<kind>.json` and say why in the
+/// commit.
 fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
-    check_flight(
+    let s = check_flight(
         &format!("fly-{kind}"),
         kind,
         bounds_deg,
         &["--controller", kind],
     );
+    let golden = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/data/lockstep")
+        .join(format!("{kind}.json"));
+    let text =
+        std::fs::read_to_string(&golden).unwrap_or_else(|e| panic!("{}: {e}", golden.display()));
+    let recorded: Value = serde_json::from_str(&text).unwrap();
+    let differences = summary_differences(&without_wall_clock(recorded), &without_wall_clock(s));
+    assert!(
+        differences.is_empty(),
+        "{kind}: the lockstep flight differs from {} in {} fields, first: {:?}",
+        golden.display(),
+        differences.len(),
+        &differences[..differences.len().min(8)]
+    );
 }
 
-fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) {
+/// The summary less what depends on the host's timing: latency
+/// percentiles, deadline misses (wall-clock watchdogs) and the order in which
+/// the processes exited.
+fn without_wall_clock(mut s: Value) -> Value {
+    let o = s.as_object_mut().unwrap();
+    for key in ["latency_us", "missed_deadlines", "notes"] {
+        o.remove(key);
+    }
+    s
+}
+
+/// Paths (`phases[3].roll.max_err_deg`) at which two JSON values differ.
+fn summary_differences(a: &Value, b: &Value) -> Vec<String> {
+    fn walk(a: &Value, b: &Value, path: String, out: &mut Vec<String>) {
+        match (a, b) {
+            (Value::Object(x), Value::Object(y)) => {
+                for k in x.keys().chain(y.keys().filter(|k| !x.contains_key(*k))) {
+                    match (x.get(k), y.get(k)) {
+                        (Some(p), Some(q)) => walk(p, q, format!("{path}.{k}"), out),
+                        _ => out.push(format!("{path}.{k} (only on one side)")),
+                    }
+                }
+            }
+            (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+                for (i, (p, q)) in x.iter().zip(y).enumerate() {
+                    walk(p, q, format!("{path}[{i}]"), out);
+                }
+            }
+            _ if a != b => out.push(format!("{path}: {a} ≠ {b}")),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk(a, b, String::new(), &mut out);
+    out
+}
+
+fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) -> Value {
     let (s, run) = fly(name, args);
     assert_eq!(s["controller"], kind);
     assert!(
@@ -170,6 +229,7 @@ fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) {
             run.display()
         );
     }
+    s
 }
 
 #[test]
