@@ -120,33 +120,7 @@ pub struct RcSample {
     pub mode_switch: u8,
 }
 
-/// Status bits of [`AttitudeSample::status`].
-pub mod attitude_status {
-    /// The estimate may be used to fly.
-    pub const VALID: u32 = 1 << 0;
-    /// This cycle had no IMU sample in time: propagated on the last gyro.
-    pub const DEGRADED: u32 = 1 << 1;
-    /// The last IMU sample was rejected (NaN, out of range, time going back).
-    pub const INPUT_REJECTED: u32 = 1 << 2;
-    /// ‖b̂‖ reached Δ of sat_Δ (4.4).
-    pub const BIAS_SATURATED: u32 = 1 << 3;
-    /// The magnetometer correction was not applied this cycle.
-    pub const MAG_UNUSED: u32 = 1 << 4;
-    /// The accelerometer correction was not applied this cycle.
-    pub const ACCEL_UNUSED: u32 = 1 << 5;
-    /// The observer (re)started recently; transients are expected.
-    pub const CONVERGING: u32 = 1 << 6;
-    /// The IMU stream fell below `estimator.min_rate_fraction` of its rate
-    /// (or has not yet proven it): VALID is withheld until the stream has
-    /// been back at `estimator.arm_rate_fraction` for `estimator.rate_recover_s`.
-    pub const IMU_STARVED: u32 = 1 << 7;
-    /// The last rate window was below `estimator.arm_rate_fraction` of the
-    /// configured rate: no arming (set whenever IMU_STARVED is).
-    pub const IMU_RATE_LOW: u32 = 1 << 8;
-    /// The IMU samples come without a vehicle calibration (Section 4.2):
-    /// no arming.
-    pub const UNCALIBRATED: u32 = 1 << 9;
-}
+pub use flight_core::flags::attitude_status;
 
 /// The observer's output (4.7)/(4.8), one per IMU sample (or watchdog tick).
 #[repr(C)]
@@ -174,12 +148,7 @@ pub struct AttitudeSample {
     pub rejected_samples: u64,
 }
 
-/// Controller ids of [`ControlSample::controller_id`].
-pub mod controller_id {
-    pub const PD_LIKE: u32 = 0;
-    pub const PID_LIKE: u32 = 1;
-    pub const NESTED: u32 = 2;
-}
+pub use flight_core::flags::controller_id;
 
 /// Flag bits of [`ControlSample::flags`].
 pub mod control_flags {
@@ -274,18 +243,7 @@ pub mod arm_notice {
     ];
 }
 
-/// Flag bits of [`ActuatorSample::flags`].
-pub mod actuator_flags {
-    pub const ARMED: u32 = 1 << 0;
-    /// A motor was limited to [ϖ_min, ϖ_max] by the mixer.
-    pub const SATURATED: u32 = 1 << 1;
-    /// The yaw torque was reduced to keep roll/pitch authority.
-    pub const YAW_REDUCED: u32 = 1 << 2;
-    /// The command was not sent (link error); counted.
-    pub const SEND_FAILED: u32 = 1 << 3;
-    /// The input was stale or invalid: a safe-state command was sent.
-    pub const FAILSAFE: u32 = 1 << 4;
-}
+pub use flight_core::flags::actuator_flags;
 
 /// The actuator's safe-state policy stage, [`ActuatorSample::safe_state`].
 pub mod safe_state {

@@ -12,16 +12,12 @@
 //! - [`config`]: the strict TOML configuration;
 //! - [`sim`]: the simulated Pixhawk's plant and sensors (pure, stepped by its process).
 
+pub mod broad;
 pub mod cli;
 pub mod config;
-pub mod control;
-pub mod estimation;
 pub mod faults;
-pub mod identification;
 pub mod io;
 pub mod link;
-pub mod math;
-pub mod model;
 pub mod params;
 pub mod process;
 pub mod progress;
@@ -29,3 +25,7 @@ pub mod report;
 pub mod runtime;
 pub mod sim;
 pub mod stages;
+
+// The thesis math lives in `flight_core` (services/core); its modules keep
+// their paths here.
+pub use flight_core::{control, estimation, identification, math, model};

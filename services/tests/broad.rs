@@ -7,8 +7,8 @@
 
 use std::path::PathBuf;
 
+use services::broad::{self, Scores};
 use services::config::Config;
-use services::estimation::broad::{self, Scores};
 use services::estimation::ObserverSettings;
 
 /// A cut trial kept in the repository.

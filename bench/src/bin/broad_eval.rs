@@ -10,8 +10,8 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::Parser;
+use services::broad::{self, Recording, Scores};
 use services::config::Config;
-use services::estimation::broad::{self, Recording, Scores};
 use services::estimation::{AttitudeEstimator, MagInput, ObserverSettings};
 use services::math::Vec3;
 

@@ -8,6 +8,7 @@ pub mod controller;
 pub mod estimator;
 pub mod ingest;
 pub mod logger;
+pub mod runner;
 pub mod sim;
 pub mod supervisor;
 pub mod telemetry;

@@ -7,13 +7,13 @@
 //! - [`initial`]: Q̂(0) from one accelerometer + magnetometer sample;
 //! - [`calibration`]: Section 4.2 (gyro/accel bias at rest, the magnetometer
 //!   model (4.11) fitted by (4.13)–(4.15), the correction (4.17));
-//! - [`broad`]: offline evaluation against recordings with optical ground
-//!   truth (the BROAD benchmark's format and error measures).
 //!
-//! Everything here except [`broad`]'s file loading is pure: no I/O, and no
-//! allocation in the per-sample steps.
+//! (The offline evaluation against the BROAD recordings, which reads files,
+//! is `services::broad`.)
+//!
+//! Everything here is pure: no I/O, and no allocation in the per-sample
+//! steps.
 
-pub mod broad;
 pub mod calibration;
 pub mod filters;
 pub mod initial;

@@ -443,7 +443,7 @@ impl RcMapper {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
 
     const TRIM: [u16; 8] = [1500, 1513, 971, 1516, 1000, 1000, 1500, 1500];
 

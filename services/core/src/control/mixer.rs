@@ -22,7 +22,7 @@
 //! `SATURATED`. Non-finite input gives idle (armed) or stopped (disarmed)
 //! motors and `FAILSAFE`. Disarmed, the motors are 0.
 
-use ipc_types::actuator_flags;
+use crate::flags::actuator_flags;
 
 use crate::config::MixerConfig;
 use crate::math::Vec3;
@@ -203,7 +203,7 @@ fn min4(a: &[f64; 4]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
     use proptest::prelude::*;
 
     fn setup(prioritize: bool) -> (Vehicle, Mixer) {

@@ -448,7 +448,7 @@ mod tests {
 
     #[test]
     fn correction_from_config_undoes_the_model() {
-        let c = crate::config::Config::default_config().calibration;
+        let c = crate::test_config::Config::default_config().calibration;
         let corr = MagCorrection::from_config(&c).unwrap();
         let d = distortion_matrix(&c.mag_scale, &c.mag_misalignment_rad);
         let h = Vec3::new(0.1, -0.3, 0.45);

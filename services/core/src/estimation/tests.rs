@@ -5,9 +5,9 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-use crate::config::Config;
 use crate::estimation::observer::{AttitudeEstimator, Estimate, Gains, MagInput, ObserverSettings};
 use crate::math::{Quat, Vec3};
+use crate::test_config::Config;
 
 const G: f64 = 9.81;
 /// m_I of Section 4.3 (NED, gauss).
@@ -368,7 +368,7 @@ fn nan_inputs_never_give_a_nan_estimate() {
 
 #[test]
 fn status_flags_follow_the_inputs() {
-    use ipc_types::attitude_status as st;
+    use crate::flags::attitude_status as st;
     let mut est = start(thesis_settings(), Quat::IDENTITY, Vec3::zeros());
     let a = Vec3::new(0.0, 0.0, -G);
     let m = Vec3::from(M_I);
@@ -431,7 +431,7 @@ fn a_slower_magnetometer_held_between_samples_converges_alike() {
     for _ in 0..1000 {
         e = est.update_with_mag(&Vec3::zeros(), Some(&a), MagInput::Held, 1e-3);
     }
-    assert!(e.status & ipc_types::attitude_status::MAG_UNUSED != 0);
+    assert!(e.status & crate::flags::attitude_status::MAG_UNUSED != 0);
 }
 
 // ---- the robustness extensions (off in default.toml) ----
@@ -604,7 +604,7 @@ fn accel_norm_gate_drops_the_gravity_terms_under_acceleration() {
         Some(&m),
         1e-3,
     );
-    assert_eq!(e.status & ipc_types::attitude_status::ACCEL_UNUSED, 0);
+    assert_eq!(e.status & crate::flags::attitude_status::ACCEL_UNUSED, 0);
     est.reset(&Quat::IDENTITY, &Vec3::zeros());
     let e = est.update(
         &Vec3::zeros(),
@@ -612,7 +612,7 @@ fn accel_norm_gate_drops_the_gravity_terms_under_acceleration() {
         Some(&m),
         1e-3,
     );
-    assert_ne!(e.status & ipc_types::attitude_status::ACCEL_UNUSED, 0);
+    assert_ne!(e.status & crate::flags::attitude_status::ACCEL_UNUSED, 0);
 }
 
 /// Largest tilt error (deg) of `s` on a vehicle with rotor drag `mu_per_s`

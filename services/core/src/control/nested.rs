@@ -151,7 +151,7 @@ impl Nested {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
 
     fn nested() -> Nested {
         let c = Config::default_config().controller;

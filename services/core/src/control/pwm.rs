@@ -69,7 +69,7 @@ impl PwmMap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
     use proptest::prelude::*;
 
     fn map() -> (Vehicle, PwmMap) {

@@ -29,7 +29,7 @@
 //! observer, `config/default.toml` flies with the rotor-drag model, the
 //! yaw-only magnetometer correction and the magnetometer tests.
 
-use ipc_types::attitude_status;
+use crate::flags::attitude_status;
 
 use crate::config::ObserverConfig;
 use crate::estimation::filters::{BodyTurn, LowPass3};
@@ -469,7 +469,7 @@ pub struct Estimate {
     pub bias_rad_s: Vec3,
     /// ω_B − b̂, rad/s (the rate the controllers use).
     pub rate_rad_s: Vec3,
-    /// `ipc_types::attitude_status` bits: BIAS_SATURATED, MAG_UNUSED,
+    /// `crate::flags::attitude_status` bits: BIAS_SATURATED, MAG_UNUSED,
     /// ACCEL_UNUSED (the process adds VALID, DEGRADED, …).
     pub status: u32,
 }

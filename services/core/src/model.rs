@@ -92,7 +92,7 @@ pub fn attitude_rate(q: &crate::math::Quat, omega: &Vec3) -> crate::math::Quat {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
 
     #[test]
     fn hover_speed_balances_weight() {

@@ -105,8 +105,8 @@ impl PidLike {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
     use crate::math::Quat;
+    use crate::test_config::Config;
 
     fn input(q_hat: Quat, rate: Vec3, integrate: bool) -> ControlInput {
         ControlInput {

@@ -220,9 +220,9 @@ impl AttitudeController {
     /// The id of `ipc_types::controller_id` for `ControlSample::controller_id`.
     pub fn controller_id(&self) -> u32 {
         match self {
-            Self::PdLike(_) => ipc_types::controller_id::PD_LIKE,
-            Self::PidLike(_) => ipc_types::controller_id::PID_LIKE,
-            Self::Nested(_) => ipc_types::controller_id::NESTED,
+            Self::PdLike(_) => crate::flags::controller_id::PD_LIKE,
+            Self::PidLike(_) => crate::flags::controller_id::PID_LIKE,
+            Self::Nested(_) => crate::flags::controller_id::NESTED,
         }
     }
 }
@@ -230,7 +230,7 @@ impl AttitudeController {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
 
     fn input(q_hat: Quat, rate: Vec3) -> ControlInput {
         ControlInput {

@@ -7,8 +7,9 @@
 //! the loop).
 
 use super::*;
-use crate::config::{Config, ControllerConfig, MixerConfig};
+use crate::config::{ControllerConfig, MixerConfig};
 use crate::model::{attitude_rate, Vehicle};
+use crate::test_config::Config;
 
 const KINDS: [ControllerKind; 3] = [
     ControllerKind::Pd,

@@ -52,9 +52,9 @@ impl PdLike {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
     use crate::control::ControlInput;
     use crate::math::Quat;
+    use crate::test_config::Config;
 
     #[test]
     fn gains_6_11_and_the_law_6_10() {

@@ -1,0 +1,85 @@
+//! The actuator's output to the autopilot: one MAVLink message per motor
+//! command in the configured backend's form, over a link that is reopened
+//! (at most once a second) when its device goes away.
+
+use crate::config::OutputBackend;
+use crate::link::frame::FrameEncoder;
+use crate::link::messages;
+use crate::link::{Link, LinkUrl};
+use crate::runtime::monotonic_ns;
+use crate::stages::actuator::MotorCommand;
+use crate::stages::rate_target::RateTarget;
+use ipc_types::ControlSample;
+
+use super::super::common::log;
+
+pub struct Sender {
+    pub url: LinkUrl,
+    pub link: Option<Link>,
+    pub encoder: FrameEncoder,
+    pub backend: OutputBackend,
+    pub pwm_min: u16,
+    pub pwm_max: u16,
+    pub target: (u8, u8),
+    pub next_reopen_ns: u64,
+    /// `px4_rates`: body rates and thrust from the stage's decision.
+    pub rates: RateTarget,
+}
+
+impl Sender {
+    /// Sends one command (`ctl`: the control sample it answers, if any);
+    /// reopens the link (at most once a second) after a failure.
+    pub fn send(
+        &mut self,
+        cmd: &MotorCommand,
+        ctl: Option<&ControlSample>,
+        link_reopens: &mut u64,
+    ) -> bool {
+        let now = monotonic_ns();
+        if self.link.is_none() && now >= self.next_reopen_ns {
+            self.next_reopen_ns = now + 1_000_000_000;
+            match Link::open_sender(&self.url) {
+                Ok(l) => {
+                    self.link = Some(l);
+                    *link_reopens += 1;
+                }
+                Err(e) => log("actuator", &e.to_string()),
+            }
+        }
+        let Some(link) = &mut self.link else {
+            return false;
+        };
+        let msg = match self.backend {
+            OutputBackend::Px4ActuatorTarget => messages::set_actuator_control_target(
+                cmd.sensor_time_us,
+                &cmd.pwm_us,
+                self.pwm_min,
+                self.pwm_max,
+                self.target.0,
+                self.target.1,
+            ),
+            OutputBackend::ArdupilotRcOverride => {
+                messages::rc_channels_override(&cmd.pwm_us, self.target.0, self.target.1)
+            }
+            OutputBackend::Px4Rates => {
+                let r = self.rates.command(&cmd.sample, ctl);
+                messages::set_attitude_target_rates(
+                    (cmd.sensor_time_us / 1000) as u32,
+                    r.rate_rad_s,
+                    r.thrust,
+                    self.target.0,
+                    self.target.1,
+                )
+            }
+        };
+        match link.send(self.encoder.encode(&msg)) {
+            Ok(()) => true,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => false,
+            Err(_) => {
+                // The device went away (unplugged): reopen later.
+                self.link = None;
+                false
+            }
+        }
+    }
+}

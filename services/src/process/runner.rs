@@ -1,0 +1,183 @@
+//! The one loop of every pipeline stage process (estimator, controller,
+//! actuator): configuration, signals, CPU placement and priority, the
+//! iceoryx2 node, the wake-up topic and the output topic, the status file —
+//! and, per wake-up, the stage's side inputs, its inputs and its output.
+//!
+//! A stage declares what it reads and writes ([`Stage::Input`],
+//! [`Stage::Output`]), how queued inputs are taken ([`Take`]), when it must
+//! run without input (its watchdog or failsafe deadline, [`Stage::wake_by_ns`])
+//! and its steps; the runner owns everything else, so the three processes
+//! cannot drift apart in how they wait, count errors or report.
+
+use std::time::Duration;
+
+use iceoryx2::prelude::{ipc, Node};
+use ipc_types::{TopicPublisher, TopicSample, TopicSubscriber};
+use serde::Serialize;
+
+use super::common::{log, ProcessArgs, StatusFile};
+use crate::cli::CliError;
+use crate::config::{Config, ProcessPlacement};
+use crate::runtime::{self, monotonic_ns};
+
+/// How the queued inputs of one wake-up are handed to the stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Take {
+    /// Every sample in order (the estimator integrates each IMU sample).
+    Each,
+    /// Only the newest; older ones are counted in `skipped_samples` (a
+    /// controller acts on the newest attitude, a stale one is worthless).
+    Newest,
+}
+
+/// What the runner counts for every stage (in its status file beside the
+/// stage's own counters).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RunCounters {
+    pub receive_errors: u64,
+    pub publish_errors: u64,
+    /// iceoryx2 reported the input's publisher dead.
+    pub publisher_dead_events: u64,
+    /// Inputs skipped because a newer one was queued ([`Take::Newest`]).
+    pub skipped_samples: u64,
+}
+
+impl RunCounters {
+    /// Counts a failed read; the first few are logged (a corrupt peer must
+    /// not flood the log at 1 kHz).
+    pub fn receive_error(&mut self, role: &str, e: &dyn std::fmt::Display) {
+        self.receive_errors += 1;
+        if self.receive_errors < 10 {
+            log(role, &e.to_string());
+        }
+    }
+}
+
+/// One pipeline stage as a process. Methods other than [`Stage::open`] and
+/// [`Stage::status`] run inside the 1 kHz cycle: no allocation, no logging
+/// except on rare events.
+pub trait Stage: Sized {
+    /// The process's role (log prefix, node name, status `role`).
+    const ROLE: &'static str;
+    /// The topic that wakes the stage.
+    type Input: TopicSample;
+    /// The topic it publishes, one sample per step that returns one.
+    type Output: TopicSample;
+    /// The stage's own status-file fields.
+    type Status: Serialize;
+    const TAKE: Take;
+
+    /// Queue length of the input subscription.
+    fn input_buffer() -> usize;
+    /// `[processes.<role>]`: core and priority.
+    fn placement(config: &Config) -> &ProcessPlacement;
+    /// Builds the stage and opens its side inputs (polled topics, links).
+    fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError>;
+    /// The latest time the stage must run even without input (watchdog,
+    /// failsafe); `now_ns` + an idle period when it has none.
+    fn wake_by_ns(&self, now_ns: u64) -> u64;
+    /// Side inputs, read at every wake-up, never waited on (parameters, RC,
+    /// read-back).
+    fn poll(&mut self, counters: &mut RunCounters);
+    /// One input (`skipped` older ones dropped before it); the output to
+    /// publish, stamped with the stage's hop time.
+    fn on_input(&mut self, input: &Self::Input, skipped: usize) -> Option<Self::Output>;
+    /// After the inputs of a wake-up (`got`: there was at least one;
+    /// `wake_by_ns`: the deadline this wait had): the watchdog's or the
+    /// failsafe's output when the deadline passed without input.
+    fn after_inputs(&mut self, got: bool, wake_by_ns: u64) -> Option<Self::Output>;
+    /// The stage's status fields, brought up to date.
+    fn status(&mut self) -> &Self::Status;
+}
+
+/// The status file: role, the runner's counters, the stage's fields.
+#[derive(Serialize)]
+struct StatusDoc<'a, T: Serialize> {
+    role: &'static str,
+    #[serde(flatten)]
+    run: &'a RunCounters,
+    #[serde(flatten)]
+    stage: &'a T,
+}
+
+/// Runs stage `S` as this process until SIGINT/SIGTERM.
+pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
+    let config = args.load_config()?;
+    runtime::signals::install();
+    for w in runtime::rt::apply(S::placement(&config)).warnings {
+        log(S::ROLE, &w);
+    }
+    let instance = config.instance();
+    let (node, _) = runtime::node::create(&format!("{}-{}", S::ROLE, std::process::id()))
+        .map_err(|e| CliError::Runtime(e.to_string()))?;
+    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+    let wake = config.pipeline.wake.into();
+    let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::input_buffer(), wake)
+        .map_err(rt)?;
+    let output = TopicPublisher::<S::Output>::open_with(&node, &instance, wake).map_err(rt)?;
+    let mut stage = S::open(&config, &node)?;
+    let mut counters = RunCounters::default();
+    let mut status_file = StatusFile::new(args.status_file.as_deref());
+    let publish = |out: Option<S::Output>, counters: &mut RunCounters| {
+        if let Some(out) = out {
+            if output.publish(&out).is_err() {
+                counters.publish_errors += 1;
+            }
+        }
+    };
+
+    while !runtime::signals::stop_requested() {
+        let now = monotonic_ns();
+        let wake_by_ns = stage.wake_by_ns(now);
+        let woke = input
+            .wait(Duration::from_nanos(wake_by_ns.saturating_sub(now)))
+            .map_err(rt)?;
+        if woke.publisher_dead {
+            counters.publisher_dead_events += 1;
+            log(
+                S::ROLE,
+                &format!("the publisher of {} died", input.service()),
+            );
+        }
+        stage.poll(&mut counters);
+        let mut got = false;
+        match S::TAKE {
+            Take::Each => loop {
+                match input.receive() {
+                    Ok(Some(s)) => {
+                        got = true;
+                        let out = stage.on_input(&s, 0);
+                        publish(out, &mut counters);
+                    }
+                    Ok(None) => break,
+                    Err(e) => counters.receive_error(S::ROLE, &e),
+                }
+            },
+            Take::Newest => match input.latest() {
+                Ok(Some((s, skipped))) => {
+                    got = true;
+                    counters.skipped_samples += skipped as u64;
+                    let out = stage.on_input(&s, skipped);
+                    publish(out, &mut counters);
+                }
+                Ok(None) => {}
+                Err(e) => counters.receive_error(S::ROLE, &e),
+            },
+        }
+        let out = stage.after_inputs(got, wake_by_ns);
+        publish(out, &mut counters);
+        let doc = StatusDoc {
+            role: S::ROLE,
+            run: &counters,
+            stage: stage.status(),
+        };
+        status_file.maybe_write(monotonic_ns(), &doc);
+    }
+    let doc = StatusDoc {
+        role: S::ROLE,
+        run: &counters,
+        stage: stage.status(),
+    };
+    status_file.write(monotonic_ns(), &doc);
+    Ok(())
+}
