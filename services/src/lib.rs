@@ -17,7 +17,6 @@ pub mod cli;
 pub mod config;
 pub mod faults;
 pub mod io;
-pub mod link;
 pub mod params;
 pub mod process;
 pub mod progress;
@@ -29,3 +28,5 @@ pub mod stages;
 // The thesis math lives in `flight_core` (services/core); its modules keep
 // their paths here.
 pub use flight_core::{control, estimation, identification, math, model};
+// The MAVLink link is `flight_link` (services/link).
+pub use flight_link as link;

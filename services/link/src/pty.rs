@@ -85,7 +85,7 @@ impl Pty {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::{Link, LinkUrl};
+    use crate::{Link, LinkUrl};
     use std::time::Duration;
 
     #[test]

@@ -247,12 +247,12 @@ impl LinkSigning {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::frame::{FrameEncoder, FrameParser};
+    use crate::frame::{FrameEncoder, FrameParser};
     use mavlink::dialects::common::MavMessage;
     use mavlink::Message as _;
 
     fn param_set(v: f32) -> MavMessage {
-        crate::link::messages::param_set("ATT_PD_ALPHA", v, 1, 1)
+        crate::messages::param_set("ATT_PD_ALPHA", v, 1, 1)
     }
 
     fn signed(sender: &mut LinkSigning, enc: &mut FrameEncoder, m: &MavMessage) -> Vec<u8> {
