@@ -77,6 +77,12 @@ fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
         bounds_deg,
         &["--controller", kind],
     );
+    assert_matches_recording(kind, s);
+}
+
+/// `s` equals `tests/data/lockstep/<kind>.json` in every field that is not
+/// wall-clock time.
+fn assert_matches_recording(kind: &str, s: Value) {
     let golden = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../tests/data/lockstep")
         .join(format!("{kind}.json"));
@@ -230,6 +236,35 @@ fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) -> 
         );
     }
     s
+}
+
+#[test]
+fn every_wait_strategy_flies_the_recorded_flight() {
+    // `pipeline.wait` changes when a stage looks at its input, never what it
+    // computes: spinning stages (priorities falling along the chain, so a
+    // spinner never holds off its producer on the shared core) fly the
+    // recorded PD flight exactly. A spinner that starved its producer
+    // would stall the lockstep flight instead.
+    let s = check_flight(
+        "fly-spin-then-block",
+        "pd",
+        [3.0, 5.0, 2.0],
+        &[
+            "--controller",
+            "pd",
+            "--set",
+            "pipeline.wait=\"spin_then_block\"",
+            "--set",
+            "processes.ingest.priority=84",
+            "--set",
+            "processes.estimator.priority=83",
+            "--set",
+            "processes.controller.priority=82",
+            "--set",
+            "processes.actuator.priority=81",
+        ],
+    );
+    assert_matches_recording("pd", s);
 }
 
 #[test]

@@ -629,22 +629,36 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// pending notifications (a listener left with pending events would make
     /// every later wait return at once).
     pub fn wait(&self, timeout: Duration) -> Result<Wake, TopicError> {
+        self.wait_readable(timeout)?;
+        if self.bell.is_some() {
+            return Ok(Wake {
+                samples: self.has_samples()?,
+                publisher_dead: false,
+            });
+        }
+        self.drain_events()
+    }
+
+    /// Sleeps until a sample is queued or notified, or `timeout` passes,
+    /// without consuming the notifications: the caller handles the samples
+    /// first and calls [`drain_events`](Self::drain_events) after (off the
+    /// latency path), then checks [`has_samples`](Self::has_samples) before
+    /// the next wait, since a notification drained late may belong to a
+    /// sample still queued.
+    pub fn wait_readable(&self, timeout: Duration) -> Result<(), TopicError> {
         if let Some(bell) = &self.bell {
             let seen = bell.seq();
             if !self.has_samples()? {
                 bell.wait(seen, timeout);
             }
-            return Ok(Wake {
-                samples: self.has_samples()?,
-                publisher_dead: false,
-            });
+            return Ok(());
         }
         // Not the listener's own timed_wait: it hands the timeout to
         // SO_RCVTIMEO, which has the kernel tick's resolution (a 1.5 ms
         // watchdog deadline woke 4–8 ms late here) and where zero means
         // "wait forever" (a deadline already due blocked until the next
         // sample). ppoll on the listener's descriptor has a high-resolution
-        // timer; then every pending notification is collected.
+        // timer.
         if timeout >= Duration::from_micros(1) {
             use iceoryx2::prelude::FileDescriptorBased;
             // SAFETY: the descriptor stays open as long as the listener.
@@ -662,7 +676,7 @@ impl<T: TopicSample> TopicSubscriber<T> {
             // EINTR (SIGTERM on shutdown) just ends the wait early.
             unsafe { libc::ppoll(&mut p, 1, &ts, core::ptr::null()) };
         }
-        self.drain_events()
+        Ok(())
     }
 
     /// Consumes pending notifications without sleeping.

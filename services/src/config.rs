@@ -81,6 +81,25 @@ pub struct PipelineConfig {
     /// service) or `"futex"` (a futex doorbell in shared memory: fewer
     /// syscalls per hop; see ipc_types::doorbell and the latency report).
     pub wake: WakeConfig,
+    /// How a pipeline stage waits for its input (Aeron's idle strategies):
+    /// `"block"` sleeps in the kernel; `"spin_then_block"` sleeps until
+    /// `spin_window_us` before the input is due (one IMU period after the
+    /// last), spins until that long after, then sleeps again (needs
+    /// priorities that fall along the chain on a shared core, so a spinning
+    /// stage never holds off its producer); `"spin"` never sleeps (needs a
+    /// core of its own for each stage).
+    pub wait: WaitConfig,
+    /// Half-width of the spin window of `spin_then_block`, µs.
+    pub spin_window_us: f64,
+}
+
+/// `pipeline.wait`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitConfig {
+    Block,
+    SpinThenBlock,
+    Spin,
 }
 
 /// `pipeline.wake`.
@@ -516,6 +535,16 @@ impl Config {
             v.fail("pipeline.instance", "use 1–64 characters of [A-Za-z0-9_-]");
         }
         v.range("pipeline.imu_rate_hz", c.pipeline.imu_rate_hz, 50.0, 8000.0);
+        let period_us = 1e6 / c.pipeline.imu_rate_hz;
+        v.range(
+            "pipeline.spin_window_us",
+            c.pipeline.spin_window_us,
+            1.0,
+            0.25 * period_us,
+        );
+        for problem in wait_placement_problems(&c.pipeline, &c.processes) {
+            v.fail("pipeline.wait", &problem);
+        }
 
         let ve = &c.vehicle;
         v.range("vehicle.mass_kg", ve.mass_kg, 0.05, 100.0);
@@ -1008,6 +1037,53 @@ pub(crate) struct Checks {
     pub problems: Vec<String>,
 }
 
+/// Why `pipeline.wait` cannot run with these placements: a spinning stage
+/// on its producer's core must have a lower priority than the producer (a
+/// SCHED_FIFO spinner of equal or higher priority would hold it off, and the
+/// input it spins for could never be produced); `spin` needs each pipeline
+/// stage pinned to a core of its own (a stage that never sleeps starves
+/// whatever shares its core).
+fn wait_placement_problems(p: &PipelineConfig, procs: &ProcessesConfig) -> Vec<String> {
+    let chain = [
+        ("ingest", &procs.ingest),
+        ("estimator", &procs.estimator),
+        ("controller", &procs.controller),
+        ("actuator", &procs.actuator),
+    ];
+    let mut out = Vec::new();
+    match p.wait {
+        WaitConfig::Block => {}
+        WaitConfig::SpinThenBlock => {
+            for pair in chain.windows(2) {
+                let ((pn, prod), (cn, cons)) = (pair[0], pair[1]);
+                let shared = prod.core >= 0 && prod.core == cons.core;
+                if shared && cons.priority >= prod.priority {
+                    out.push(format!(
+                        "\"spin_then_block\" needs processes.{cn}.priority below processes.{pn}.priority on their shared core {} (now {} and {})",
+                        prod.core, cons.priority, prod.priority
+                    ));
+                }
+            }
+        }
+        WaitConfig::Spin => {
+            for (i, (n, pl)) in chain.iter().enumerate() {
+                let shared = chain[..i].iter().find(|(_, o)| o.core == pl.core);
+                if pl.core < 0 {
+                    out.push(format!(
+                        "\"spin\" needs processes.{n}.core set (a core of its own)"
+                    ));
+                } else if let Some((o, _)) = shared {
+                    out.push(format!(
+                        "\"spin\" needs a core per stage: processes.{n}.core and processes.{o}.core are both {}",
+                        pl.core
+                    ));
+                }
+            }
+        }
+    }
+    out
+}
+
 impl Checks {
     pub fn fail(&mut self, key: &str, msg: &str) {
         self.problems.push(format!("{key}: {msg}"));
@@ -1243,6 +1319,48 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(err.contains("controller.pd.alpha"), "{err}");
+    }
+
+    #[test]
+    fn a_wait_strategy_that_would_starve_a_stage_is_refused() {
+        let with = |sets: &[&str]| {
+            Config::default_config()
+                .with_overrides(&sets.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+        };
+        // The default placement: the four stages at one priority on core 1.
+        let err = with(&["pipeline.wait=\"spin_then_block\""])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("pipeline.wait")
+                && err.contains("processes.estimator.priority below processes.ingest.priority"),
+            "{err}"
+        );
+        let chain = [
+            "pipeline.wait=\"spin_then_block\"",
+            "processes.ingest.priority=84",
+            "processes.estimator.priority=83",
+            "processes.controller.priority=82",
+            "processes.actuator.priority=81",
+        ];
+        assert_eq!(
+            with(&chain).unwrap().pipeline.wait,
+            WaitConfig::SpinThenBlock
+        );
+        let err = with(&["pipeline.wait=\"spin\""]).unwrap_err().to_string();
+        assert!(err.contains("a core per stage"), "{err}");
+        let own_cores = [
+            "pipeline.wait=\"spin\"",
+            "processes.ingest.core=0",
+            "processes.estimator.core=1",
+            "processes.controller.core=2",
+            "processes.actuator.core=3",
+        ];
+        assert_eq!(with(&own_cores).unwrap().pipeline.wait, WaitConfig::Spin);
+        let err = with(&["pipeline.spin_window_us=600"])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("pipeline.spin_window_us"), "{err}");
     }
 
     #[test]

@@ -128,6 +128,30 @@ impl Transport {
     }
 }
 
+/// Priorities falling along the chain on the pipeline's core: a woken
+/// consumer runs when its producer blocks, and a spinning consumer never
+/// holds off its producer.
+const CHAIN_BLOCK: &[&str] = &[
+    "processes.ingest.priority=84",
+    "processes.estimator.priority=83",
+    "processes.controller.priority=82",
+    "processes.actuator.priority=81",
+];
+const CHAIN_SPIN_THEN_BLOCK: &[&str] = &[
+    "processes.ingest.priority=84",
+    "processes.estimator.priority=83",
+    "processes.controller.priority=82",
+    "processes.actuator.priority=81",
+    "pipeline.wait=\"spin_then_block\"",
+];
+const SPIN_OWN_CORES: &[&str] = &[
+    "processes.ingest.core=1",
+    "processes.estimator.core=2",
+    "processes.controller.core=3",
+    "processes.actuator.core=4",
+    "pipeline.wait=\"spin\"",
+];
+
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 struct Variant {
     transport: Transport,
@@ -827,6 +851,39 @@ fn report(
     }
     let _ = writeln!(
         s,
+        "\n## Wait strategies (`pipeline.wait`), pinned, idle\n\n| strategy | e2e p50 µs | p99 | per hop p50 (→ estimator / → controller / → actuator sent) | ready p50 | pipeline CPU % of a core |\n|---|---|---|---|---|---|"
+    );
+    for r in results.iter().filter(|r| {
+        r.variant.transport == Transport::IoxEvent && r.variant.realtime && !r.variant.hog
+    }) {
+        let strategy = match r.variant.name {
+            "" => "block (default: equal priorities)",
+            "chain-block" => "block, priorities falling along the chain",
+            "chain-spin_then_block" => "spin_then_block, priorities falling along the chain",
+            "spin-own-cores" => "spin, a core per stage",
+            other => other,
+        };
+        let _ = writeln!(
+            s,
+            "| {strategy} | {:.1} | {:.1} | {:.1} / {:.1} / {:.1} | {:.1} | {:.1} |",
+            us(&r.e2e, 0.5),
+            us(&r.e2e, 0.99),
+            us(&r.hops[hop::ESTIMATOR], 0.5),
+            us(&r.hops[hop::CONTROLLER], 0.5),
+            us(&r.hops[hop::ACTUATOR], 0.5),
+            us(&r.ready, 0.5),
+            r.cpu_pct
+        );
+    }
+    if runtime::rt::num_cpus_online() < 5 {
+        let _ = writeln!(
+            s,
+            "\n`spin` was not run: it needs a core per stage and one for the stand-in autopilot (5), this machine has {}.",
+            runtime::rt::num_cpus_online()
+        );
+    }
+    let _ = writeln!(
+        s,
         "\n## The link\n\nThe serial round trip above (IMU frame written by the stand-in autopilot → its motor command read back, over the pseudo-terminal) has no byte time: a pty moves 200–400 k frames/s. A real 921600-baud UART carries 92 160 B/s: a 74-byte HIGHRES_IMU takes 0.80 ms and a 55-byte SET_ACTUATOR_CONTROL_TARGET 0.60 ms on the wire, so at most ~1245 IMU frames per second fit, and the round trip gains ≥ 1.4 ms.\n"
     );
     let _ = writeln!(
@@ -919,6 +976,27 @@ fn main() {
                 });
             }
         }
+    }
+    // pipeline.wait: the strategies need priorities that fall along the
+    // chain on the shared core (the config refuses spin_then_block without);
+    // "block" under the same priorities separates their effect from the
+    // strategy's. "spin" needs a core per stage (five here with the
+    // stand-in autopilot): it runs only where the machine has them.
+    let spin_cores = runtime::rt::num_cpus_online() >= 5;
+    for (tweak, name) in [
+        (CHAIN_BLOCK, "chain-block"),
+        (CHAIN_SPIN_THEN_BLOCK, "chain-spin_then_block"),
+    ]
+    .into_iter()
+    .chain(spin_cores.then_some((SPIN_OWN_CORES, "spin-own-cores")))
+    {
+        variants.push(Variant {
+            transport: Transport::IoxEvent,
+            realtime: true,
+            hog: false,
+            tweak,
+            name,
+        });
     }
     let long = args.long.then(|| {
         eprintln!("long run: 600 s of (a), pinned + FIFO, idle…");

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
 use crate::cli::CliError;
-use crate::config::{Config, ProcessPlacement};
+use crate::config::{Config, ProcessPlacement, WaitConfig};
 use crate::runtime::{self, monotonic_ns};
 
 /// How the queued inputs of one wake-up are handed to the stage.
@@ -40,6 +40,10 @@ pub struct RunCounters {
     pub publisher_dead_events: u64,
     /// Inputs skipped because a newer one was queued ([`Take::Newest`]).
     pub skipped_samples: u64,
+    /// `spin_then_block`: inputs found while spinning, and spin windows that
+    /// passed without one (then the stage blocked).
+    pub spin_hits: u64,
+    pub spin_misses: u64,
 }
 
 impl RunCounters {
@@ -90,6 +94,85 @@ pub trait Stage: Sized {
     fn status(&mut self) -> &Self::Status;
 }
 
+/// `pipeline.wait`: how the runner waits for the next input.
+struct Waiter {
+    wait: WaitConfig,
+    period_ns: u64,
+    window_ns: u64,
+    /// When the last input was found (its successor is due a period later).
+    last_input_ns: Option<u64>,
+}
+
+impl Waiter {
+    fn new(config: &Config) -> Self {
+        Self {
+            wait: config.pipeline.wait,
+            period_ns: (1e9 / config.pipeline.imu_rate_hz) as u64,
+            window_ns: (config.pipeline.spin_window_us * 1e3) as u64,
+            last_input_ns: None,
+        }
+    }
+
+    /// Returns when an input is queued or `wake_by_ns` has come. The
+    /// notifications are left for the runner to drain after the step.
+    fn wait<T: TopicSample>(
+        &self,
+        input: &TopicSubscriber<T>,
+        wake_by_ns: u64,
+        counters: &mut RunCounters,
+    ) -> Result<(), ipc_types::TopicError> {
+        let sleep = |until: u64| {
+            let now = monotonic_ns();
+            input.wait_readable(Duration::from_nanos(until.saturating_sub(now)))
+        };
+        match self.wait {
+            WaitConfig::Block => sleep(wake_by_ns),
+            WaitConfig::Spin => {
+                spin(input, wake_by_ns)?;
+                Ok(())
+            }
+            WaitConfig::SpinThenBlock => {
+                // Spin only around the input's expected arrival; when inputs
+                // stop, the window passes and the stage blocks until its
+                // deadline.
+                if let Some(last) = self.last_input_ns {
+                    let due = last + self.period_ns;
+                    let (from, to) = (due.saturating_sub(self.window_ns), due + self.window_ns);
+                    if monotonic_ns() < to {
+                        sleep(from.min(wake_by_ns))?;
+                        if input.has_samples()? {
+                            return Ok(());
+                        }
+                        if spin(input, to.min(wake_by_ns))? {
+                            counters.spin_hits += 1;
+                            return Ok(());
+                        }
+                        counters.spin_misses += 1;
+                    }
+                }
+                sleep(wake_by_ns)
+            }
+        }
+    }
+}
+
+/// Busy-waits (a shared-memory read per turn, no syscall) until an input is
+/// queued (true) or `until_ns` has come (false).
+fn spin<T: TopicSample>(
+    input: &TopicSubscriber<T>,
+    until_ns: u64,
+) -> Result<bool, ipc_types::TopicError> {
+    loop {
+        if input.has_samples()? {
+            return Ok(true);
+        }
+        if monotonic_ns() >= until_ns {
+            return Ok(false);
+        }
+        std::hint::spin_loop();
+    }
+}
+
 /// The status file: role, the runner's counters, the stage's fields.
 #[derive(Serialize)]
 struct StatusDoc<'a, T: Serialize> {
@@ -126,19 +209,15 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
         }
     };
 
+    let mut waiter = Waiter::new(&config);
     while !runtime::signals::stop_requested() {
-        let now = monotonic_ns();
-        let wake_by_ns = stage.wake_by_ns(now);
-        let woke = input
-            .wait(Duration::from_nanos(wake_by_ns.saturating_sub(now)))
-            .map_err(rt)?;
-        if woke.publisher_dead {
-            counters.publisher_dead_events += 1;
-            log(
-                S::ROLE,
-                &format!("the publisher of {} died", input.service()),
-            );
+        let wake_by_ns = stage.wake_by_ns(monotonic_ns());
+        // An input already queued (its notification drained with the last
+        // step's) is taken without waiting.
+        if !input.has_samples().map_err(rt)? {
+            waiter.wait(&input, wake_by_ns, &mut counters).map_err(rt)?;
         }
+        let found_ns = monotonic_ns();
         stage.poll(&mut counters);
         let mut got = false;
         match S::TAKE {
@@ -164,8 +243,20 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
                 Err(e) => counters.receive_error(S::ROLE, &e),
             },
         }
+        if got {
+            waiter.last_input_ns = Some(found_ns);
+        }
         let out = stage.after_inputs(got, wake_by_ns);
         publish(out, &mut counters);
+        // The step's output is out: now the notifications (off the latency
+        // path; `ipc_cost` measures 2.3 µs for an empty drain).
+        if input.drain_events().map_err(rt)?.publisher_dead {
+            counters.publisher_dead_events += 1;
+            log(
+                S::ROLE,
+                &format!("the publisher of {} died", input.service()),
+            );
+        }
         let doc = StatusDoc {
             role: S::ROLE,
             run: &counters,
