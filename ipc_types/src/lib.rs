@@ -5,6 +5,7 @@
 //! iceoryx2's shared memory and read in place by every subscriber.
 
 pub mod doorbell;
+pub mod graph;
 pub mod samples;
 pub mod topics;
 

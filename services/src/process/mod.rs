@@ -73,3 +73,28 @@ pub fn main_as(role: &str) -> std::process::ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::runner::Stage;
+    use ipc_types::graph::{node, WakeSource};
+    use ipc_types::TopicSample;
+
+    fn declared_as_in_the_graph<S: Stage>() {
+        let n = node(S::ROLE).unwrap_or_else(|| panic!("{} is not in the graph", S::ROLE));
+        assert_eq!(
+            n.wakes_on,
+            WakeSource::Topic(<S::Input as TopicSample>::TOPIC),
+            "{}",
+            S::ROLE
+        );
+        assert_eq!(n.writes, [<S::Output as TopicSample>::TOPIC], "{}", S::ROLE);
+    }
+
+    #[test]
+    fn the_stages_are_the_declared_graph() {
+        declared_as_in_the_graph::<super::estimator::EstimatorProcess>();
+        declared_as_in_the_graph::<super::controller::ControllerProcess>();
+        declared_as_in_the_graph::<super::actuator::ActuatorProcess>();
+    }
+}
