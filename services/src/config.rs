@@ -1037,6 +1037,36 @@ pub(crate) struct Checks {
     pub problems: Vec<String>,
 }
 
+/// The simulated Pixhawk is built from these sections.
+impl crate::sim::SimParams for Config {
+    fn sim(&self) -> &crate::sim::SimConfig {
+        &self.sim
+    }
+    fn vehicle(&self) -> &VehicleConfig {
+        &self.vehicle
+    }
+    fn pwm(&self) -> &PwmConfig {
+        &self.pwm
+    }
+    fn rc(&self) -> &RcConfig {
+        &self.rc
+    }
+    fn mixer(&self) -> &MixerConfig {
+        &self.mixer
+    }
+    fn px4_rate_gains(&self) -> crate::sim::Px4RateGains {
+        let a = &self.autopilot;
+        crate::sim::Px4RateGains {
+            rate_p: a.rate_p,
+            rate_i: a.rate_i,
+            rate_d: a.rate_d,
+            rate_int_lim: a.rate_int_lim,
+            rate_d_cutoff_hz: a.rate_d_cutoff_hz,
+            thr_mdl_fac: a.thr_mdl_fac,
+        }
+    }
+}
+
 /// Why `pipeline.wait` cannot run with these placements: a spinning stage
 /// on its producer's core must have a lower priority than the producer (a
 /// SCHED_FIFO spinner of equal or higher priority would hold it off, and the
@@ -1361,6 +1391,24 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("pipeline.spin_window_us"), "{err}");
+    }
+
+    #[test]
+    fn the_sim_section_is_checked_by_validate_sim_and_the_simulator() {
+        // The loader leaves `[sim]` to the simulator (a real vehicle's file
+        // never fails on it); `validate_sim` and the simulator name the key.
+        let c = Config::from_toml_str("base = \"default\"\n[sim.imu]\nrate_hz = 20.0\n", "t.toml")
+            .unwrap();
+        let err = c.validate_sim().join("\n");
+        assert!(err.contains("sim.imu.rate_hz"), "{err}");
+        assert!(crate::sim::Simulator::new(&c).is_err());
+        let c = Config::from_toml_str(
+            "base = \"default\"\n[sim]\nfaults = [{ start_s = 1.0, duration_s = 0.0, effect = { kind = \"nan\", sensor = \"gyro\" } }]\n",
+            "t.toml",
+        )
+        .unwrap();
+        let err = c.validate_sim().join("\n");
+        assert!(err.contains("sim.faults[0].duration_s"), "{err}");
     }
 
     #[test]

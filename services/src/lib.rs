@@ -22,7 +22,6 @@ pub mod process;
 pub mod progress;
 pub mod report;
 pub mod runtime;
-pub mod sim;
 pub mod stages;
 
 // The thesis math lives in `flight_core` (services/core); its modules keep
@@ -30,3 +29,5 @@ pub mod stages;
 pub use flight_core::{control, estimation, identification, math, model};
 // The MAVLink link is `flight_link` (services/link).
 pub use flight_link as link;
+// The simulated vehicle is `flight_sim` (services/sim).
+pub use flight_sim as sim;

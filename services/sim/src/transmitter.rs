@@ -13,7 +13,7 @@
 //! pitch or yaw: those are the reference steps under test.
 
 use super::config::{Keyframe, PilotConfig, ScriptConfig, TransmitterConfig};
-use crate::config::{RcChannel, RcConfig};
+use flight_core::config::{RcChannel, RcConfig};
 
 /// Number of channels of RC_CHANNELS.
 pub const RC_CHANNELS: usize = 18;
@@ -339,7 +339,7 @@ impl VirtualPilot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
 
     fn default_script() -> (Script, Config) {
         let c = Config::default_config();

@@ -22,10 +22,10 @@
 //! saturation handling included) on the physical torque and thrust that the
 //! normalised values stand for.
 
-use crate::config::Config;
-use crate::control::{Mixer, PwmMap};
-use crate::math::Vec3;
-use crate::model::Vehicle;
+use crate::SimParams;
+use flight_core::control::{Mixer, PwmMap};
+use flight_core::math::Vec3;
+use flight_core::model::Vehicle;
 
 /// PX4's i_factor scale: the integral slows for rate errors near 400 °/s.
 const I_FACTOR_RATE_RAD_S: f64 = 400.0 * core::f64::consts::PI / 180.0;
@@ -61,6 +61,18 @@ pub struct RateSetpoint {
     pub thrust: f64,
 }
 
+/// PX4's multicopter rate controller parameters (MC_ROLLRATE_P … and
+/// THR_MDL_FAC), the `[autopilot]` keys of the same names.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Px4RateGains {
+    pub rate_p: [f64; 3],
+    pub rate_i: [f64; 3],
+    pub rate_d: [f64; 3],
+    pub rate_int_lim: [f64; 3],
+    pub rate_d_cutoff_hz: f64,
+    pub thr_mdl_fac: f64,
+}
+
 pub struct Px4RateController {
     p: Vec3,
     i: Vec3,
@@ -77,9 +89,9 @@ pub struct Px4RateController {
 }
 
 impl Px4RateController {
-    pub fn new(c: &Config) -> Self {
-        let v = Vehicle::from_config(&c.vehicle);
-        let a = &c.autopilot;
+    pub fn new<C: SimParams + ?Sized>(c: &C) -> Self {
+        let v = Vehicle::from_config(c.vehicle());
+        let a = c.px4_rate_gains();
         Self {
             p: Vec3::from(a.rate_p),
             i: Vec3::from(a.rate_i),
@@ -88,8 +100,8 @@ impl Px4RateController {
             d_time_constant_s: 1.0 / (core::f64::consts::TAU * a.rate_d_cutoff_hz),
             thr_mdl_fac: a.thr_mdl_fac,
             units: NormalisedUnits::of(&v),
-            mixer: Mixer::new(&v, &c.mixer),
-            pwm: PwmMap::new(&c.pwm, &v),
+            mixer: Mixer::new(&v, c.mixer()),
+            pwm: PwmMap::new(c.pwm(), &v),
             integral: Vec3::zeros(),
             previous_rate: None,
             angular_accel: Vec3::zeros(),
@@ -173,6 +185,7 @@ pub fn thrust_model(t: f64, f: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_config::Config;
 
     #[test]
     fn units_of_this_vehicle() {

@@ -25,7 +25,7 @@ use rand::Rng;
 
 use super::config::{ImuConfig, MagConfig};
 use super::noise::{normal3, rng_for, stream};
-use crate::math::{Mat3, Quat, Vec3};
+use flight_core::math::{Mat3, Quat, Vec3};
 
 /// Standard gravity: the unit of the accelerometer's g and µg.
 pub const STANDARD_GRAVITY_M_S2: f64 = 9.80665;
@@ -111,7 +111,7 @@ pub fn adc(x: &Vec3, lsb: f64, range: f64) -> Vec3 {
 }
 
 // D of (4.11): the one formula, shared with the calibration that inverts it.
-pub use crate::estimation::calibration::distortion_matrix;
+pub use flight_core::estimation::calibration::distortion_matrix;
 
 /// Spin direction seen in the body frame (motors 1, 2 counter-clockwise
 /// from above, model.rs), for the sense of the imbalance vector.
@@ -303,7 +303,7 @@ impl Magnetometer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
 
     #[test]
     fn biquad_is_a_unit_gain_butterworth() {

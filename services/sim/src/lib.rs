@@ -29,25 +29,46 @@ pub mod sensors;
 pub mod transmitter;
 
 #[cfg(test)]
+mod test_config;
+#[cfg(test)]
 mod tests;
 
 use rand::rngs::StdRng;
 use rand::Rng;
 
 pub use config::{Keyframe, SimConfig};
+pub use px4_rate::Px4RateGains;
+
 pub use faults::{Fault, FaultKind, SensorKind};
+use flight_core::config::{MixerConfig, PwmConfig, RcConfig, VehicleConfig};
 pub use plant::{PlantParams, PlantState};
 pub use transmitter::{Axis, Phase, PhaseKind, Script, Sticks, RC_CHANNELS};
 
-use crate::config::Config;
-use crate::control::PwmMap;
-use crate::math::{Quat, Vec3};
-use crate::model::Vehicle;
 use faults::{FaultEffects, FaultSet};
+use flight_core::control::PwmMap;
+use flight_core::math::{Quat, Vec3};
+use flight_core::model::Vehicle;
 use noise::{rng_for, stream, GaussMarkov};
 use plant::Plant;
 use sensors::{Imu, Magnetometer};
 use transmitter::VirtualPilot;
+
+/// The sections of the configuration the simulated Pixhawk is built from
+/// (`services::config::Config` implements it; the tests' own reader too).
+pub trait SimParams {
+    /// `[sim]`: plant, sensors, script, faults.
+    fn sim(&self) -> &SimConfig;
+    /// `[vehicle]`: Table 3.3.
+    fn vehicle(&self) -> &VehicleConfig;
+    /// `[pwm]`: the ESC map (5.5) the simulated motors answer.
+    fn pwm(&self) -> &PwmConfig;
+    /// `[rc]`: the channels the scripted transmitter moves.
+    fn rc(&self) -> &RcConfig;
+    /// `[mixer]`: the simulated PX4's own mixer (`px4_rates`).
+    fn mixer(&self) -> &MixerConfig;
+    /// The simulated PX4's rate controller gains (`[autopilot]`).
+    fn px4_rate_gains(&self) -> Px4RateGains;
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -170,13 +191,13 @@ pub struct Simulator {
 impl Simulator {
     /// Builds the simulator from the whole configuration (`[sim]`,
     /// `[vehicle]`, `[pwm]`, `[rc]`): on the ground, level, disarmed, t = 0.
-    pub fn new(c: &Config) -> Result<Self, SimError> {
-        let problems = c.sim.validate(&c.rc);
+    pub fn new<C: SimParams + ?Sized>(c: &C) -> Result<Self, SimError> {
+        let problems = c.sim().validate(c.rc());
         if !problems.is_empty() {
             return Err(SimError::Config(problems));
         }
-        let s = &c.sim;
-        let mut vehicle = Vehicle::from_config(&c.vehicle);
+        let s = c.sim();
+        let mut vehicle = Vehicle::from_config(c.vehicle());
         vehicle.mass_kg *= s.variation.mass_scale;
         vehicle.inertia *= s.variation.inertia_scale;
         let params = PlantParams {
@@ -192,12 +213,12 @@ impl Simulator {
         let dt = 1.0 / s.imu.rate_hz;
         let mut sim = Self {
             vehicle,
-            esc: PwmMap::new(&c.pwm, &vehicle),
+            esc: PwmMap::new(c.pwm(), &vehicle),
             plant,
             imu: Imu::new(&s.imu, s.seed, hover)
                 .misaligned(&Vec3::from(s.variation.imu_misalignment_rad)),
             mag: Magnetometer::new(&s.mag, s.seed),
-            script: Script::new(&s.script, &c.rc, &s.transmitter, &s.pilot),
+            script: Script::new(&s.script, c.rc(), &s.transmitter, &s.pilot),
             pilot: VirtualPilot::new(&s.pilot),
             faults: FaultSet::new(&s.faults),
             fault_rng: rng_for(s.seed, stream::FAULTS),

@@ -9,7 +9,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
-use crate::math::Vec3;
+use flight_core::math::Vec3;
 
 /// Stream numbers, one per consumer.
 pub(crate) mod stream {

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::faults::{Fault, FaultKind};
-use crate::config::{RcChannel, RcConfig};
+use flight_core::config::{RcChannel, RcConfig};
 
 /// `[sim]`
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

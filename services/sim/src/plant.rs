@@ -18,8 +18,8 @@
 //! `v = g tan θ / λ` (≈ 12 m/s at 20°, ≈ 3 m/s at 5°), the order of the
 //! forward speeds of 1–2 kg quadrotors of this size.
 
-use crate::math::{Quat, Vec3};
-use crate::model::{attitude_rate, Vehicle};
+use flight_core::math::{Quat, Vec3};
+use flight_core::model::{attitude_rate, Vehicle};
 
 /// Parameters of the plant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -316,7 +316,7 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::test_config::Config;
 
     fn params() -> PlantParams {
         PlantParams {

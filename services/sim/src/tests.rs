@@ -6,8 +6,8 @@ use rustfft::{num_complex::Complex, FftPlanner};
 
 use super::sensors::STANDARD_GRAVITY_M_S2;
 use super::*;
-use crate::config::Config;
-use crate::math::wrap_pi;
+use crate::test_config::Config;
+use flight_core::math::wrap_pi;
 
 fn sim() -> Simulator {
     Simulator::new(&Config::default_config()).unwrap()
@@ -365,20 +365,6 @@ fn bad_configuration_names_its_key() {
     let err = Simulator::new(&c).unwrap_err().to_string();
     assert!(err.contains("sim.motor.time_constant_s"), "{err}");
     assert!(err.contains("sim.script.keyframes[5].roll_us"), "{err}");
-    // The loader leaves `[sim]` to the simulator (a real vehicle's file
-    // never fails on it); `validate_sim` and the simulator name the key.
-    let c =
-        Config::from_toml_str("base = \"default\"\n[sim.imu]\nrate_hz = 20.0\n", "t.toml").unwrap();
-    let err = c.validate_sim().join("\n");
-    assert!(err.contains("sim.imu.rate_hz"), "{err}");
-    assert!(Simulator::new(&c).is_err());
-    let c = Config::from_toml_str(
-        "base = \"default\"\n[sim]\nfaults = [{ start_s = 1.0, duration_s = 0.0, effect = { kind = \"nan\", sensor = \"gyro\" } }]\n",
-        "t.toml",
-    )
-    .unwrap();
-    let err = c.validate_sim().join("\n");
-    assert!(err.contains("sim.faults[0].duration_s"), "{err}");
 }
 
 /// A test-only flight controller with perfect knowledge of the attitude:
@@ -392,7 +378,7 @@ impl IdealAttitudeHold {
     fn pwm(&mut self, c: &Config, s: &Simulator, dt: f64) -> ([u16; 4], bool) {
         let ch = s.rc_channels();
         let rc = &c.rc;
-        let get = |x: &crate::config::RcChannel| ch[usize::from(x.channel) - 1] as f64;
+        let get = |x: &flight_core::config::RcChannel| ch[usize::from(x.channel) - 1] as f64;
         let armed = ch[usize::from(rc.arm_channel) - 1] > 1500;
         let v = s.vehicle();
         let p_thr =
