@@ -63,7 +63,7 @@ pub struct RateSetpoint {
 
 /// PX4's multicopter rate controller parameters (MC_ROLLRATE_P … and
 /// THR_MDL_FAC), the `[autopilot]` keys of the same names.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
 pub struct Px4RateGains {
     pub rate_p: [f64; 3],
     pub rate_i: [f64; 3],

@@ -16,18 +16,8 @@ pub struct Config {
     pub pwm: PwmConfig,
     pub rc: RcConfig,
     pub mixer: MixerConfig,
-    pub autopilot: AutopilotRates,
-}
-
-/// The rate-controller keys of `[autopilot]` (the others are ignored).
-#[derive(Debug, Clone, Deserialize)]
-pub struct AutopilotRates {
-    pub rate_p: [f64; 3],
-    pub rate_i: [f64; 3],
-    pub rate_d: [f64; 3],
-    pub rate_int_lim: [f64; 3],
-    pub rate_d_cutoff_hz: f64,
-    pub thr_mdl_fac: f64,
+    /// The rate-controller keys of `[autopilot]` (the others are ignored).
+    pub autopilot: Px4RateGains,
 }
 
 impl Config {
@@ -53,14 +43,6 @@ impl SimParams for Config {
         &self.mixer
     }
     fn px4_rate_gains(&self) -> Px4RateGains {
-        let a = &self.autopilot;
-        Px4RateGains {
-            rate_p: a.rate_p,
-            rate_i: a.rate_i,
-            rate_d: a.rate_d,
-            rate_int_lim: a.rate_int_lim,
-            rate_d_cutoff_hz: a.rate_d_cutoff_hz,
-            thr_mdl_fac: a.thr_mdl_fac,
-        }
+        self.autopilot
     }
 }

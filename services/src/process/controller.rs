@@ -158,17 +158,9 @@ impl Stage for ControllerProcess {
         }
         // A new parameter set applies from this cycle on.
         match self.params.latest() {
-            Ok(Some((p, _))) => match self.stage.apply_params(&p) {
-                Ok(true) => log(
-                    Self::ROLE,
-                    &format!("parameters revision {} applied", p.revision),
-                ),
-                Ok(false) => {}
-                Err(e) => log(
-                    Self::ROLE,
-                    &format!("parameters revision {} refused: {e}", p.revision),
-                ),
-            },
+            Ok(Some((p, _))) => {
+                runner::log_params(Self::ROLE, p.revision, self.stage.apply_params(&p))
+            }
             Ok(None) => {}
             Err(e) => counters.receive_error(Self::ROLE, &e),
         }

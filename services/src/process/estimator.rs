@@ -12,7 +12,7 @@ use iceoryx2::prelude::{ipc, Node};
 use ipc_types::{hop, AttitudeSample, ControlSample, ImuSample, ParamSample, TopicSubscriber};
 use serde::Serialize;
 
-use super::common::{log, ProcessArgs};
+use super::common::ProcessArgs;
 use super::runner::{self, RunCounters, Stage, Take};
 use crate::cli::CliError;
 use crate::config::{Config, ProcessPlacement};
@@ -92,17 +92,7 @@ impl Stage for EstimatorProcess {
 
     fn poll(&mut self, _: &mut RunCounters) {
         if let Ok(Some((p, _))) = self.params.latest() {
-            match self.stage.apply_params(&p) {
-                Ok(true) => log(
-                    Self::ROLE,
-                    &format!("parameters revision {} applied", p.revision),
-                ),
-                Ok(false) => {}
-                Err(e) => log(
-                    Self::ROLE,
-                    &format!("parameters revision {} refused: {e}", p.revision),
-                ),
-            }
+            runner::log_params(Self::ROLE, p.revision, self.stage.apply_params(&p));
         }
         if let Ok(Some((c, _))) = self.control.latest() {
             self.stage.on_control(&c);

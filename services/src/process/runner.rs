@@ -57,6 +57,19 @@ impl RunCounters {
     }
 }
 
+/// Logs what became of a live parameter set: applied or refused (nothing
+/// when it was the set already in use).
+pub fn log_params<E: std::fmt::Display>(role: &str, revision: u64, outcome: Result<bool, E>) {
+    match outcome {
+        Ok(true) => log(role, &format!("parameters revision {revision} applied")),
+        Ok(false) => {}
+        Err(e) => log(
+            role,
+            &format!("parameters revision {revision} refused: {e}"),
+        ),
+    }
+}
+
 /// One pipeline stage as a process. Methods other than [`Stage::open`] and
 /// [`Stage::status`] run inside the 1 kHz cycle: no allocation, no logging
 /// except on rare events.
