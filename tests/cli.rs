@@ -149,3 +149,61 @@ fn a_long_command_draws_a_bar_on_a_terminal_and_plain_lines_otherwise() {
         "plain lines on a terminal: {tty:?}"
     );
 }
+
+/// The runnable examples (`services/examples/`, `services/core/examples/`)
+/// run and print what their doc comments promise. `cargo test --workspace`
+/// builds them beside the binaries.
+#[test]
+fn the_examples_run() {
+    let examples = std::path::Path::new(env!("CARGO_BIN_EXE_quadctl"))
+        .parent()
+        .unwrap()
+        .join("examples");
+    let run = |name: &str, args: &[&str]| -> String {
+        let exe = examples.join(name);
+        assert!(
+            exe.exists(),
+            "{} is missing: the examples are built by `cargo test --workspace` \
+             (or `cargo build --workspace --examples`)",
+            exe.display()
+        );
+        let out = std::process::Command::new(&exe)
+            .args(args)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(
+            out.status.success(),
+            "{name}: {text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        text
+    };
+    // Section 4.3 from −30°: tilt under 1° and yaw 7–8° after 5 s (README).
+    let trace = run("observer_from_minus_30", &["5"]);
+    let last: Vec<f64> = trace
+        .lines()
+        .last()
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(last[0], 5.0, "{trace}");
+    assert!(last[1].abs() < 1.0 && last[2].abs() < 1.0, "{trace}");
+    assert!((6.5..8.5).contains(&last[3].abs()), "{trace}");
+
+    let pubsub = run("one_topic_pubsub", &["200"]);
+    assert!(pubsub.contains("received 200 of 200"), "{pubsub}");
+    assert!(!pubsub.contains("gap"), "{pubsub}");
+
+    // The cut trial 15 with config/observer-broad.toml: the figure
+    // services/tests/broad.rs bounds (< 4.5°).
+    let csv = run("estimate_csv", &[]);
+    let total: f64 = csv
+        .split("RMSE total ")
+        .nth(1)
+        .and_then(|r| r.split('°').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{csv}"));
+    assert!(total < 4.5, "{csv}");
+}
