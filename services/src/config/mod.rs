@@ -345,6 +345,22 @@ pub struct ProcessesConfig {
     pub logger: ProcessPlacement,
 }
 
+impl ProcessesConfig {
+    /// `[processes.<role>]`, by the role's name (`ipc_types::graph`).
+    pub fn of(&self, role: &str) -> Option<&ProcessPlacement> {
+        Some(match role {
+            "ingest" => &self.ingest,
+            "estimator" => &self.estimator,
+            "controller" => &self.controller,
+            "actuator" => &self.actuator,
+            "sim" => &self.sim,
+            "telemetry" => &self.telemetry,
+            "logger" => &self.logger,
+            _ => return None,
+        })
+    }
+}
+
 /// `[telemetry]`: MAVLink to a ground station and the live parameters
 /// (docs/ground-station.md). Rates of 0 switch a stream off.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

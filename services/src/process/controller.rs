@@ -3,7 +3,6 @@
 //! Started while the actuator reports the vehicle armed (a restart in
 //! flight), it resumes armed ([`ControllerStage::resume_from_actuator`]).
 
-use clap::Args;
 use iceoryx2::prelude::{ipc, Node};
 use ipc_types::{
     hop, ActuatorSample, AttitudeSample, ControlSample, ParamSample, RcSample, TopicSubscriber,
@@ -13,15 +12,11 @@ use serde::Serialize;
 use super::common::{log, ProcessArgs};
 use super::runner::{self, RunCounters, Stage, Take};
 use crate::cli::CliError;
-use crate::config::{Config, ProcessPlacement};
+use crate::config::Config;
 use crate::runtime::monotonic_ns;
-use crate::stages::controller::{ControllerCounters, ControllerStage};
-
-#[derive(Debug, Clone, Args)]
-pub struct ControllerArgs {
-    #[command(flatten)]
-    pub common: ProcessArgs,
-}
+use crate::stages::controller::{
+    arm_notice_texts, ControllerCounters, ControllerStage, NoticeRepeat, ResumeGate,
+};
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ControllerStatus {
@@ -34,21 +29,6 @@ pub struct ControllerStatus {
     pub arm_notices: Vec<&'static str>,
 }
 
-/// A standing arm notice is logged again this often.
-const NOTICE_REPEAT_NS: u64 = 5_000_000_000;
-
-/// The texts of [`ipc_types::arm_notice`] bits.
-pub fn arm_notice_texts(bits: u32) -> impl Iterator<Item = &'static str> {
-    ipc_types::arm_notice::ALL
-        .into_iter()
-        .filter(move |(b, _)| bits & b != 0)
-        .map(|(_, t)| t)
-}
-
-/// How long a starting controller waits for the actuator's word on the arm
-/// state (an actuator publishes at least every `input_deadline_ms`).
-const RESUME_WAIT_NS: u64 = 100_000_000;
-
 /// Longest sleep without an attitude sample (shutdown latency).
 const IDLE_WAIT_NS: u64 = 100_000_000;
 
@@ -60,52 +40,11 @@ pub struct ControllerProcess {
     rc: TopicSubscriber<RcSample>,
     /// Live parameters: polled (a shared-memory read), never waited on.
     params: TopicSubscriber<ParamSample>,
-    /// A restart in flight resumes the arm state the actuator reports: its
-    /// history sample arrives with its next command (≤ input_deadline_ms).
-    /// Until then each command is flagged INPUT_INVALID, so the actuator
-    /// keeps its failsafe hold instead of being told "disarmed".
+    /// The actuator's last word on the arm state ([`ResumeGate`]).
     actuator: TopicSubscriber<ActuatorSample>,
-    resume_until_ns: u64,
-    resume_pending: bool,
-    notices: u32,
-    notices_logged_ns: u64,
+    resume: ResumeGate,
+    notices: NoticeRepeat,
     status: ControllerStatus,
-}
-
-impl ControllerProcess {
-    /// Whether the actuator's last word says the vehicle is armed (a
-    /// restart in flight): then the stage resumes armed.
-    fn resume(&mut self, att: &AttitudeSample) {
-        match self.actuator.latest() {
-            Ok(Some((a, _))) => {
-                self.resume_pending = false;
-                let age_ns = monotonic_ns().saturating_sub(a.trace.hop_ns[hop::ACTUATOR]);
-                if age_ns < RESUME_WAIT_NS && self.stage.resume_from_actuator(&a, att) {
-                    log(
-                        Self::ROLE,
-                        "resumed armed: the actuator reports the vehicle armed (restart in flight)",
-                    );
-                }
-            }
-            _ if monotonic_ns() >= self.resume_until_ns => self.resume_pending = false,
-            _ => {}
-        }
-    }
-
-    /// Rare: only when the arm notices change, or every 5 s while one
-    /// stands.
-    fn log_notices(&mut self, bits: u32, now: u64) {
-        if bits != self.notices
-            || (self.notices != 0 && now.saturating_sub(self.notices_logged_ns) >= NOTICE_REPEAT_NS)
-        {
-            self.notices = bits;
-            self.notices_logged_ns = now;
-            self.status.arm_notices = arm_notice_texts(bits).collect();
-            for t in &self.status.arm_notices {
-                log(Self::ROLE, t);
-            }
-        }
-    }
 }
 
 impl Stage for ControllerProcess {
@@ -117,14 +56,6 @@ impl Stage for ControllerProcess {
     /// (after a stall) are skipped, their dt folds into the next step.
     const TAKE: Take = Take::Newest;
 
-    fn input_buffer() -> usize {
-        4
-    }
-
-    fn placement(config: &Config) -> &ProcessPlacement {
-        &config.processes.controller
-    }
-
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
         let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
         let instance = config.instance();
@@ -132,11 +63,9 @@ impl Stage for ControllerProcess {
             rc: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
             params: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
             actuator: TopicSubscriber::open_with_buffer(node, &instance, 1).map_err(rt)?,
-            resume_until_ns: monotonic_ns() + RESUME_WAIT_NS,
-            resume_pending: true,
+            resume: ResumeGate::new(monotonic_ns()),
             stage: ControllerStage::new(config),
-            notices: 0,
-            notices_logged_ns: 0,
+            notices: NoticeRepeat::default(),
             status: ControllerStatus {
                 controller: format!("{:?}", config.controller.kind).to_lowercase(),
                 ..ControllerStatus::default()
@@ -167,16 +96,31 @@ impl Stage for ControllerProcess {
     }
 
     fn on_input(&mut self, att: &AttitudeSample, _: usize) -> Option<ControlSample> {
-        if self.resume_pending {
-            self.resume(att);
+        if self.resume.pending() {
+            let a = self.actuator.latest().ok().flatten().map(|(a, _)| a);
+            if self
+                .resume
+                .check(&mut self.stage, a.as_ref(), att, monotonic_ns())
+            {
+                log(
+                    Self::ROLE,
+                    "resumed armed: the actuator reports the vehicle armed (restart in flight)",
+                );
+            }
         }
         let mut out = self.stage.process(att, monotonic_ns());
-        if self.resume_pending {
-            out.flags |= ipc_types::control_flags::INPUT_INVALID;
-            out.torque_nm = [0.0; 3];
-        }
+        self.resume.apply(&mut out);
         out.trace.hop_ns[hop::CONTROLLER] = monotonic_ns();
-        self.log_notices(out.arm_notices, out.trace.hop_ns[hop::CONTROLLER]);
+        // Rare: only when the notices change, or every 5 s while one stands.
+        if self
+            .notices
+            .due(out.arm_notices, out.trace.hop_ns[hop::CONTROLLER])
+        {
+            self.status.arm_notices = arm_notice_texts(out.arm_notices).collect();
+            for t in &self.status.arm_notices {
+                log(Self::ROLE, t);
+            }
+        }
         Some(out)
     }
 
@@ -192,6 +136,6 @@ impl Stage for ControllerProcess {
     }
 }
 
-pub fn run(args: &ControllerArgs) -> Result<(), CliError> {
-    runner::run_stage::<ControllerProcess>(&args.common)
+pub fn run(args: &ProcessArgs) -> Result<(), CliError> {
+    runner::run_stage::<ControllerProcess>(args)
 }

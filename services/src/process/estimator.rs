@@ -7,7 +7,6 @@
 //! missed deadlines tick on the nominal grid without drift; each is counted
 //! and a DEGRADED estimate propagated on the last gyro is published.
 
-use clap::Args;
 use iceoryx2::prelude::{ipc, Node};
 use ipc_types::{hop, AttitudeSample, ControlSample, ImuSample, ParamSample, TopicSubscriber};
 use serde::Serialize;
@@ -15,15 +14,9 @@ use serde::Serialize;
 use super::common::ProcessArgs;
 use super::runner::{self, RunCounters, Stage, Take};
 use crate::cli::CliError;
-use crate::config::{Config, ProcessPlacement};
+use crate::config::Config;
 use crate::runtime::monotonic_ns;
-use crate::stages::estimator::{EstimatorCounters, EstimatorStage};
-
-#[derive(Debug, Clone, Args)]
-pub struct EstimatorArgs {
-    #[command(flatten)]
-    pub common: ProcessArgs,
-}
+use crate::stages::estimator::{EstimatorCounters, EstimatorStage, Watchdog};
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct EstimatorStatus {
@@ -41,11 +34,7 @@ pub struct EstimatorProcess {
     /// flight): polled like the parameters. In lockstep the command of
     /// sample k is out before sample k+1 exists.
     control: TopicSubscriber<ControlSample>,
-    period_ns: u64,
-    slack_ns: u64,
-    watchdog: bool,
-    last_arrival_ns: Option<u64>,
-    missed_since_arrival: u64,
+    watchdog: Watchdog,
     status: EstimatorStatus,
 }
 
@@ -56,38 +45,22 @@ impl Stage for EstimatorProcess {
     type Status = EstimatorStatus;
     const TAKE: Take = Take::Each;
 
-    fn input_buffer() -> usize {
-        ipc_types::topics::ESTIMATOR_IMU_QUEUE
-    }
-
-    fn placement(config: &Config) -> &ProcessPlacement {
-        &config.processes.estimator
-    }
+    const INPUT_BUFFER: usize = ipc_types::topics::ESTIMATOR_IMU_QUEUE;
 
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
         let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
         let instance = config.instance();
-        let period_ns = (1e9 / config.pipeline.imu_rate_hz) as u64;
         Ok(Self {
             stage: EstimatorStage::new(config).map_err(|e| CliError::Usage(e.to_string()))?,
             params: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
             control: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
-            period_ns,
-            slack_ns: (config.estimator.deadline_slack * period_ns as f64) as u64,
-            watchdog: config.estimator.watchdog,
-            last_arrival_ns: None,
-            missed_since_arrival: 0,
+            watchdog: Watchdog::new(config),
             status: EstimatorStatus::default(),
         })
     }
 
     fn wake_by_ns(&self, now_ns: u64) -> u64 {
-        match self.last_arrival_ns {
-            Some(t) if self.watchdog => {
-                t + (self.missed_since_arrival + 1) * self.period_ns + self.slack_ns
-            }
-            _ => now_ns + IDLE_WAIT_NS,
-        }
+        self.watchdog.deadline_ns().unwrap_or(now_ns + IDLE_WAIT_NS)
     }
 
     fn poll(&mut self, _: &mut RunCounters) {
@@ -108,15 +81,15 @@ impl Stage for EstimatorProcess {
     fn after_inputs(&mut self, got: bool, deadline_ns: u64) -> Option<AttitudeSample> {
         let now = monotonic_ns();
         if got {
-            self.last_arrival_ns = Some(now);
-            self.missed_since_arrival = 0;
-        } else if self.watchdog && self.last_arrival_ns.is_some() && now >= deadline_ns {
-            self.missed_since_arrival += 1;
-            let mut out = self.stage.on_missed_deadline()?;
-            out.trace.hop_ns[hop::ESTIMATOR] = monotonic_ns();
-            return Some(out);
+            self.watchdog.arrived(now);
+            return None;
         }
-        None
+        if !self.watchdog.missed(deadline_ns, now) {
+            return None;
+        }
+        let mut out = self.stage.on_missed_deadline()?;
+        out.trace.hop_ns[hop::ESTIMATOR] = monotonic_ns();
+        Some(out)
     }
 
     fn status(&mut self) -> &EstimatorStatus {
@@ -125,6 +98,6 @@ impl Stage for EstimatorProcess {
     }
 }
 
-pub fn run(args: &EstimatorArgs) -> Result<(), CliError> {
-    runner::run_stage::<EstimatorProcess>(&args.common)
+pub fn run(args: &ProcessArgs) -> Result<(), CliError> {
+    runner::run_stage::<EstimatorProcess>(args)
 }

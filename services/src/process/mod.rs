@@ -24,11 +24,11 @@ pub enum ProcessCommand {
     /// MAVLink from the autopilot → ImuSample, RcSample
     Ingest(ingest::IngestArgs),
     /// ImuSample → AttitudeSample, the observer (4.7)/(4.8) at the IMU rate
-    Estimator(estimator::EstimatorArgs),
+    Estimator(common::ProcessArgs),
     /// AttitudeSample + RcSample → ControlSample (Chapter 6)
-    Controller(controller::ControllerArgs),
+    Controller(common::ProcessArgs),
     /// ControlSample → mixer, PWM (5.5), motor command to the autopilot
-    Actuator(actuator::ActuatorArgs),
+    Actuator(common::ProcessArgs),
     /// MAVLink to a ground station: streams, events, live parameters
     Telemetry(telemetry::TelemetryArgs),
     /// Every sample of the flight into a ULog file

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
 use crate::cli::CliError;
-use crate::config::{Config, ProcessPlacement, WaitConfig};
+use crate::config::{Config, WaitConfig};
 use crate::runtime::{self, monotonic_ns};
 
 /// How the queued inputs of one wake-up are handed to the stage.
@@ -83,11 +83,9 @@ pub trait Stage: Sized {
     /// The stage's own status-file fields.
     type Status: Serialize;
     const TAKE: Take;
-
     /// Queue length of the input subscription.
-    fn input_buffer() -> usize;
-    /// `[processes.<role>]`: core and priority.
-    fn placement(config: &Config) -> &ProcessPlacement;
+    const INPUT_BUFFER: usize = 4;
+
     /// Builds the stage and opens its side inputs (polled topics, links).
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError>;
     /// The latest time the stage must run even without input (watchdog,
@@ -200,7 +198,14 @@ struct StatusDoc<'a, T: Serialize> {
 pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
     let config = args.load_config()?;
     runtime::signals::install();
-    for w in runtime::rt::apply(S::placement(&config)).warnings {
+    let placement = config.processes.of(S::ROLE).ok_or_else(|| {
+        CliError::Usage(format!(
+            "{} has no [processes.{}] section",
+            S::ROLE,
+            S::ROLE
+        ))
+    })?;
+    for w in runtime::rt::apply(placement).warnings {
         log(S::ROLE, &w);
     }
     let instance = config.instance();
@@ -208,7 +213,7 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::Runtime(e.to_string()))?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
     let wake = config.pipeline.wake.into();
-    let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::input_buffer(), wake)
+    let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::INPUT_BUFFER, wake)
         .map_err(rt)?;
     let output = TopicPublisher::<S::Output>::open_with(&node, &instance, wake).map_err(rt)?;
     let mut stage = S::open(&config, &node)?;

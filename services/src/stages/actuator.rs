@@ -17,7 +17,8 @@
 //! Every pulse it ever returns is inside [min(pwm.disarmed_us, pwm.min_us), pwm.max_us].
 
 use ipc_types::{
-    actuator_flags, control_flags, safe_state, ActuatorSample, ControlSample, Trace, LAYOUT_VERSION,
+    actuator_flags, control_flags, readback_flags, safe_state, ActuatorSample, ControlSample,
+    Trace, LAYOUT_VERSION,
 };
 use serde::Serialize;
 
@@ -255,6 +256,57 @@ impl ActuatorStage {
                 send_failures: 0,
             },
         }
+    }
+}
+
+/// Ingest's read-back FAILSAFE (the autopilot's outputs persistently off
+/// the commands), latched: from it on, every input runs the stage's
+/// failsafe ([`ActuatorStage::forced_failsafe`]) until the stage has
+/// disarmed, the pilot has disarmed too and the read-back no longer calls
+/// for it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ReadbackLatch {
+    active: bool,
+    /// The newest read-back flags.
+    flags: u32,
+    /// Times it latched.
+    pub latched: u64,
+}
+
+impl ReadbackLatch {
+    /// The newest read-back flags; true when they latch the failsafe now.
+    pub fn on_readback(&mut self, flags: u32) -> bool {
+        self.flags = flags;
+        let latch = flags & readback_flags::FAILSAFE != 0 && !self.active;
+        if latch {
+            self.active = true;
+            self.latched += 1;
+        }
+        latch
+    }
+
+    pub fn active(&self) -> bool {
+        self.active
+    }
+
+    /// The command for input `c`, and whether the latch released with it.
+    pub fn command(
+        &mut self,
+        stage: &mut ActuatorStage,
+        c: &ControlSample,
+        now_ns: u64,
+    ) -> (MotorCommand, bool) {
+        if !self.active {
+            return (stage.process(c, now_ns), false);
+        }
+        let cmd = stage.forced_failsafe(c, now_ns);
+        let release = stage.state() == safe_state::DISARMED
+            && c.flags & control_flags::ARMED == 0
+            && self.flags & readback_flags::FAILSAFE == 0;
+        if release {
+            self.active = false;
+        }
+        (cmd, release)
     }
 }
 

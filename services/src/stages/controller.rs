@@ -387,6 +387,98 @@ fn law_for(c: &Config, controller: &crate::config::ControllerConfig) -> Attitude
     }
 }
 
+/// How long a starting controller waits for the actuator's word on the arm
+/// state (an actuator publishes at least every `input_deadline_ms`).
+pub const RESUME_WAIT_NS: u64 = 100_000_000;
+
+/// A restart in flight resumes the arm state the actuator reports: its
+/// sample arrives with its next command (≤ `actuator.input_deadline_ms`).
+/// Until the actuator has spoken, or [`RESUME_WAIT_NS`] has passed, the
+/// controller's commands are flagged INPUT_INVALID with zero torque, so the
+/// actuator keeps its failsafe hold instead of being told "disarmed".
+#[derive(Debug, Clone, Copy)]
+pub struct ResumeGate {
+    until_ns: u64,
+    pending: bool,
+}
+
+impl ResumeGate {
+    pub fn new(now_ns: u64) -> Self {
+        Self {
+            until_ns: now_ns + RESUME_WAIT_NS,
+            pending: true,
+        }
+    }
+
+    pub fn pending(&self) -> bool {
+        self.pending
+    }
+
+    /// The actuator's newest sample (`None`: none yet) at `now_ns`; true
+    /// when `stage` resumed armed on it.
+    pub fn check(
+        &mut self,
+        stage: &mut ControllerStage,
+        actuator: Option<&ActuatorSample>,
+        att: &AttitudeSample,
+        now_ns: u64,
+    ) -> bool {
+        match actuator {
+            Some(a) => {
+                self.pending = false;
+                let age_ns = now_ns.saturating_sub(a.trace.hop_ns[ipc_types::hop::ACTUATOR]);
+                age_ns < RESUME_WAIT_NS && stage.resume_from_actuator(a, att)
+            }
+            None => {
+                if now_ns >= self.until_ns {
+                    self.pending = false;
+                }
+                false
+            }
+        }
+    }
+
+    /// The command as the gate lets it out.
+    pub fn apply(&self, out: &mut ControlSample) {
+        if self.pending {
+            out.flags |= control_flags::INPUT_INVALID;
+            out.torque_nm = [0.0; 3];
+        }
+    }
+}
+
+/// A standing arm notice is told again this often.
+pub const NOTICE_REPEAT_NS: u64 = 5_000_000_000;
+
+/// When the pilot is told the arm notices (`ipc_types::arm_notice`): when
+/// they change, and every [`NOTICE_REPEAT_NS`] while one stands.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoticeRepeat {
+    bits: u32,
+    told_ns: u64,
+}
+
+impl NoticeRepeat {
+    /// Whether `bits` are to be told now.
+    pub fn due(&mut self, bits: u32, now_ns: u64) -> bool {
+        let due = bits != self.bits
+            || (self.bits != 0 && now_ns.saturating_sub(self.told_ns) >= NOTICE_REPEAT_NS);
+        if due {
+            self.bits = bits;
+            self.told_ns = now_ns;
+        }
+        due
+    }
+}
+
+/// The texts of [`ipc_types::arm_notice`] bits.
+pub fn arm_notice_texts(bits: u32) -> impl Iterator<Item = &'static str> {
+    ipc_types::arm_notice::ALL
+        .into_iter()
+        .filter(move |(b, _)| bits & b != 0)
+        .map(|(_, t)| t)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -790,5 +882,43 @@ mod tests {
         let t = 1000 + (c.rc.timeout_ms as u64 + 1) * 1000;
         let out = s.process(&att(t, Quat::IDENTITY, attitude_status::VALID), 0);
         assert_ne!(out.flags & control_flags::RC_LOST, 0);
+    }
+
+    #[test]
+    fn the_resume_gate_holds_commands_until_the_actuator_speaks_or_100_ms_pass() {
+        let c = Config::default_config();
+        let mut stage = ControllerStage::new(&c);
+        let att = AttitudeSample::default();
+        let mut gate = ResumeGate::new(1_000);
+        assert!(!gate.check(&mut stage, None, &att, 50_000_000));
+        let mut out = ControlSample {
+            torque_nm: [0.1; 3],
+            ..ControlSample::default()
+        };
+        gate.apply(&mut out);
+        assert_ne!(out.flags & control_flags::INPUT_INVALID, 0);
+        assert_eq!(out.torque_nm, [0.0; 3]);
+        assert!(!gate.check(&mut stage, None, &att, 1_000 + RESUME_WAIT_NS));
+        assert!(!gate.pending(), "no actuator within 100 ms: no resume");
+        // an actuator that reports armed, fresh: the stage resumes armed
+        let mut gate = ResumeGate::new(0);
+        let mut a = ActuatorSample {
+            flags: actuator_flags::ARMED,
+            ..ActuatorSample::default()
+        };
+        a.trace.hop_ns[ipc_types::hop::ACTUATOR] = 10_000_000;
+        assert!(gate.check(&mut stage, Some(&a), &att, 20_000_000));
+        assert!(stage.armed() && !gate.pending());
+    }
+
+    #[test]
+    fn arm_notices_are_told_on_change_and_every_5_s() {
+        let mut n = NoticeRepeat::default();
+        assert!(!n.due(0, 0));
+        assert!(n.due(1, 10));
+        assert!(!n.due(1, 10 + NOTICE_REPEAT_NS - 1));
+        assert!(n.due(1, 10 + NOTICE_REPEAT_NS));
+        assert!(n.due(0, 11 + NOTICE_REPEAT_NS));
+        assert!(!n.due(0, 100 * NOTICE_REPEAT_NS));
     }
 }

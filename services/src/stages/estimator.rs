@@ -43,6 +43,55 @@ pub struct EstimatorCounters {
     pub uncalibrated: u64,
 }
 
+/// The estimator's watchdog deadlines on absolute time: the k-th deadline
+/// after the last arrival is `arrival + k·T + slack`, so missed deadlines
+/// tick on the nominal grid without drift (time injected, `_ns` of
+/// `CLOCK_MONOTONIC`).
+#[derive(Debug, Clone, Copy)]
+pub struct Watchdog {
+    period_ns: u64,
+    slack_ns: u64,
+    enabled: bool,
+    last_arrival_ns: Option<u64>,
+    missed_since_arrival: u64,
+}
+
+impl Watchdog {
+    /// `pipeline.imu_rate_hz`, `estimator.watchdog`, `estimator.deadline_slack`.
+    pub fn new(c: &Config) -> Self {
+        let period_ns = (1e9 / c.pipeline.imu_rate_hz) as u64;
+        Self {
+            period_ns,
+            slack_ns: (c.estimator.deadline_slack * period_ns as f64) as u64,
+            enabled: c.estimator.watchdog,
+            last_arrival_ns: None,
+            missed_since_arrival: 0,
+        }
+    }
+
+    /// The next deadline; `None` before the first sample or when disabled.
+    pub fn deadline_ns(&self) -> Option<u64> {
+        let t = self.last_arrival_ns.filter(|_| self.enabled)?;
+        Some(t + (self.missed_since_arrival + 1) * self.period_ns + self.slack_ns)
+    }
+
+    /// Samples arrived at `now_ns`: the grid restarts from them.
+    pub fn arrived(&mut self, now_ns: u64) {
+        self.last_arrival_ns = Some(now_ns);
+        self.missed_since_arrival = 0;
+    }
+
+    /// Whether `deadline_ns` (this wait's) has passed at `now_ns` with no
+    /// sample: a missed deadline, counted on the grid.
+    pub fn missed(&mut self, deadline_ns: u64, now_ns: u64) -> bool {
+        let missed = self.deadline_ns().is_some() && now_ns >= deadline_ns;
+        if missed {
+            self.missed_since_arrival += 1;
+        }
+        missed
+    }
+}
+
 pub struct EstimatorStage {
     est: AttitudeEstimator,
     mag_ref: Vec3,
@@ -550,5 +599,29 @@ mod tests {
             assert_ne!(a.status & attitude_status::INPUT_REJECTED, 0);
         }
         assert_eq!(s.counters.rejected, 4);
+    }
+
+    #[test]
+    fn watchdog_deadlines_tick_on_the_grid_of_the_last_arrival() {
+        let c = Config::default_config();
+        let mut w = Watchdog::new(&c);
+        assert_eq!(w.deadline_ns(), None, "no deadline before the first sample");
+        w.arrived(1_000_000);
+        // period 1 ms, slack 1.0 period (estimator.deadline_slack)
+        let d = w.deadline_ns().unwrap();
+        assert_eq!(d, 1_000_000 + 1_000_000 + 1_000_000);
+        assert!(!w.missed(d, d - 1));
+        assert!(w.missed(d, d + 300_000));
+        // the next one is a period later on the same grid, not from now
+        assert_eq!(w.deadline_ns().unwrap(), d + 1_000_000);
+        w.arrived(5_000_000);
+        assert_eq!(w.deadline_ns().unwrap(), 7_000_000);
+        let mut off = Watchdog::new(
+            &c.with_overrides(&["estimator.watchdog=false".into()])
+                .unwrap(),
+        );
+        off.arrived(1);
+        assert_eq!(off.deadline_ns(), None);
+        assert!(!off.missed(0, u64::MAX));
     }
 }

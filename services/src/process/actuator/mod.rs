@@ -10,30 +10,17 @@
 
 mod sender;
 
-use clap::Args;
 use iceoryx2::prelude::{ipc, Node};
-use ipc_types::{
-    control_flags, hop, readback_flags, safe_state, ActuatorSample, ControlSample, ReadbackSample,
-    TopicSubscriber,
-};
+use ipc_types::{hop, ActuatorSample, ControlSample, ReadbackSample, TopicSubscriber};
 use serde::Serialize;
 
 use super::common::{log, ProcessArgs};
 use super::runner::{self, RunCounters, Stage, Take};
 use crate::cli::CliError;
-use crate::config::{Config, ProcessPlacement};
-use crate::link::frame::FrameEncoder;
-use crate::link::{Link, LinkUrl};
+use crate::config::Config;
 use crate::runtime::monotonic_ns;
-use crate::stages::actuator::{ActuatorCounters, ActuatorStage, MotorCommand};
-use crate::stages::rate_target::RateTarget;
+use crate::stages::actuator::{ActuatorCounters, ActuatorStage, MotorCommand, ReadbackLatch};
 use sender::Sender;
-
-#[derive(Debug, Clone, Args)]
-pub struct ActuatorArgs {
-    #[command(flatten)]
-    pub common: ProcessArgs,
-}
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ActuatorStatus {
@@ -56,9 +43,9 @@ pub struct ActuatorProcess {
     stage: ActuatorStage,
     sender: Sender,
     readback: TopicSubscriber<ReadbackSample>,
+    latch: ReadbackLatch,
     deadline_ns: u64,
     last_sent_ns: u64,
-    readback_now: u32,
     /// Reception (at ingest) of the newest input applied.
     input_rx_ns: u64,
     status: ActuatorStatus,
@@ -101,46 +88,22 @@ impl Stage for ActuatorProcess {
     type Status = ActuatorStatus;
     const TAKE: Take = Take::Newest;
 
-    fn input_buffer() -> usize {
-        4
-    }
-
-    fn placement(config: &Config) -> &ProcessPlacement {
-        &config.processes.actuator
-    }
-
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
-        let url_text = if config.link.command_url.is_empty() {
-            &config.link.url
-        } else {
-            &config.link.command_url
-        };
-        let url: LinkUrl = url_text.parse().map_err(|e: crate::link::LinkError| {
-            CliError::Usage(format!("link.command_url / link.url: {e}"))
-        })?;
+        let sender = Sender::open(config)?;
+        let link = sender.url.to_string();
         let readback = TopicSubscriber::open_with_buffer(node, &config.instance(), 4)
             .map_err(|e| CliError::Runtime(e.to_string()))?;
         let stage = ActuatorStage::new(config);
         Ok(Self {
             deadline_ns: stage.deadline_ns(),
             stage,
-            sender: Sender {
-                link: Link::open_sender(&url).ok(),
-                url: url.clone(),
-                encoder: FrameEncoder::new(config.link.system_id, config.link.component_id),
-                backend: config.actuator.backend,
-                pwm_min: config.pwm.min_us,
-                pwm_max: config.pwm.max_us,
-                target: (config.link.target_system, config.link.target_component),
-                next_reopen_ns: 0,
-                rates: RateTarget::new(config),
-            },
+            sender,
             readback,
             last_sent_ns: monotonic_ns(),
-            readback_now: 0,
+            latch: ReadbackLatch::default(),
             input_rx_ns: 0,
             status: ActuatorStatus {
-                link: url.to_string(),
+                link,
                 backend: format!("{:?}", config.actuator.backend),
                 pwm_min_sent: u16::MAX,
                 ..ActuatorStatus::default()
@@ -162,30 +125,17 @@ impl Stage for ActuatorProcess {
 
     fn poll(&mut self, _: &mut RunCounters) {
         if let Ok(Some((r, _))) = self.readback.latest() {
-            self.readback_now = r.flags;
-            let status = &mut self.status;
-            if r.flags & readback_flags::FAILSAFE != 0 && !status.readback_failsafe_active {
-                status.readback_failsafe_active = true;
-                status.readback_failsafes += 1;
+            if self.latch.on_readback(r.flags) {
                 log(Self::ROLE, "read-back failsafe: the autopilot's outputs do not follow the commands; ramping down");
             }
         }
     }
 
     fn on_input(&mut self, c: &ControlSample, _: usize) -> Option<ActuatorSample> {
-        let cmd = if self.status.readback_failsafe_active {
-            let cmd = self.stage.forced_failsafe(c, monotonic_ns());
-            if self.stage.state() == safe_state::DISARMED
-                && c.flags & control_flags::ARMED == 0
-                && self.readback_now & readback_flags::FAILSAFE == 0
-            {
-                self.status.readback_failsafe_active = false;
-                log(Self::ROLE, "read-back failsafe released: disarmed");
-            }
-            cmd
-        } else {
-            self.stage.process(c, monotonic_ns())
-        };
+        let (cmd, released) = self.latch.command(&mut self.stage, c, monotonic_ns());
+        if released {
+            log(Self::ROLE, "read-back failsafe released: disarmed");
+        }
         self.input_rx_ns = cmd.sample.trace.rx_ns;
         Some(self.send(cmd, Some(c)))
     }
@@ -201,12 +151,14 @@ impl Stage for ActuatorProcess {
     }
 
     fn status(&mut self) -> &ActuatorStatus {
+        self.status.readback_failsafes = self.latch.latched;
+        self.status.readback_failsafe_active = self.latch.active();
         self.status.safe_state = self.stage.state();
         self.status.counters = self.stage.counters;
         &self.status
     }
 }
 
-pub fn run(args: &ActuatorArgs) -> Result<(), CliError> {
-    runner::run_stage::<ActuatorProcess>(&args.common)
+pub fn run(args: &ProcessArgs) -> Result<(), CliError> {
+    runner::run_stage::<ActuatorProcess>(args)
 }

@@ -2,7 +2,8 @@
 //! command in the configured backend's form, over a link that is reopened
 //! (at most once a second) when its device goes away.
 
-use crate::config::OutputBackend;
+use crate::cli::CliError;
+use crate::config::{Config, OutputBackend};
 use crate::link::frame::FrameEncoder;
 use crate::link::messages;
 use crate::link::{Link, LinkUrl};
@@ -27,6 +28,30 @@ pub struct Sender {
 }
 
 impl Sender {
+    /// The command link (`link.command_url`, else `link.url`), opened now if
+    /// the device is there (else at the first send).
+    pub fn open(config: &Config) -> Result<Self, CliError> {
+        let url_text = if config.link.command_url.is_empty() {
+            &config.link.url
+        } else {
+            &config.link.command_url
+        };
+        let url: LinkUrl = url_text.parse().map_err(|e: crate::link::LinkError| {
+            CliError::Usage(format!("link.command_url / link.url: {e}"))
+        })?;
+        Ok(Self {
+            link: Link::open_sender(&url).ok(),
+            url,
+            encoder: FrameEncoder::new(config.link.system_id, config.link.component_id),
+            backend: config.actuator.backend,
+            pwm_min: config.pwm.min_us,
+            pwm_max: config.pwm.max_us,
+            target: (config.link.target_system, config.link.target_component),
+            next_reopen_ns: 0,
+            rates: RateTarget::new(config),
+        })
+    }
+
     /// Sends one command (`ctl`: the control sample it answers, if any);
     /// reopens the link (at most once a second) after a failure.
     pub fn send(
