@@ -171,7 +171,20 @@ impl Variant {
             if self.name.is_empty() {
                 String::new()
             } else {
-                format!("-{}", self.name)
+                // the key names files and iceoryx2 services: [A-Za-z0-9_-] only
+                // ("600 s" was refused as an instance name)
+                let name: String = self
+                    .name
+                    .chars()
+                    .map(|c| {
+                        if c.is_ascii_alphanumeric() || c == '_' {
+                            c
+                        } else {
+                            '-'
+                        }
+                    })
+                    .collect();
+                format!("-{name}")
             },
             if self.realtime { "-rt" } else { "-os" },
             if self.hog { "-hog" } else { "-idle" }
