@@ -1087,6 +1087,27 @@ fn launch_standard_flight(
     sim_sets: &[&str],
     launch_sets: &[&str],
 ) -> (PathBuf, Value, Value) {
+    // A stall of this 2-core machine that starves the real-time simulator's
+    // IMU stream during the arming gesture makes the stack refuse to arm
+    // (no flight on a starved link: the behaviour wanted). That flight says
+    // nothing about the launch path, so it is flown once more; a refusal
+    // without a measured starvation, or a second one, fails.
+    if let Some(r) = launch_standard_flight_once(name, sim_sets, launch_sets, false) {
+        return r;
+    }
+    eprintln!("{name}: arming refused on an IMU stream the machine starved; flying again");
+    launch_standard_flight_once(&format!("{name}-again"), sim_sets, launch_sets, true)
+        .expect("the last try fails instead of returning None")
+}
+
+/// One standard flight; `None` when the arming was refused because the
+/// estimator saw the IMU stream starve (and `last_try` is false).
+fn launch_standard_flight_once(
+    name: &str,
+    sim_sets: &[&str],
+    launch_sets: &[&str],
+    last_try: bool,
+) -> Option<(PathBuf, Value, Value)> {
     let _one = ONE_LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(name);
     // Arm at 25 s of sim time: the sim starts first, then the preflight and
@@ -1210,6 +1231,16 @@ fn launch_standard_flight(
     );
 
     let armed_rows = truth_rows(&dir, t_arm, t_arm + 17.5);
+    if !last_try && !armed_rows.iter().any(|r| r.3) {
+        let c = status(&run.join("controller.status.json"));
+        let e = status(&run.join("estimator.status.json"));
+        if num(&c, &["counters", "arm_refused"]) >= 1.0
+            && num(&e, &["counters", "starvations"]) >= 1.0
+        {
+            eprintln!("{name}: {c}\n{e}");
+            return None;
+        }
+    }
     assert!(
         armed_rows.iter().any(|r| r.3),
         "the autopilot armed:\n{t}\nsim {}",
@@ -1242,7 +1273,7 @@ fn launch_standard_flight(
     assert_eq!(num(&c, &["counters", "arms"]), 1.0, "{c}");
     assert!(num(&c, &["counters", "disarms"]) >= 1.0, "{c}");
     let last = ingest();
-    (run, sim.status(), last)
+    Some((run, sim.status(), last))
 }
 
 #[test]
