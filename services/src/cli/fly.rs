@@ -127,10 +127,6 @@ impl Outcome {
     }
 }
 
-fn runtime_err(e: impl std::fmt::Display) -> CliError {
-    CliError::Runtime(e.to_string())
-}
-
 fn toml_string(s: &str) -> String {
     format!("{:?}", s)
 }
@@ -187,18 +183,21 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     }
     // The script's phases (for the summary) come from the same pure code the sim runs.
     let script = Simulator::new(&config)
-        .map_err(runtime_err)?
+        .map_err(CliError::runtime)?
         .script()
         .clone();
     let run_dir = unique_dir(&args.runs_dir.join(crate::runtime::run_stamp()))?;
     let cfg_path = run_dir.join("config.toml");
-    std::fs::write(&cfg_path, toml::to_string(&config).map_err(runtime_err)?)
-        .map_err(runtime_err)?;
+    std::fs::write(
+        &cfg_path,
+        toml::to_string(&config).map_err(CliError::runtime)?,
+    )
+    .map_err(CliError::runtime)?;
     let cfg = cfg_path.display().to_string();
     let instance = config.pipeline.instance.clone();
 
     runtime::signals::install();
-    let mut sup = Supervisor::new().map_err(runtime_err)?;
+    let mut sup = Supervisor::new().map_err(CliError::runtime)?;
     let link_file = run_dir.join("link.url");
     let mut sim_args = vec![
         "--config".to_string(),
@@ -224,7 +223,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         if !args.dedicated_binaries {
             return Ok(None);
         }
-        let exe = std::env::current_exe().map_err(runtime_err)?;
+        let exe = std::env::current_exe().map_err(CliError::runtime)?;
         let p = exe.with_file_name(role.binary());
         if p.exists() {
             Ok(Some(p))
@@ -242,7 +241,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         restart: false,
         program: program(Role::Sim)?,
     })
-    .map_err(runtime_err)?;
+    .map_err(CliError::runtime)?;
     let (url, command_url) =
         wait_for_sim_urls(&link_file, Duration::from_secs(10)).ok_or_else(|| {
             CliError::Runtime(format!(
@@ -253,7 +252,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
 
     // Collect everything from the start.
     let (node, _) =
-        runtime::node::create(&format!("fly-{}", std::process::id())).map_err(runtime_err)?;
+        runtime::node::create(&format!("fly-{}", std::process::id())).map_err(CliError::runtime)?;
     let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
     let truth_sub = TopicSubscriber::<TruthSample>::open(&node, &instance).map_err(rt)?;
     let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
@@ -292,7 +291,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
             restart: true,
             program: program(role)?,
         })
-        .map_err(runtime_err)?;
+        .map_err(CliError::runtime)?;
     }
     // The flight log and the ground-station link read the topics; they
     // start with the pipeline so they see the flight from its first sample.
@@ -336,7 +335,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
             restart: true,
             program: program(role)?,
         })
-        .map_err(runtime_err)?;
+        .map_err(CliError::runtime)?;
     }
     wait_until_wired(
         &node,
@@ -589,13 +588,13 @@ fn write_outputs(
                 .map_or(String::new(), |l| format!("{:.2}", l as f64 / 1e3)),
         );
     }
-    std::fs::write(dir.join("flight.csv"), csv).map_err(runtime_err)?;
+    std::fs::write(dir.join("flight.csv"), csv).map_err(CliError::runtime)?;
     std::fs::write(
         dir.join("summary.json"),
-        serde_json::to_string_pretty(s).map_err(runtime_err)?,
+        serde_json::to_string_pretty(s).map_err(CliError::runtime)?,
     )
-    .map_err(runtime_err)?;
-    std::fs::write(dir.join("summary.txt"), s.to_text()).map_err(runtime_err)?;
+    .map_err(CliError::runtime)?;
+    std::fs::write(dir.join("summary.txt"), s.to_text()).map_err(CliError::runtime)?;
     if !no_plots {
         let title = format!(
             "{} controller: estimated vs reference attitude, motor PWM",
@@ -625,7 +624,7 @@ pub fn run(args: &FlyArgs) -> Result<(), CliError> {
     if args.json {
         println!(
             "{}",
-            serde_json::to_string(&r.summary).map_err(runtime_err)?
+            serde_json::to_string(&r.summary).map_err(CliError::runtime)?
         );
     } else {
         println!("{}", r.summary.to_text());
@@ -660,7 +659,10 @@ pub fn compare(args: &FlyArgs) -> Result<(), CliError> {
     }
     if args.json {
         let all: Vec<&Summary> = results.iter().map(|r| &r.summary).collect();
-        println!("{}", serde_json::to_string(&all).map_err(runtime_err)?);
+        println!(
+            "{}",
+            serde_json::to_string(&all).map_err(CliError::runtime)?
+        );
         return Ok(());
     }
     println!(

@@ -634,10 +634,6 @@ fn check_timesync(session: &mut Session) -> Result<(), CliError> {
     }
 }
 
-fn runtime_err(e: impl std::fmt::Display) -> CliError {
-    CliError::Runtime(e.to_string())
-}
-
 /// The effective configuration of a launch.
 pub fn launch_config(args: &LaunchArgs) -> Result<(Config, String), CliError> {
     let (config, name) = match &args.config {
@@ -676,15 +672,18 @@ fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
         PathBuf::from("runs").join(format!("launch-{}", crate::runtime::run_stamp()))
     });
     std::fs::create_dir_all(&run_dir)
-        .map_err(|e| runtime_err(format!("{}: {e}", run_dir.display())))?;
+        .map_err(|e| CliError::runtime(format!("{}: {e}", run_dir.display())))?;
     let cfg_path = run_dir.join("config.toml");
     let mut effective = config.clone();
     // The children must share this instance even if QUAD_INSTANCE changes.
     effective.pipeline.instance = config.instance();
-    std::fs::write(&cfg_path, toml::to_string(&effective).map_err(runtime_err)?)
-        .map_err(runtime_err)?;
+    std::fs::write(
+        &cfg_path,
+        toml::to_string(&effective).map_err(CliError::runtime)?,
+    )
+    .map_err(CliError::runtime)?;
 
-    let mut sup = Supervisor::new().map_err(runtime_err)?;
+    let mut sup = Supervisor::new().map_err(CliError::runtime)?;
     for role in Role::PIPELINE {
         sup.spawn(ChildSpec {
             role,
@@ -698,7 +697,7 @@ fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
             restart: true,
             program: None,
         })
-        .map_err(runtime_err)?;
+        .map_err(CliError::runtime)?;
     }
     println!(
         "launched instance {:?} on {} ({:?}); logs and status in {}",

@@ -227,6 +227,11 @@ pub enum CliError {
 }
 
 impl CliError {
+    /// A failure of the running system (iceoryx2, a link, a file), exit 1.
+    pub fn runtime(e: impl std::fmt::Display) -> Self {
+        CliError::Runtime(e.to_string())
+    }
+
     pub fn exit_code(&self) -> ExitCode {
         match self {
             CliError::Runtime(_) => ExitCode::from(1),

@@ -57,12 +57,13 @@ impl Stage for ControllerProcess {
     const TAKE: Take = Take::Newest;
 
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
-        let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
         let instance = config.instance();
         Ok(Self {
-            rc: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
-            params: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
-            actuator: TopicSubscriber::open_with_buffer(node, &instance, 1).map_err(rt)?,
+            rc: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(CliError::runtime)?,
+            params: TopicSubscriber::open_with_buffer(node, &instance, 4)
+                .map_err(CliError::runtime)?,
+            actuator: TopicSubscriber::open_with_buffer(node, &instance, 1)
+                .map_err(CliError::runtime)?,
             resume: ResumeGate::new(monotonic_ns()),
             stage: ControllerStage::new(config),
             notices: NoticeRepeat::default(),

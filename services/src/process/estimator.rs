@@ -2,10 +2,9 @@
 //! 1 kHz clock, as the thesis's model ran at the sensor rate), runs the
 //! [`EstimatorStage`] and publishes one [`AttitudeSample`] per sample.
 //!
-//! A watchdog on absolute deadlines catches a sample that does not come:
-//! the k-th deadline after the last arrival is `arrival + k·T + slack`, so
-//! missed deadlines tick on the nominal grid without drift; each is counted
-//! and a DEGRADED estimate propagated on the last gyro is published.
+//! A sample that does not come by the [`Watchdog`]'s deadline (on the
+//! nominal grid of the last arrival) is counted and a DEGRADED estimate,
+//! propagated on the last gyro, is published in its place.
 
 use iceoryx2::prelude::{ipc, Node};
 use ipc_types::{hop, AttitudeSample, ControlSample, ImuSample, ParamSample, TopicSubscriber};
@@ -48,12 +47,13 @@ impl Stage for EstimatorProcess {
     const INPUT_BUFFER: usize = ipc_types::topics::ESTIMATOR_IMU_QUEUE;
 
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
-        let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
         let instance = config.instance();
         Ok(Self {
             stage: EstimatorStage::new(config).map_err(|e| CliError::Usage(e.to_string()))?,
-            params: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
-            control: TopicSubscriber::open_with_buffer(node, &instance, 4).map_err(rt)?,
+            params: TopicSubscriber::open_with_buffer(node, &instance, 4)
+                .map_err(CliError::runtime)?,
+            control: TopicSubscriber::open_with_buffer(node, &instance, 4)
+                .map_err(CliError::runtime)?,
             watchdog: Watchdog::new(config),
             status: EstimatorStatus::default(),
         })

@@ -194,6 +194,16 @@ struct StatusDoc<'a, T: Serialize> {
     stage: &'a T,
 }
 
+impl<'a, T: Serialize> StatusDoc<'a, T> {
+    fn of<S: Stage<Status = T>>(stage: &'a mut S, run: &'a RunCounters) -> Self {
+        Self {
+            role: S::ROLE,
+            run,
+            stage: stage.status(),
+        }
+    }
+}
+
 /// Runs stage `S` as this process until SIGINT/SIGTERM.
 pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
     let config = args.load_config()?;
@@ -210,12 +220,12 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
     }
     let instance = config.instance();
     let (node, _) = runtime::node::create(&format!("{}-{}", S::ROLE, std::process::id()))
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+        .map_err(CliError::runtime)?;
     let wake = config.pipeline.wake.into();
     let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::INPUT_BUFFER, wake)
-        .map_err(rt)?;
-    let output = TopicPublisher::<S::Output>::open_with(&node, &instance, wake).map_err(rt)?;
+        .map_err(CliError::runtime)?;
+    let output = TopicPublisher::<S::Output>::open_with(&node, &instance, wake)
+        .map_err(CliError::runtime)?;
     let mut stage = S::open(&config, &node)?;
     let mut counters = RunCounters::default();
     let mut status_file = StatusFile::new(args.status_file.as_deref());
@@ -232,8 +242,10 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
         let wake_by_ns = stage.wake_by_ns(monotonic_ns());
         // An input already queued (its notification drained with the last
         // step's) is taken without waiting.
-        if !input.has_samples().map_err(rt)? {
-            waiter.wait(&input, wake_by_ns, &mut counters).map_err(rt)?;
+        if !input.has_samples().map_err(CliError::runtime)? {
+            waiter
+                .wait(&input, wake_by_ns, &mut counters)
+                .map_err(CliError::runtime)?;
         }
         let found_ns = monotonic_ns();
         stage.poll(&mut counters);
@@ -268,25 +280,19 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
         publish(out, &mut counters);
         // The step's output is out: now the notifications (off the latency
         // path; `ipc_cost` measures 2.3 µs for an empty drain).
-        if input.drain_events().map_err(rt)?.publisher_dead {
+        if input
+            .drain_events()
+            .map_err(CliError::runtime)?
+            .publisher_dead
+        {
             counters.publisher_dead_events += 1;
             log(
                 S::ROLE,
                 &format!("the publisher of {} died", input.service()),
             );
         }
-        let doc = StatusDoc {
-            role: S::ROLE,
-            run: &counters,
-            stage: stage.status(),
-        };
-        status_file.maybe_write(monotonic_ns(), &doc);
+        status_file.maybe_write(monotonic_ns(), &StatusDoc::of(&mut stage, &counters));
     }
-    let doc = StatusDoc {
-        role: S::ROLE,
-        run: &counters,
-        stage: stage.status(),
-    };
-    status_file.write(monotonic_ns(), &doc);
+    status_file.write(monotonic_ns(), &StatusDoc::of(&mut stage, &counters));
     Ok(())
 }

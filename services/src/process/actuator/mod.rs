@@ -92,7 +92,7 @@ impl Stage for ActuatorProcess {
         let sender = Sender::open(config)?;
         let link = sender.url.to_string();
         let readback = TopicSubscriber::open_with_buffer(node, &config.instance(), 4)
-            .map_err(|e| CliError::Runtime(e.to_string()))?;
+            .map_err(CliError::runtime)?;
         let stage = ActuatorStage::new(config);
         Ok(Self {
             deadline_ns: stage.deadline_ns(),
