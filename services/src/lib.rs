@@ -15,6 +15,7 @@
 pub mod broad;
 pub mod cli;
 pub mod config;
+pub mod error;
 pub mod faults;
 pub mod io;
 pub mod params;

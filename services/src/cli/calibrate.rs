@@ -380,13 +380,13 @@ pub fn write_edits(
             toml_edit::Value::from(base)
         )
         .parse()
-        .map_err(|e| CliError::Runtime(format!("{e}")))?,
+        .map_err(|e| CliError::runtime(e))?,
     };
     for (path, v) in edits {
         set_key(&mut doc, path, v.clone())
             .map_err(|e| CliError::Usage(format!("{}: {e}", target.display())))?;
     }
-    let io = |e: std::io::Error| CliError::Runtime(format!("{}: {e}", target.display()));
+    let io = |e: std::io::Error| CliError::context(target.display().to_string(), e);
     if let Some(o) = &old {
         std::fs::write(bak_path(target), o).map_err(io)?;
     }
@@ -468,7 +468,7 @@ pub fn run(args: &CalibrateArgs) -> Result<(), CliError> {
     let l = &config.link;
     session
         .request_streams(l.imu_stream_hz, l.rc_stream_hz, l.servo_stream_hz)
-        .map_err(|e| CliError::Runtime(format!("link: {e}")))?;
+        .map_err(|e| CliError::context("link", e))?;
     // The stream's new rate and the sensor filters settle.
     session.run_for(Duration::from_millis(300), |_, _, _| {
         ControlFlow::Continue(())

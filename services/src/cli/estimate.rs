@@ -160,7 +160,7 @@ pub fn estimate_file(
         );
     }
     let write_err =
-        |e: std::io::Error| CliError::Runtime(format!("{}: cannot write: {e}", output.display()));
+        |e: std::io::Error| CliError::context(format!("{}: cannot write", output.display()), e);
     let mut f = std::fs::File::create(output).map_err(write_err)?;
     f.write_all(out.as_bytes()).map_err(write_err)?;
     Ok(n)

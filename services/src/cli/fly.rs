@@ -12,14 +12,14 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::Args;
-use ipc_types::{
-    ActuatorSample, AttitudeSample, ControlSample, ImuSample, TopicSubscriber, TruthSample,
-};
+use ipc_types::{ActuatorSample, AttitudeSample, ControlSample, TopicSubscriber, TruthSample};
 
 use super::CliError;
 use crate::config::{Config, ControllerKind, SimTransport};
 use crate::process::common::read_status;
-use crate::process::supervisor::{wait_for_sim_urls, ChildSpec, Role, Supervisor};
+use crate::process::supervisor::{
+    wait_for_sim_urls, wait_until_wired, ChildSpec, Role, Supervisor,
+};
 use crate::report::plots;
 use crate::report::summary::{self, FlightRecord, LatencyHistograms, Summary};
 use crate::runtime::{self, monotonic_ns};
@@ -244,7 +244,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     .map_err(CliError::runtime)?;
     let (url, command_url) =
         wait_for_sim_urls(&link_file, Duration::from_secs(10)).ok_or_else(|| {
-            CliError::Runtime(format!(
+            CliError::runtime(format!(
                 "the simulated Pixhawk did not start (see {})",
                 run_dir.join("sim.log").display()
             ))
@@ -253,7 +253,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     // Collect everything from the start.
     let (node, _) =
         runtime::node::create(&format!("fly-{}", std::process::id())).map_err(CliError::runtime)?;
-    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+    let rt = |e: ipc_types::TopicError| CliError::runtime(e);
     let truth_sub = TopicSubscriber::<TruthSample>::open(&node, &instance).map_err(rt)?;
     let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
     let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;
@@ -476,7 +476,7 @@ fn unique_dir(base: &Path) -> Result<PathBuf, CliError> {
             return Ok(p);
         }
     }
-    Err(CliError::Runtime(format!(
+    Err(CliError::runtime(format!(
         "cannot create a run folder under {}",
         base.display()
     )))
@@ -486,39 +486,6 @@ fn drain<T: ipc_types::TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) 
     let _ = sub.drain_events();
     while let Ok(Some(s)) = sub.receive() {
         out.push(s);
-    }
-}
-
-/// Waits until every topic has its publisher and its pipeline subscriber
-/// (and the IMU its `imu_readers`: the estimator, logger, telemetry).
-pub(crate) fn wait_until_wired(
-    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-    instance: &str,
-    sup: &mut Supervisor,
-    imu_readers: usize,
-    timeout: Duration,
-) -> Result<(), CliError> {
-    use ipc_types::connections;
-    let until = monotonic_ns() + timeout.as_nanos() as u64;
-    loop {
-        let ok = |r: Result<(usize, usize), ipc_types::TopicError>, subs: usize| {
-            r.is_ok_and(|(p, s)| p >= 1 && s >= subs)
-        };
-        // The launcher's own collector is one of the subscribers.
-        let wired = ok(connections::<ImuSample>(node, instance), imu_readers)
-            && ok(connections::<AttitudeSample>(node, instance), 2)
-            && ok(connections::<ControlSample>(node, instance), 2);
-        if wired {
-            return Ok(());
-        }
-        sup.poll();
-        if monotonic_ns() > until || sup.finished(Role::Sim) {
-            return Err(CliError::Runtime(
-                "the pipeline did not come up in time (see the *.log files in the run folder)"
-                    .into(),
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(10));
     }
 }
 

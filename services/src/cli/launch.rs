@@ -507,7 +507,7 @@ pub fn measure_streams(session: &mut Session, config: &Config) -> Result<StreamR
     let l = &config.link;
     session
         .request_streams(l.imu_stream_hz, l.rc_stream_hz, l.servo_stream_hz)
-        .map_err(|e| CliError::Runtime(format!("link: {e}")))?;
+        .map_err(|e| CliError::context("link", e))?;
     // Let the new rate settle, then four windows.
     session.run_for(Duration::from_millis(200), |_, _, _| {
         ControlFlow::Continue(())
@@ -604,7 +604,7 @@ fn check_timesync(session: &mut Session) -> Result<(), CliError> {
     let sent = monotonic_ns();
     session
         .send(&messages::timesync(0, sent as i64))
-        .map_err(|e| CliError::Runtime(format!("link: {e}")))?;
+        .map_err(|e| CliError::context("link", e))?;
     let mut answer = None;
     session.run_for(Duration::from_millis(1000), |_, m, rx| match m {
         MavMessage::TIMESYNC(t) if t.tc1 != 0 && t.ts1 as u64 == sent => {
@@ -672,7 +672,7 @@ fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
         PathBuf::from("runs").join(format!("launch-{}", crate::runtime::run_stamp()))
     });
     std::fs::create_dir_all(&run_dir)
-        .map_err(|e| CliError::runtime(format!("{}: {e}", run_dir.display())))?;
+        .map_err(|e| CliError::context(run_dir.display().to_string(), e))?;
     let cfg_path = run_dir.join("config.toml");
     let mut effective = config.clone();
     // The children must share this instance even if QUAD_INSTANCE changes.

@@ -123,7 +123,7 @@ impl Session {
             if now >= self.next_heartbeat_ns {
                 self.next_heartbeat_ns = now + 1_000_000_000;
                 self.send(&messages::heartbeat_companion())
-                    .map_err(|e| CliError::Runtime(format!("link: {e}")))?;
+                    .map_err(|e| CliError::context("link", e))?;
             }
             if now >= until || crate::runtime::signals::stop_requested() {
                 return Ok(false);
@@ -134,7 +134,7 @@ impl Session {
                     .min(50_000_000),
             );
             let n = self.link.recv(&mut buf, wait).map_err(|e| {
-                CliError::Runtime(format!("link {}: {e} (device unplugged?)", self.link.url()))
+                CliError::runtime(format!("link {}: {e} (device unplugged?)", self.link.url()))
             })?;
             if n == 0 {
                 continue;

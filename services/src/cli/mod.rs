@@ -6,8 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
-use crate::config::ConfigError;
-use crate::io::InputError;
+pub use crate::error::CliError;
 
 mod calibrate;
 mod calibrate_mag;
@@ -213,33 +212,6 @@ pub struct IdentifyPropArgs {
     pub g: f64,
 }
 
-/// Why a command failed. Bad input exits with 2, a runtime failure with 1.
-#[derive(Debug, thiserror::Error)]
-pub enum CliError {
-    #[error("{0}")]
-    Usage(String),
-    #[error(transparent)]
-    Input(#[from] InputError),
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    #[error("{0}")]
-    Runtime(String),
-}
-
-impl CliError {
-    /// A failure of the running system (iceoryx2, a link, a file), exit 1.
-    pub fn runtime(e: impl std::fmt::Display) -> Self {
-        CliError::Runtime(e.to_string())
-    }
-
-    pub fn exit_code(&self) -> ExitCode {
-        match self {
-            CliError::Runtime(_) => ExitCode::from(1),
-            _ => ExitCode::from(2),
-        }
-    }
-}
-
 fn parse_list<const N: usize>(s: &str) -> Result<[f64; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != N {
@@ -315,7 +287,7 @@ pub fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("quadctl: error: {e}");
+            eprintln!("quadctl: error: {}", e.report());
             e.exit_code()
         }
     }

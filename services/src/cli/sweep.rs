@@ -254,7 +254,7 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
         .filter(|r| !flew_and_landed(r))
         .count();
     if failed > 0 {
-        return Err(CliError::Runtime(format!(
+        return Err(CliError::runtime(format!(
             "{failed} sweep flight(s) did not stay upright and land"
         )));
     }

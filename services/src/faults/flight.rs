@@ -232,7 +232,7 @@ impl Flight {
             .map_err(io(format!("spawn {}", role.name())))?;
         }
         let imu_readers = 1 + usize::from(spec.record_imu);
-        crate::cli::fly::wait_until_wired(
+        crate::process::supervisor::wait_until_wired(
             &node,
             &instance,
             &mut sup,

@@ -10,9 +10,9 @@
 
 use std::path::Path;
 
-use crate::cli::plot::rows_from_ulog;
 use crate::config::{Config, ConfigError};
 use crate::io::{parse_columns, InputError};
+use crate::report::rows::rows_from_ulog;
 use crate::report::ulog::{self, UlogError};
 
 /// Parses a ULog file and builds the plot rows from it.

@@ -11,8 +11,8 @@ use serde::Serialize;
 
 use super::common::{log, ProcessArgs};
 use super::runner::{self, RunCounters, Stage, Take};
-use crate::cli::CliError;
 use crate::config::Config;
+use crate::error::CliError;
 use crate::runtime::monotonic_ns;
 use crate::stages::controller::{
     arm_notice_texts, ControllerCounters, ControllerStage, NoticeRepeat, ResumeGate,

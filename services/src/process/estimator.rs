@@ -12,8 +12,8 @@ use serde::Serialize;
 
 use super::common::ProcessArgs;
 use super::runner::{self, RunCounters, Stage, Take};
-use crate::cli::CliError;
 use crate::config::Config;
+use crate::error::CliError;
 use crate::runtime::monotonic_ns;
 use crate::stages::estimator::{EstimatorCounters, EstimatorStage, Watchdog};
 

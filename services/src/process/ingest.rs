@@ -22,7 +22,7 @@ use mavlink::dialects::common::MavMessage;
 use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
-use crate::cli::CliError;
+use crate::error::CliError;
 use crate::link::frame::{FrameEncoder, FrameParser, ParserStats};
 use crate::link::messages::{self, ids};
 use crate::link::{Link, LinkUrl};
@@ -93,11 +93,11 @@ pub fn run(args: &IngestArgs) -> Result<(), CliError> {
     }
     let instance = config.instance();
     let (node, removed) = runtime::node::create(&format!("ingest-{}", std::process::id()))
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
+        .map_err(|e| CliError::runtime(e))?;
     if removed > 0 {
         log("ingest", &format!("removed {removed} dead node(s)"));
     }
-    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+    let rt = |e: ipc_types::TopicError| CliError::runtime(e);
     let wake = config.pipeline.wake.into();
     let imu_pub = TopicPublisher::<ImuSample>::open_with(&node, &instance, wake).map_err(rt)?;
     let rc_pub = TopicPublisher::<RcSample>::open(&node, &instance).map_err(rt)?;

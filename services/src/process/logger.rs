@@ -25,8 +25,8 @@ use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
 use super::telemetry::{cpu_time_s, FlightEvent, FlightEvents};
-use crate::cli::CliError;
 use crate::config::Config;
+use crate::error::CliError;
 use crate::params::PARAMS;
 use crate::report::ulog::{Chunk, ChunkWriter, Encoder, FieldType as T, Format, WriterStats};
 use crate::runtime::{self, monotonic_ns};
@@ -587,11 +587,11 @@ pub fn run(args: &LoggerArgs) -> Result<(), CliError> {
     let path = fresh_path(&args.output);
     // owner-only (0600), like the status files: a flight log of the vehicle
     let file = super::common::owner_only_file(&path)
-        .map_err(|e| CliError::Runtime(format!("cannot open {}: {e}", path.display())))?;
+        .map_err(|e| CliError::context(format!("cannot open {}", path.display()), e))?;
     let instance = config.instance();
     let (node, _) = runtime::node::create(&format!("logger-{}", std::process::id()))
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+        .map_err(|e| CliError::runtime(e))?;
+    let rt = |e: ipc_types::TopicError| CliError::runtime(e);
     let rc_sub = TopicSubscriber::<RcSample>::open(&node, &instance).map_err(rt)?;
     let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
     let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;

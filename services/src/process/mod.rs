@@ -15,7 +15,7 @@ pub mod telemetry;
 
 use clap::Subcommand;
 
-use crate::cli::CliError;
+use crate::error::CliError;
 
 #[derive(Debug, Subcommand)]
 pub enum ProcessCommand {
@@ -63,7 +63,7 @@ pub fn main_as(role: &str) -> std::process::ExitCode {
         Ok(one) => match run(&one.cmd) {
             Ok(()) => std::process::ExitCode::SUCCESS,
             Err(e) => {
-                eprintln!("{role}: error: {e}");
+                eprintln!("{role}: error: {}", e.report());
                 e.exit_code()
             }
         },

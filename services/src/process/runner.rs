@@ -16,8 +16,8 @@ use ipc_types::{TopicPublisher, TopicSample, TopicSubscriber};
 use serde::Serialize;
 
 use super::common::{log, ProcessArgs, StatusFile};
-use crate::cli::CliError;
 use crate::config::{Config, WaitConfig};
+use crate::error::CliError;
 use crate::runtime::{self, monotonic_ns};
 
 /// How the queued inputs of one wake-up are handed to the stage.

@@ -44,10 +44,10 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::common::{log, ProcessArgs, StatusFile};
-use crate::cli::CliError;
 use crate::config::{
     AutopilotFirmware, Config, OffboardLossAction, OutputBackend, SimTransport, UdpPeer,
 };
+use crate::error::CliError;
 use crate::link::frame::{FrameEncoder, FrameParser};
 use crate::link::messages::{self, fields, ids, ImuFields};
 use crate::link::pacing::UartPacer;
@@ -791,7 +791,7 @@ impl TruthLog {
             None => None,
             Some(p) => {
                 let f = std::fs::File::create(p)
-                    .map_err(|e| CliError::Runtime(format!("truth log {}: {e}", p.display())))?;
+                    .map_err(|e| CliError::context(format!("truth log {}", p.display()), e))?;
                 let mut w = std::io::BufWriter::with_capacity(1 << 16, f);
                 let _ = writeln!(
                     w,
@@ -949,10 +949,10 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     }
     let instance = config.instance();
     let (node, _) = runtime::node::create(&format!("sim-{}", std::process::id()))
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let truth_pub = TopicPublisher::<TruthSample>::open(&node, &instance)
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let mut sim = Simulator::new(&config).map_err(|e| CliError::Runtime(e.to_string()))?;
+        .map_err(|e| CliError::runtime(e))?;
+    let truth_pub =
+        TopicPublisher::<TruthSample>::open(&node, &instance).map_err(|e| CliError::runtime(e))?;
+    let mut sim = Simulator::new(&config).map_err(|e| CliError::runtime(e))?;
     let mut land = LandFailsafe::new(&config);
 
     let ap = &config.autopilot;
@@ -976,8 +976,8 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             )
         }
         (None, SimTransport::Pty) => {
-            let pty = Pty::open()
-                .map_err(|e| CliError::Runtime(format!("cannot open a pseudo-terminal: {e}")))?;
+            let pty =
+                Pty::open().map_err(|e| CliError::context("cannot open a pseudo-terminal", e))?;
             let baud = if ap.uart_baud == 0 {
                 921_600
             } else {
@@ -986,7 +986,7 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             let path = match &args.device_link {
                 Some(link) => {
                     point_device_link(link, pty.path()).map_err(|e| {
-                        CliError::Runtime(format!("--device-link {}: {e}", link.display()))
+                        CliError::context(format!("--device-link {}", link.display()), e)
                     })?;
                     link.clone()
                 }
@@ -996,19 +996,16 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
             (Port::Pty(pty), url, String::new())
         }
         (None, SimTransport::Udp) => {
-            let socket = std::net::UdpSocket::bind(&ap.udp_bind).map_err(|e| {
-                CliError::Runtime(format!("autopilot.udp_bind {}: {e}", ap.udp_bind))
-            })?;
+            let socket = std::net::UdpSocket::bind(&ap.udp_bind)
+                .map_err(|e| CliError::context(format!("autopilot.udp_bind {}", ap.udp_bind), e))?;
             socket
                 .set_nonblocking(true)
-                .map_err(|e| CliError::Runtime(e.to_string()))?;
+                .map_err(|e| CliError::runtime(e))?;
             let remote = ap
                 .udp_remote
                 .parse()
                 .map_err(|_| CliError::Usage("autopilot.udp_remote: not an address".into()))?;
-            let bound = socket
-                .local_addr()
-                .map_err(|e| CliError::Runtime(e.to_string()))?;
+            let bound = socket.local_addr().map_err(|e| CliError::runtime(e))?;
             match ap.udp_peer {
                 UdpPeer::Fixed => (
                     Port::Udp {
@@ -1041,16 +1038,15 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     );
     if let Some(path) = &args.link_file {
         std::fs::write(path, format!("{url}\n{command_url}\n"))
-            .map_err(|e| CliError::Runtime(format!("{}: {e}", path.display())))?;
+            .map_err(|e| CliError::context(path.display().to_string(), e))?;
     }
     let control = match &args.control_socket {
         None => None,
         Some(p) => {
             let _ = std::fs::remove_file(p);
-            let s = UnixDatagram::bind(p)
-                .map_err(|e| CliError::Runtime(format!("{}: {e}", p.display())))?;
-            s.set_nonblocking(true)
-                .map_err(|e| CliError::Runtime(e.to_string()))?;
+            let s =
+                UnixDatagram::bind(p).map_err(|e| CliError::context(p.display().to_string(), e))?;
+            s.set_nonblocking(true).map_err(|e| CliError::runtime(e))?;
             Some(s)
         }
     };

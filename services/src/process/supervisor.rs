@@ -14,6 +14,7 @@ use std::time::Duration;
 
 use serde::Serialize;
 
+use crate::error::CliError;
 use crate::runtime::monotonic_ns;
 
 /// The processes of the stack.
@@ -383,4 +384,37 @@ pub fn wait_for_sim_urls(path: &Path, timeout: Duration) -> Option<(String, Stri
     let url = lines.next().unwrap_or_default().to_string();
     let command_url = lines.next().unwrap_or_default().to_string();
     Some((url, command_url))
+}
+/// Waits until every topic has its publisher and its pipeline subscriber
+/// (and the IMU its `imu_readers`: the estimator, logger, telemetry).
+pub fn wait_until_wired(
+    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    instance: &str,
+    sup: &mut Supervisor,
+    imu_readers: usize,
+    timeout: Duration,
+) -> Result<(), CliError> {
+    use ipc_types::connections;
+    let until = monotonic_ns() + timeout.as_nanos() as u64;
+    loop {
+        let ok = |r: Result<(usize, usize), ipc_types::TopicError>, subs: usize| {
+            r.is_ok_and(|(p, s)| p >= 1 && s >= subs)
+        };
+        // The launcher's own collector is one of the subscribers.
+        let wired = ok(
+            connections::<ipc_types::ImuSample>(node, instance),
+            imu_readers,
+        ) && ok(connections::<ipc_types::AttitudeSample>(node, instance), 2)
+            && ok(connections::<ipc_types::ControlSample>(node, instance), 2);
+        if wired {
+            return Ok(());
+        }
+        sup.poll();
+        if monotonic_ns() > until || sup.finished(Role::Sim) {
+            return Err(CliError::runtime(
+                "the pipeline did not come up in time (see the *.log files in the run folder)",
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }

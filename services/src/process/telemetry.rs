@@ -26,8 +26,8 @@ use mavlink::Message as _;
 use serde::Serialize;
 
 use super::common::{log, read_status, ProcessArgs, StatusFile};
-use crate::cli::CliError;
 use crate::config::Config;
+use crate::error::CliError;
 use crate::link::frame::{FrameEncoder, FrameParser, ParserStats};
 use crate::link::messages::{self, fields, ImuFields};
 use crate::link::signing::{self, LinkSigning, SigningMode, SigningStats, Verdict};
@@ -769,8 +769,8 @@ pub fn run(args: &TelemetryArgs) -> Result<(), CliError> {
     }
     let instance = config.instance();
     let (node, _) = runtime::node::create(&format!("telemetry-{}", std::process::id()))
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let rt = |e: ipc_types::TopicError| CliError::Runtime(e.to_string());
+        .map_err(|e| CliError::runtime(e))?;
+    let rt = |e: ipc_types::TopicError| CliError::runtime(e);
     let att_sub =
         TopicSubscriber::<AttitudeSample>::open_with_buffer(&node, &instance, 256).map_err(rt)?;
     let ctl_sub =

@@ -2,8 +2,8 @@
 //! command in the configured backend's form, over a link that is reopened
 //! (at most once a second) when its device goes away.
 
-use crate::cli::CliError;
 use crate::config::{Config, OutputBackend};
+use crate::error::CliError;
 use crate::link::frame::FrameEncoder;
 use crate::link::messages;
 use crate::link::{Link, LinkUrl};
