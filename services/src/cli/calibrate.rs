@@ -380,7 +380,7 @@ pub fn write_edits(
             toml_edit::Value::from(base)
         )
         .parse()
-        .map_err(|e| CliError::runtime(e))?,
+        .map_err(CliError::runtime)?,
     };
     for (path, v) in edits {
         set_key(&mut doc, path, v.clone())

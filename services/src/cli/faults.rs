@@ -52,7 +52,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
     if !problems.is_empty() {
         return Err(CliError::Usage(problems.join("\n")));
     }
-    let exe = std::env::current_exe().map_err(|e| CliError::runtime(e))?;
+    let exe = std::env::current_exe().map_err(CliError::runtime)?;
     let dir = args.runs_dir.join(crate::runtime::run_stamp());
     let o = Options {
         exe,
@@ -69,7 +69,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
     } else {
         args.only.clone()
     };
-    let report = campaign::run(&o, &parts).map_err(|e| CliError::runtime(e))?;
+    let report = campaign::run(&o, &parts).map_err(CliError::runtime)?;
     let table = report.to_table();
     if args.verbose {
         for t in &report.trials {
@@ -85,7 +85,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
         eprintln!("{table}");
         println!(
             "{}",
-            serde_json::to_string(&report).map_err(|e| CliError::runtime(e))?
+            serde_json::to_string(&report).map_err(CliError::runtime)?
         );
     } else {
         println!("{table}");

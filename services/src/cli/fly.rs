@@ -17,9 +17,8 @@ use ipc_types::{ActuatorSample, AttitudeSample, ControlSample, TopicSubscriber, 
 use super::CliError;
 use crate::config::{Config, ControllerKind, SimTransport};
 use crate::process::common::read_status;
-use crate::process::supervisor::{
-    wait_for_sim_urls, wait_until_wired, ChildSpec, Role, Supervisor,
-};
+use crate::process::launch::{FlightStart, LaunchError};
+use crate::process::supervisor::{wait_until_wired, Role, Supervisor};
 use crate::report::plots;
 use crate::report::summary::{self, FlightRecord, LatencyHistograms, Summary};
 use crate::runtime::{self, monotonic_ns};
@@ -127,10 +126,6 @@ impl Outcome {
     }
 }
 
-fn toml_string(s: &str) -> String {
-    format!("{:?}", s)
-}
-
 /// The effective configuration of a flight.
 pub fn flight_config(args: &FlyArgs) -> Result<Config, CliError> {
     let mut config = match &args.config {
@@ -193,274 +188,248 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         toml::to_string(&config).map_err(CliError::runtime)?,
     )
     .map_err(CliError::runtime)?;
-    let cfg = cfg_path.display().to_string();
-    let instance = config.pipeline.instance.clone();
-
+    let order = start_order(args)?;
+    let start = FlightStart {
+        dir: run_dir.clone(),
+        config_path: cfg_path,
+        truth_log: run_dir.join("truth.csv"),
+        lockstep: args.lockstep,
+        duration_s: args.duration_s,
+        dedicated_binaries: args.dedicated_binaries,
+    };
     runtime::signals::install();
-    let mut sup = Supervisor::new().map_err(CliError::runtime)?;
-    let link_file = run_dir.join("link.url");
-    let mut sim_args = vec![
-        "--config".to_string(),
-        cfg.clone(),
-        "--link-file".into(),
-        link_file.display().to_string(),
-        "--truth-log".into(),
-        run_dir.join("truth.csv").display().to_string(),
-        "--control-socket".into(),
-        run_dir.join("sim.sock").display().to_string(),
-        "--status-file".into(),
-        run_dir.join("sim.status.json").display().to_string(),
-        "--start-on-signal".into(),
-    ];
-    if args.lockstep {
-        sim_args.push("--lockstep".into());
-    }
-    if let Some(d) = args.duration_s {
-        sim_args.push("--duration-s".into());
-        sim_args.push(d.to_string());
-    }
-    let program = |role: Role| -> Result<Option<PathBuf>, CliError> {
-        if !args.dedicated_binaries {
-            return Ok(None);
-        }
-        let exe = std::env::current_exe().map_err(CliError::runtime)?;
-        let p = exe.with_file_name(role.binary());
-        if p.exists() {
-            Ok(Some(p))
-        } else {
-            Err(CliError::Usage(format!(
-                "--dedicated-binaries: {} not found (build them with `cargo build --release --bins`)",
-                p.display()
-            )))
-        }
-    };
-    sup.spawn(ChildSpec {
-        role: Role::Sim,
-        args: sim_args,
-        log: run_dir.join("sim.log"),
-        restart: false,
-        program: program(Role::Sim)?,
-    })
-    .map_err(CliError::runtime)?;
-    let (url, command_url) =
-        wait_for_sim_urls(&link_file, Duration::from_secs(10)).ok_or_else(|| {
-            CliError::runtime(format!(
-                "the simulated Pixhawk did not start (see {})",
-                run_dir.join("sim.log").display()
-            ))
-        })?;
-
-    // Collect everything from the start.
-    let (node, _) =
-        runtime::node::create(&format!("fly-{}", std::process::id())).map_err(CliError::runtime)?;
-    let rt = |e: ipc_types::TopicError| CliError::runtime(e);
-    let truth_sub = TopicSubscriber::<TruthSample>::open(&node, &instance).map_err(rt)?;
-    let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
-    let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;
-    let act_sub = TopicSubscriber::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
-
-    let order: Vec<Role> = if args.start_order.is_empty() {
-        Role::PIPELINE.to_vec()
-    } else {
-        let o = args.start_order.clone();
-        if o.len() != Role::PIPELINE.len() || !Role::PIPELINE.iter().all(|r| o.contains(r)) {
-            return Err(CliError::Usage(
-                "--start-order must name ingest, estimator, controller and actuator once each"
-                    .into(),
-            ));
-        }
-        o
-    };
-    for role in order {
-        sup.spawn(ChildSpec {
-            role,
-            args: vec![
-                "--config".into(),
-                cfg.clone(),
-                "--set".into(),
-                format!("link.url={}", toml_string(&url)),
-                "--set".into(),
-                format!("link.command_url={}", toml_string(&command_url)),
-                "--status-file".into(),
-                run_dir
-                    .join(format!("{}.status.json", role.name()))
-                    .display()
-                    .to_string(),
-            ],
-            log: run_dir.join(format!("{}.log", role.name())),
-            restart: true,
-            program: program(role)?,
-        })
-        .map_err(CliError::runtime)?;
-    }
-    // The flight log and the ground-station link read the topics; they
-    // start with the pipeline so they see the flight from its first sample.
-    let mut readers = vec![];
-    if config.logger.enabled {
-        readers.push((
-            Role::Logger,
-            vec![
-                "--output".to_string(),
-                run_dir.join("flight.ulg").display().to_string(),
-            ],
-        ));
-    }
-    if config.telemetry.enabled {
-        readers.push((
-            Role::Telemetry,
-            vec![
-                "--save-config".to_string(),
-                run_dir.join("params.toml").display().to_string(),
-                "--logger-status".into(),
-                run_dir.join("logger.status.json").display().to_string(),
-            ],
-        ));
-    }
-    let imu_readers = 1 + readers.len();
-    for (role, extra) in readers {
-        let mut a = vec![
-            "--config".to_string(),
-            cfg.clone(),
-            "--status-file".into(),
-            run_dir
-                .join(format!("{}.status.json", role.name()))
-                .display()
-                .to_string(),
-        ];
-        a.extend(extra);
-        sup.spawn(ChildSpec {
-            role,
-            args: a,
-            log: run_dir.join(format!("{}.log", role.name())),
-            restart: true,
-            program: program(role)?,
-        })
-        .map_err(CliError::runtime)?;
-    }
-    wait_until_wired(
-        &node,
-        &instance,
-        &mut sup,
-        imu_readers,
-        Duration::from_secs(15),
-    )?;
+    let mut flight = LiveFlight::start(&start, &config, &order)?;
     if progress {
         eprintln!(
-            "flying: {} controller, {} over {url} (run folder {})",
+            "flying: {} controller, {} over {} (run folder {})",
             format!("{:?}", config.controller.kind).to_lowercase(),
             if args.lockstep {
                 "lockstep"
             } else {
                 "real time"
             },
+            flight.url,
             run_dir.display()
         );
     }
-    sup.signal(Role::Sim, libc::SIGUSR1);
+    flight.sup.signal(Role::Sim, libc::SIGUSR1);
+    flight.collect(progress, &script);
+    flight.sup.stop_all(Duration::from_secs(2));
+    flight.drain();
 
-    let mut rec = FlightRecord::default();
-    let mut lat = LatencyHistograms::default();
-    let mut next_status = monotonic_ns();
-    let tty = std::io::stderr().is_terminal();
-    let started = monotonic_ns();
-    loop {
-        let _ = act_sub.wait(Duration::from_millis(20));
-        drain(&truth_sub, &mut rec.truth);
-        drain(&att_sub, &mut rec.attitude);
-        drain(&ctl_sub, &mut rec.control);
-        let before = rec.actuator.len();
-        drain(&act_sub, &mut rec.actuator);
-        for a in &rec.actuator[before..] {
-            lat.record(a);
-        }
-        sup.poll();
-        if sup.finished(Role::Sim) || runtime::signals::stop_requested() {
-            break;
-        }
-        let now = monotonic_ns();
-        if progress && now >= next_status {
-            next_status = now + if tty { 250_000_000 } else { 2_000_000_000 };
-            let line = status_line(&rec, &lat, &script, now - started);
-            if tty {
-                eprint!("\r{line}\x1b[K");
-            } else {
-                eprintln!("{line}");
-            }
-        }
-    }
-    if progress && tty {
-        eprintln!();
-    }
-    sup.stop_all(Duration::from_secs(2));
-    drain(&truth_sub, &mut rec.truth);
-    drain(&att_sub, &mut rec.attitude);
-    drain(&ctl_sub, &mut rec.control);
-
-    let base = read_status(&run_dir.join("sim.status.json"))
+    let rec = &flight.rec;
+    let base = read_status(&start.status_path(Role::Sim))
         .and_then(|s| s.get("clock_base_us").and_then(|v| v.as_u64()))
         .unwrap_or_else(|| {
             rec.truth
                 .first()
                 .map_or(0, |t| t.sim_time_us.saturating_sub(1000))
         });
-    let rows = summary::join(&rec, base);
+    let rows = summary::join(rec, base);
     let missed = rec.attitude.last().map_or(0, |a| a.missed_deadlines);
     let mut s = summary::summarize(
         &rows,
         script.phases(),
-        &lat,
+        &flight.lat,
         missed,
         &format!("{:?}", config.controller.kind).to_lowercase(),
         args.lockstep,
     );
-    for e in &sup.events {
-        if !matches!(
-            e.what,
-            crate::process::supervisor::EventKind::Started { .. }
-        ) {
-            s.notes.push(format!("{} {:?}", e.role.name(), e.what));
-        }
-    }
-    // Every step publishes one truth sample and, once the pipeline answers,
-    // one attitude, control and actuator sample: fewer means the collector
-    // fell behind its queues and the summary lacks those samples.
-    let truth_n = rec.truth.len();
-    for (what, n) in [
-        ("attitude", rec.attitude.len()),
-        ("control", rec.control.len()),
-        ("actuator", rec.actuator.len()),
-    ] {
-        if n + 2 < truth_n {
-            s.notes.push(format!(
-                "collector lost {what} samples: {n} of {truth_n} steps (summary incomplete)"
-            ));
-        }
-    }
-    if let Some(st) = read_status(&run_dir.join("sim.status.json")) {
-        for key in [
-            "lockstep_waits_timed_out",
-            "deadline_misses",
-            "frames_dropped_uart",
-            "offboard_loss_events",
-        ] {
-            if let Some(v) = st.get(key).and_then(|v| v.as_u64()).filter(|v| *v > 0) {
-                s.notes.push(format!("sim {key}: {v}"));
-            }
-        }
-    }
-    if let Some(st) = read_status(&run_dir.join("logger.status.json")) {
-        for key in ["bytes_lost", "imu_gaps"] {
-            if let Some(v) = st.get(key).and_then(|v| v.as_u64()).filter(|v| *v > 0) {
-                s.notes.push(format!("logger {key}: {v}"));
-            }
-        }
-    }
+    s.notes.extend(flight.notes(&start));
     write_outputs(&run_dir, &rows, &s, args.no_plots)?;
     Ok(FlightResult {
         summary: s,
         run_dir,
-        outcome: Outcome::from_truth(&rec.truth),
+        outcome: Outcome::from_truth(&flight.rec.truth),
     })
+}
+
+/// `--start-order`, checked: each pipeline role once.
+fn start_order(args: &FlyArgs) -> Result<Vec<Role>, CliError> {
+    if args.start_order.is_empty() {
+        return Ok(Role::PIPELINE.to_vec());
+    }
+    let o = args.start_order.clone();
+    if o.len() != Role::PIPELINE.len() || !Role::PIPELINE.iter().all(|r| o.contains(r)) {
+        return Err(CliError::Usage(
+            "--start-order must name ingest, estimator, controller and actuator once each".into(),
+        ));
+    }
+    Ok(o)
+}
+
+fn launch_err(e: LaunchError) -> CliError {
+    match e {
+        LaunchError::MissingBinary(_) => CliError::Usage(e.to_string()),
+        e => CliError::runtime(e),
+    }
+}
+
+/// A flight in progress: its processes and what the collector has read.
+struct LiveFlight {
+    sup: Supervisor,
+    // Declared before `_node` so they drop first.
+    truth_sub: TopicSubscriber<TruthSample>,
+    att_sub: TopicSubscriber<AttitudeSample>,
+    ctl_sub: TopicSubscriber<ControlSample>,
+    act_sub: TopicSubscriber<ActuatorSample>,
+    _node: iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    url: String,
+    rec: FlightRecord,
+    lat: LatencyHistograms,
+}
+
+impl LiveFlight {
+    /// Starts the sim, the pipeline and the readers the configuration
+    /// enables, and waits until every topic is wired.
+    fn start(start: &FlightStart, config: &Config, order: &[Role]) -> Result<Self, CliError> {
+        let mut sup = Supervisor::new().map_err(CliError::runtime)?;
+        let (url, command_url) = start
+            .start_sim(&mut sup, Duration::from_secs(10))
+            .map_err(launch_err)?;
+        // Collect everything from the start.
+        let instance = &config.pipeline.instance;
+        let (node, _) = runtime::node::create(&format!("fly-{}", std::process::id()))
+            .map_err(CliError::runtime)?;
+        let truth_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
+        let att_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
+        let ctl_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
+        let act_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
+        start
+            .start_pipeline(&mut sup, order, &url, &command_url)
+            .map_err(launch_err)?;
+        // The flight log and the ground-station link read the topics; they
+        // start with the pipeline so they see the flight from its first sample.
+        let mut imu_readers = 1;
+        if config.logger.enabled {
+            let out = start.dir.join("flight.ulg").display().to_string();
+            start
+                .start_reader(&mut sup, Role::Logger, vec!["--output".into(), out])
+                .map_err(launch_err)?;
+            imu_readers += 1;
+        }
+        if config.telemetry.enabled {
+            let extra = vec![
+                "--save-config".to_string(),
+                start.dir.join("params.toml").display().to_string(),
+                "--logger-status".into(),
+                start.status_path(Role::Logger).display().to_string(),
+            ];
+            start
+                .start_reader(&mut sup, Role::Telemetry, extra)
+                .map_err(launch_err)?;
+            imu_readers += 1;
+        }
+        wait_until_wired(
+            &node,
+            instance,
+            &mut sup,
+            imu_readers,
+            Duration::from_secs(15),
+        )?;
+        Ok(Self {
+            sup,
+            truth_sub,
+            att_sub,
+            ctl_sub,
+            act_sub,
+            _node: node,
+            url,
+            rec: FlightRecord::default(),
+            lat: LatencyHistograms::default(),
+        })
+    }
+
+    fn drain(&mut self) {
+        drain(&self.truth_sub, &mut self.rec.truth);
+        drain(&self.att_sub, &mut self.rec.attitude);
+        drain(&self.ctl_sub, &mut self.rec.control);
+    }
+
+    /// Records every sample until the sim ends (or a stop is requested),
+    /// with a live status line when `progress`.
+    fn collect(&mut self, progress: bool, script: &crate::sim::Script) {
+        let mut next_status = monotonic_ns();
+        let tty = std::io::stderr().is_terminal();
+        let started = monotonic_ns();
+        loop {
+            let _ = self.act_sub.wait(Duration::from_millis(20));
+            self.drain();
+            let before = self.rec.actuator.len();
+            drain(&self.act_sub, &mut self.rec.actuator);
+            for a in &self.rec.actuator[before..] {
+                self.lat.record(a);
+            }
+            self.sup.poll();
+            if self.sup.finished(Role::Sim) || runtime::signals::stop_requested() {
+                break;
+            }
+            let now = monotonic_ns();
+            if progress && now >= next_status {
+                next_status = now + if tty { 250_000_000 } else { 2_000_000_000 };
+                let line = status_line(&self.rec, &self.lat, script, now - started);
+                if tty {
+                    eprint!("\r{line}\x1b[K");
+                } else {
+                    eprintln!("{line}");
+                }
+            }
+        }
+        if progress && tty {
+            eprintln!();
+        }
+    }
+
+    /// The summary's notes: restarts and exits, samples the collector
+    /// lost, and the sim's and logger's counters that say something went wrong.
+    fn notes(&self, start: &FlightStart) -> Vec<String> {
+        let mut notes = vec![];
+        for e in &self.sup.events {
+            if !matches!(
+                e.what,
+                crate::process::supervisor::EventKind::Started { .. }
+            ) {
+                notes.push(format!("{} {:?}", e.role.name(), e.what));
+            }
+        }
+        // Every step publishes one truth sample and, once the pipeline answers,
+        // one attitude, control and actuator sample: fewer means the collector
+        // fell behind its queues and the summary lacks those samples.
+        let truth_n = self.rec.truth.len();
+        for (what, n) in [
+            ("attitude", self.rec.attitude.len()),
+            ("control", self.rec.control.len()),
+            ("actuator", self.rec.actuator.len()),
+        ] {
+            if n + 2 < truth_n {
+                notes.push(format!(
+                    "collector lost {what} samples: {n} of {truth_n} steps (summary incomplete)"
+                ));
+            }
+        }
+        let counters = [
+            (
+                Role::Sim,
+                &[
+                    "lockstep_waits_timed_out",
+                    "deadline_misses",
+                    "frames_dropped_uart",
+                    "offboard_loss_events",
+                ][..],
+            ),
+            (Role::Logger, &["bytes_lost", "imu_gaps"][..]),
+        ];
+        for (role, keys) in counters {
+            if let Some(st) = read_status(&start.status_path(role)) {
+                for key in keys {
+                    if let Some(v) = st.get(key).and_then(|v| v.as_u64()).filter(|v| *v > 0) {
+                        notes.push(format!("{} {key}: {v}", role.name()));
+                    }
+                }
+            }
+        }
+        notes
+    }
 }
 
 fn unique_dir(base: &Path) -> Result<PathBuf, CliError> {

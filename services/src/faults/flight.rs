@@ -17,10 +17,9 @@ use ipc_types::{
 
 use crate::config::Config;
 use crate::process::common::read_status;
+use crate::process::launch::FlightStart;
 use crate::process::sim::SimControl;
-use crate::process::supervisor::{
-    wait_for_sim_urls, ChildSpec, EventKind, Role, Supervisor, SupervisorEvent,
-};
+use crate::process::supervisor::{EventKind, Role, Supervisor, SupervisorEvent};
 use crate::runtime::{self, monotonic_ns};
 
 /// What went wrong starting or running a flight.
@@ -133,10 +132,6 @@ pub struct Flight {
     started_ns: u64,
 }
 
-fn toml_string(s: &str) -> String {
-    format!("{s:?}")
-}
-
 impl Flight {
     /// Starts the sim, waits for its link, starts the pipeline, waits until
     /// every topic is wired and starts the simulation.
@@ -145,55 +140,24 @@ impl Flight {
         let cfg_path = spec.dir.join("config.toml");
         let text = toml::to_string(&spec.config).map_err(|e| FlightError::Start(e.to_string()))?;
         std::fs::write(&cfg_path, text).map_err(io(cfg_path.display().to_string()))?;
-        let cfg = cfg_path.display().to_string();
         let instance = spec.config.pipeline.instance.clone();
         let dir = spec.dir.clone();
-        let status = |role: Role| {
-            dir.join(format!("{}.status.json", role.name()))
-                .display()
-                .to_string()
-        };
         let truth_log = spec
             .truth_log
             .clone()
             .unwrap_or_else(|| dir.join("truth.csv"));
-
-        let mut sup = Supervisor::new().map_err(io("supervisor"))?;
-        let link_file = dir.join("link.url");
-        let _ = std::fs::remove_file(&link_file);
-        let mut sim_args: Vec<String> = vec![
-            "process".into(),
-            "sim".into(),
-            "--config".into(),
-            cfg.clone(),
-            "--link-file".into(),
-            link_file.display().to_string(),
-            "--truth-log".into(),
-            truth_log.display().to_string(),
-            "--control-socket".into(),
-            dir.join("sim.sock").display().to_string(),
-            "--status-file".into(),
-            status(Role::Sim),
-            "--start-on-signal".into(),
-        ];
-        if spec.lockstep {
-            sim_args.push("--lockstep".into());
-        }
-        sup.spawn(ChildSpec {
-            role: Role::Sim,
-            args: sim_args,
-            log: dir.join("sim.log"),
-            restart: false,
-            program: Some(spec.exe.clone()),
-        })
-        .map_err(io("spawn sim"))?;
-        let (url, command_url) = wait_for_sim_urls(&link_file, Duration::from_secs(20))
-            .ok_or_else(|| {
-                FlightError::Start(format!(
-                    "the simulated Pixhawk did not start (see {})",
-                    dir.join("sim.log").display()
-                ))
-            })?;
+        let start = FlightStart {
+            dir: dir.clone(),
+            config_path: cfg_path,
+            truth_log: truth_log.clone(),
+            lockstep: spec.lockstep,
+            duration_s: None,
+            dedicated_binaries: false,
+        };
+        let mut sup = Supervisor::with_quadctl(&spec.exe).map_err(io("supervisor"))?;
+        let (url, command_url) = start
+            .start_sim(&mut sup, Duration::from_secs(20))
+            .map_err(|e| FlightError::Start(e.to_string()))?;
 
         static FLIGHTS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let k = FLIGHTS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -210,27 +174,9 @@ impl Flight {
         let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;
         let act_sub = TopicSubscriber::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
 
-        for role in Role::PIPELINE {
-            sup.spawn(ChildSpec {
-                role,
-                args: vec![
-                    "process".into(),
-                    role.name().into(),
-                    "--config".into(),
-                    cfg.clone(),
-                    "--set".into(),
-                    format!("link.url={}", toml_string(&url)),
-                    "--set".into(),
-                    format!("link.command_url={}", toml_string(&command_url)),
-                    "--status-file".into(),
-                    status(role),
-                ],
-                log: dir.join(format!("{}.log", role.name())),
-                restart: true,
-                program: Some(spec.exe.clone()),
-            })
-            .map_err(io(format!("spawn {}", role.name())))?;
-        }
+        start
+            .start_pipeline(&mut sup, &Role::PIPELINE, &url, &command_url)
+            .map_err(|e| FlightError::Start(e.to_string()))?;
         let imu_readers = 1 + usize::from(spec.record_imu);
         crate::process::supervisor::wait_until_wired(
             &node,

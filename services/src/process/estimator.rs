@@ -22,9 +22,6 @@ pub struct EstimatorStatus {
     pub counters: EstimatorCounters,
 }
 
-/// Longest sleep when no sample has arrived yet (shutdown latency).
-const IDLE_WAIT_NS: u64 = 100_000_000;
-
 pub struct EstimatorProcess {
     stage: EstimatorStage,
     /// Live observer gains: polled (a shared-memory read), never waited on.
@@ -47,26 +44,26 @@ impl Stage for EstimatorProcess {
     const INPUT_BUFFER: usize = ipc_types::topics::ESTIMATOR_IMU_QUEUE;
 
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
-        let instance = config.instance();
         Ok(Self {
             stage: EstimatorStage::new(config).map_err(|e| CliError::Usage(e.to_string()))?,
-            params: TopicSubscriber::open_with_buffer(node, &instance, 4)
-                .map_err(CliError::runtime)?,
-            control: TopicSubscriber::open_with_buffer(node, &instance, 4)
-                .map_err(CliError::runtime)?,
+            params: runner::open_polled(config, node, 4)?,
+            control: runner::open_polled(config, node, 4)?,
             watchdog: Watchdog::new(config),
             status: EstimatorStatus::default(),
         })
     }
 
     fn wake_by_ns(&self, now_ns: u64) -> u64 {
-        self.watchdog.deadline_ns().unwrap_or(now_ns + IDLE_WAIT_NS)
+        self.watchdog
+            .deadline_ns()
+            .unwrap_or(now_ns + runner::IDLE_WAIT_NS)
     }
 
-    fn poll(&mut self, _: &mut RunCounters) {
-        if let Ok(Some((p, _))) = self.params.latest() {
-            runner::log_params(Self::ROLE, p.revision, self.stage.apply_params(&p));
-        }
+    fn poll(&mut self, counters: &mut RunCounters) {
+        let stage = &mut self.stage;
+        runner::newest_params(&self.params, Self::ROLE, counters, |p| {
+            stage.apply_params(p)
+        });
         if let Ok(Some((c, _))) = self.control.latest() {
             self.stage.on_control(&c);
         }

@@ -7,6 +7,7 @@ pub mod common;
 pub mod controller;
 pub mod estimator;
 pub mod ingest;
+pub mod launch;
 pub mod logger;
 pub mod runner;
 pub mod sim;

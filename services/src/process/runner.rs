@@ -57,6 +57,50 @@ impl RunCounters {
     }
 }
 
+/// Longest sleep of a stage without a deadline of its own (shutdown latency).
+pub const IDLE_WAIT_NS: u64 = 100_000_000;
+
+/// Opens a side input: a topic the stage polls, never waits on, holding
+/// the last `depth` samples.
+pub fn open_polled<T: TopicSample>(
+    config: &Config,
+    node: &Node<ipc::Service>,
+    depth: usize,
+) -> Result<TopicSubscriber<T>, CliError> {
+    TopicSubscriber::open_with_buffer(node, &config.instance(), depth).map_err(CliError::runtime)
+}
+
+/// Hands every queued sample of a polled topic to `f`, counting failed reads.
+pub fn each<T: TopicSample>(
+    sub: &TopicSubscriber<T>,
+    role: &str,
+    counters: &mut RunCounters,
+    mut f: impl FnMut(&T),
+) {
+    loop {
+        match sub.receive() {
+            Ok(Some(s)) => f(&s),
+            Ok(None) => return,
+            Err(e) => counters.receive_error(role, &e),
+        }
+    }
+}
+
+/// Applies the newest live parameter set, if one is published: a new set
+/// applies from this cycle on ([`log_params`] says what became of it).
+pub fn newest_params<E: std::fmt::Display>(
+    sub: &TopicSubscriber<ipc_types::ParamSample>,
+    role: &str,
+    counters: &mut RunCounters,
+    apply: impl FnOnce(&ipc_types::ParamSample) -> Result<bool, E>,
+) {
+    match sub.latest() {
+        Ok(Some((p, _))) => log_params(role, p.revision, apply(&p)),
+        Ok(None) => {}
+        Err(e) => counters.receive_error(role, &e),
+    }
+}
+
 /// Logs what became of a live parameter set: applied or refused (nothing
 /// when it was the set already in use).
 pub fn log_params<E: std::fmt::Display>(role: &str, revision: u64, outcome: Result<bool, E>) {
@@ -89,8 +133,10 @@ pub trait Stage: Sized {
     /// Builds the stage and opens its side inputs (polled topics, links).
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError>;
     /// The latest time the stage must run even without input (watchdog,
-    /// failsafe); `now_ns` + an idle period when it has none.
-    fn wake_by_ns(&self, now_ns: u64) -> u64;
+    /// failsafe); `now_ns` + [`IDLE_WAIT_NS`] when it has none.
+    fn wake_by_ns(&self, now_ns: u64) -> u64 {
+        now_ns + IDLE_WAIT_NS
+    }
     /// Side inputs, read at every wake-up, never waited on (parameters, RC,
     /// read-back).
     fn poll(&mut self, counters: &mut RunCounters);
@@ -100,7 +146,10 @@ pub trait Stage: Sized {
     /// After the inputs of a wake-up (`got`: there was at least one;
     /// `wake_by_ns`: the deadline this wait had): the watchdog's or the
     /// failsafe's output when the deadline passed without input.
-    fn after_inputs(&mut self, got: bool, wake_by_ns: u64) -> Option<Self::Output>;
+    fn after_inputs(&mut self, got: bool, wake_by_ns: u64) -> Option<Self::Output> {
+        let _ = (got, wake_by_ns);
+        None
+    }
     /// The stage's status fields, brought up to date.
     fn status(&mut self) -> &Self::Status;
 }

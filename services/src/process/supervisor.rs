@@ -146,6 +146,14 @@ impl Supervisor {
         })
     }
 
+    /// A supervisor whose children are `<quadctl> process <role>`, for a
+    /// caller that is not quadctl itself (the tests, the benchmark).
+    pub fn with_quadctl(quadctl: &Path) -> std::io::Result<Self> {
+        let mut sup = Self::new()?;
+        sup.exe = quadctl.to_path_buf();
+        Ok(sup)
+    }
+
     fn command(&self, spec: &ChildSpec) -> std::io::Result<Command> {
         let log = File::options().create(true).append(true).open(&spec.log)?;
         let mut cmd = match &spec.program {

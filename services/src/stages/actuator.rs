@@ -94,6 +94,19 @@ impl ActuatorStage {
         self.deadline_ns
     }
 
+    /// When the stage must run without input, given the last send and the
+    /// newest input's reception (at ingest): the deadline also runs from
+    /// that reception, so an input that arrived 19 ms old (its controller
+    /// died between send and notify) does not buy another 20 ms.
+    pub fn wake_by_ns(&self, last_sent_ns: u64, input_rx_ns: u64) -> u64 {
+        let stale_at = input_rx_ns + self.deadline_ns;
+        if stale_at > last_sent_ns {
+            (last_sent_ns + self.deadline_ns).min(stale_at)
+        } else {
+            last_sent_ns + self.deadline_ns
+        }
+    }
+
     fn enter(&mut self, state: u32, now_ns: u64) {
         if state != self.state {
             match state {
@@ -313,6 +326,22 @@ impl ReadbackLatch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_old_input_does_not_extend_the_deadline() {
+        let stage = ActuatorStage::new(&crate::config::Config::thesis_config());
+        let d = stage.deadline_ns();
+        // fresh input just sent: a full deadline from the send
+        assert_eq!(
+            stage.wake_by_ns(1_000_000_000, 1_000_000_000),
+            1_000_000_000 + d
+        );
+        // the input was received d - 1 ms before the send: stale 1 ms later
+        let rx = 1_000_000_000 - d + 1_000_000;
+        assert_eq!(stage.wake_by_ns(1_000_000_000, rx), 1_001_000_000);
+        // older than the deadline already: from the send
+        assert_eq!(stage.wake_by_ns(1_000_000_000, 0), 1_000_000_000 + d);
+    }
 
     fn control(rx_ns: u64, armed: bool, thrust: f64) -> ControlSample {
         ControlSample {

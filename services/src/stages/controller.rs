@@ -479,6 +479,27 @@ pub fn arm_notice_texts(bits: u32) -> impl Iterator<Item = &'static str> {
         .map(|(_, t)| t)
 }
 
+/// The controller process's status-file fields.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ControllerStatus {
+    pub controller: String,
+    pub armed: bool,
+    pub counters: ControllerCounters,
+    /// Revision of the live parameters in use (None: the configuration's).
+    pub params_revision: Option<u64>,
+    /// What the pilot is told about arming now (empty: nothing).
+    pub arm_notices: Vec<&'static str>,
+}
+
+impl ControllerStatus {
+    pub fn new(config: &Config) -> Self {
+        Self {
+            controller: format!("{:?}", config.controller.kind).to_lowercase(),
+            ..Self::default()
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,11 +8,49 @@ use crate::link::frame::FrameEncoder;
 use crate::link::messages;
 use crate::link::{Link, LinkUrl};
 use crate::runtime::monotonic_ns;
-use crate::stages::actuator::MotorCommand;
+use crate::stages::actuator::{ActuatorCounters, MotorCommand};
 use crate::stages::rate_target::RateTarget;
-use ipc_types::ControlSample;
+use ipc_types::{hop, ActuatorSample, ControlSample};
+use serde::Serialize;
 
 use super::super::common::log;
+
+/// The actuator process's status file.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ActuatorStatus {
+    pub link: String,
+    pub backend: String,
+    pub safe_state: u32,
+    #[serde(flatten)]
+    pub sent: SendCounters,
+    pub counters: ActuatorCounters,
+    /// Read-back failsafes latched, and whether one holds now.
+    pub readback_failsafes: u64,
+    pub readback_failsafe_active: bool,
+}
+
+/// What the sender has done (top-level keys of the actuator's status file).
+#[derive(Debug, Clone, Serialize)]
+pub struct SendCounters {
+    pub commands_sent: u64,
+    pub send_failures: u64,
+    pub link_reopens: u64,
+    /// Lowest and highest pulse ever sent (the fault tests check the range).
+    pub pwm_min_sent: u16,
+    pub pwm_max_sent: u16,
+}
+
+impl Default for SendCounters {
+    fn default() -> Self {
+        Self {
+            commands_sent: 0,
+            send_failures: 0,
+            link_reopens: 0,
+            pwm_min_sent: u16::MAX,
+            pwm_max_sent: 0,
+        }
+    }
+}
 
 pub struct Sender {
     pub url: LinkUrl,
@@ -25,6 +63,8 @@ pub struct Sender {
     pub next_reopen_ns: u64,
     /// `px4_rates`: body rates and thrust from the stage's decision.
     pub rates: RateTarget,
+    /// When the last command went out (the failsafe deadline runs from it).
+    pub last_sent_ns: u64,
 }
 
 impl Sender {
@@ -49,12 +89,46 @@ impl Sender {
             target: (config.link.target_system, config.link.target_component),
             next_reopen_ns: 0,
             rates: RateTarget::new(config),
+            last_sent_ns: monotonic_ns(),
         })
+    }
+
+    /// Sends `cmd` (answering `ctl`, if any) and returns the sample of
+    /// what was commanded, stamped with the send's end as the actuator's hop
+    /// time and the write's duration.
+    pub fn command(
+        &mut self,
+        cmd: MotorCommand,
+        ctl: Option<&ControlSample>,
+        counters: &mut SendCounters,
+    ) -> ActuatorSample {
+        let before_send = monotonic_ns();
+        let sent = self.send(&cmd, ctl, &mut counters.link_reopens);
+        let sent_ns = monotonic_ns();
+        self.last_sent_ns = sent_ns;
+        let mut sample = cmd.sample;
+        if sent {
+            counters.commands_sent += 1;
+            let (lo, hi) = cmd
+                .pwm_us
+                .iter()
+                .fold((u16::MAX, 0), |(a, b), &p| (a.min(p), b.max(p)));
+            counters.pwm_min_sent = counters.pwm_min_sent.min(lo);
+            counters.pwm_max_sent = counters.pwm_max_sent.max(hi);
+        } else {
+            counters.send_failures += 1;
+            sample.flags |= ipc_types::actuator_flags::SEND_FAILED;
+        }
+        sample.commands_sent = counters.commands_sent;
+        sample.send_failures = counters.send_failures;
+        sample.trace.hop_ns[hop::ACTUATOR] = sent_ns;
+        sample.write_ns = (sent_ns - before_send).min(u32::MAX as u64) as u32;
+        sample
     }
 
     /// Sends one command (`ctl`: the control sample it answers, if any);
     /// reopens the link (at most once a second) after a failure.
-    pub fn send(
+    fn send(
         &mut self,
         cmd: &MotorCommand,
         ctl: Option<&ControlSample>,

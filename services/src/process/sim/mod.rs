@@ -1,0 +1,158 @@
+//! The simulated Pixhawk process: the Chapter 3 vehicle ([`crate::sim`])
+//! behind a MAVLink 2 endpoint that behaves like PX4 towards a companion
+//! computer, over a pseudo-terminal (the real serial code path) or UDP.
+//!
+//! Streams HIGHRES_IMU at the IMU rate, RC_CHANNELS and SERVO_OUTPUT_RAW at
+//! 50 Hz, HEARTBEAT at 1 Hz, STATUSTEXT for events; accepts motor commands as
+//! SET_ACTUATOR_CONTROL_TARGET or RC_CHANNELS_OVERRIDE (`actuator.backend`),
+//! COMMAND_LONG (SET_MESSAGE_INTERVAL, COMPONENT_ARM_DISARM) and TIMESYNC;
+//! runs PX4's offboard-loss failsafe (COM_OF_LOSS_T → land or terminate).
+//!
+//! Real time (default): steps on absolute 1 kHz deadlines. Lockstep: after
+//! sending IMU sample k it waits for the motor command that carries sample
+//! k's `time_usec` before stepping, so a run is deterministic.
+//!
+//! Faults: the `[sim]` sensor/motor faults, plus link faults and run-time
+//! injection through a UNIX datagram control socket (JSON, see [`SimControl`]):
+//! among them a USB unplug (the pty disappears, and reappears behind the
+//! stable `--device-link` symlink, like /dev/serial/by-id/…), outputs that
+//! differ from the commands (for the read-back), and a calibration turntable.
+//!
+//! Like PX4, HIGHRES_IMU starts at `autopilot.imu_default_rate_hz` until the
+//! companion asks for more; like ArduPilot, RC_CHANNELS_OVERRIDE counts only
+//! from the system id `autopilot.gcs_system_id` (SYSID_MYGCS).
+//!
+//! `autopilot.firmware = "px4_v1_14"` plays PX4 v1.14+: SET_ACTUATOR_CONTROL_TARGET
+//! is dropped without an answer (PX4 has no handler for it any more), the
+//! vehicle starts in MANUAL and flies the companion's setpoints only in
+//! OFFBOARD (MAV_CMD_DO_SET_MODE, accepted only while setpoints
+//! stream, as PX4 requires), and SET_ATTITUDE_TARGET body rates go through a
+//! PX4-like rate controller ([`crate::sim::px4_rate`]); armed in another mode
+//! the outputs stay at PWM_MIN (this simulator has no manual flight mode).
+//! Arming: the transmitter's switch (edges, as RC_MAP_ARM_SW;
+//! `autopilot.rc_arm_switch`) and MAV_CMD_COMPONENT_ARM_DISARM, each ACKed.
+//!
+//! The pieces: `port` (the transport), `endpoint` and `commands` (the
+//! MAVLink side of PX4), `control` (run-time injection), `truth` (ground
+//! truth out), `failsafe` (COM_OF_LOSS_T), `setup` (bring-up) and
+//! `main_loop` (the steps and the waits between them).
+
+mod commands;
+mod control;
+mod endpoint;
+mod failsafe;
+mod main_loop;
+mod port;
+mod setup;
+mod truth;
+
+use std::path::PathBuf;
+
+use clap::Args;
+use serde::Serialize;
+
+pub use control::SimControl;
+
+use super::common::{log, ProcessArgs};
+use crate::error::CliError;
+use crate::runtime;
+use main_loop::SimLoop;
+use setup::Pixhawk;
+
+#[derive(Debug, Clone, Args)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub common: ProcessArgs,
+    /// Step only when the command for the previous step has arrived
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Write the link URLs for the pipeline here (line 1: link.url, line 2: link.command_url)
+    #[arg(long)]
+    pub link_file: Option<PathBuf>,
+    /// Ground truth log (CSV, one row per IMU sample)
+    #[arg(long)]
+    pub truth_log: Option<PathBuf>,
+    /// Run-time control socket (UNIX datagram, JSON commands)
+    #[arg(long)]
+    pub control_socket: Option<PathBuf>,
+    /// Wait for SIGUSR1 before the first step (the launcher sends it once the pipeline is up)
+    #[arg(long)]
+    pub start_on_signal: bool,
+    /// Stop after this much simulated time, s [default: the end of the script]
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Use this serial device (e.g. one end of a `socat` pair or a UART to
+    /// another machine) instead of creating a pseudo-terminal
+    #[arg(long)]
+    pub device: Option<PathBuf>,
+    /// Keep a symlink to the pty here (a stable device path, like
+    /// /dev/serial/by-id/…, that survives an `unplug`); the link file then names it
+    #[arg(long)]
+    pub device_link: Option<PathBuf>,
+}
+
+/// What the sim counted; written to its status file.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SimStatus {
+    pub role: &'static str,
+    pub lockstep: bool,
+    pub link: String,
+    pub steps: u64,
+    pub sim_time_s: f64,
+    pub armed: bool,
+    pub offboard_lost: bool,
+    pub offboard_loss_events: u64,
+    pub commands_received: u64,
+    pub commands_ignored: u64,
+    pub lockstep_waits_timed_out: u64,
+    pub lockstep_wait_us_max: u64,
+    pub frames_sent: u64,
+    pub frames_dropped_uart: u64,
+    pub send_errors: u64,
+    pub deadline_misses: u64,
+    /// The longest wall-clock gap between two steps, ms, and the simulated
+    /// time it ended at: in real time a descheduled sim (a stalled link is
+    /// told from a lost one); in lockstep it includes the wait for commands.
+    pub longest_step_gap_ms: f64,
+    pub longest_step_gap_at_s: f64,
+    pub link_faults_injected: u64,
+    pub truth_log_lost_rows: u64,
+    pub parser: crate::link::frame::ParserStats,
+    pub imu_interval_us: u64,
+    /// Autopilot time (µs) of simulation time 0.
+    pub clock_base_us: u64,
+    /// Time from an IMU sample's send to the arrival of its command (link-inclusive), µs.
+    pub command_latency_us_max: u64,
+    /// RC_CHANNELS_OVERRIDE refused for a system id other than SYSID_MYGCS.
+    pub overrides_refused_sysid: u64,
+    pub unplugs: u64,
+    pub statustext: Vec<String>,
+    /// PX4 main mode (custom_mode bits 16–23) and mode changes refused.
+    pub px4_main_mode: u8,
+    pub mode_changes_refused: u64,
+    /// SET_ACTUATOR_CONTROL_TARGET dropped by a `px4_v1_14` autopilot.
+    pub actuator_targets_dropped: u64,
+    pub arm_commands: u64,
+    /// UDP: the stream's peer changed this often (a learning policy).
+    pub udp_peer_changes: u64,
+}
+
+/// The process: bring-up, the wait for the start, the steps, the shutdown.
+pub fn run(args: &SimArgs) -> Result<(), CliError> {
+    let config = args.common.load_config()?;
+    runtime::signals::install();
+    setup::install_start_signal();
+    let applied = runtime::rt::apply(&config.processes.sim);
+    for w in &applied.warnings {
+        log("sim", w);
+    }
+    let mut pixhawk = Pixhawk::open(args, config)?;
+    pixhawk.wait_for_start(args);
+    let mut sim = SimLoop::start(pixhawk, args);
+    while sim.running() {
+        let (sent_imu, time_usec) = sim.step();
+        sim.wait_for_next_step(sent_imu, time_usec);
+    }
+    sim.finish();
+    Ok(())
+}

@@ -1,0 +1,209 @@
+//! Flight events: what a pilot should be told (arming, controller changes,
+//! RC loss, failsafe stages, estimator health), derived from the sample
+//! streams. Shared with the logger, which writes them as ULog messages.
+
+use ipc_types::{
+    attitude_status, control_flags, controller_id, safe_state, ActuatorSample, AttitudeSample,
+    ControlSample,
+};
+use mavlink::dialects::common::MavSeverity;
+
+/// MAVLink severities (equal to the ULog log levels '0'–'7').
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Severity {
+    Critical = 2,
+    Warning = 4,
+    Notice = 5,
+    Info = 6,
+}
+
+impl Severity {
+    pub fn mav(self) -> MavSeverity {
+        match self {
+            Self::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+            Self::Warning => MavSeverity::MAV_SEVERITY_WARNING,
+            Self::Notice => MavSeverity::MAV_SEVERITY_NOTICE,
+            Self::Info => MavSeverity::MAV_SEVERITY_INFO,
+        }
+    }
+
+    /// The ULog `L` level character.
+    pub fn ulog_level(self) -> u8 {
+        b'0' + self as u8
+    }
+}
+
+/// Something a pilot should be told, at autopilot time `time_us`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlightEvent {
+    pub time_us: u64,
+    pub severity: Severity,
+    pub text: String,
+}
+
+/// Turns the sample streams into events: arm/disarm, controller changes,
+/// RC loss, the actuator's failsafe stages, the estimator becoming invalid
+/// or degraded. Pure: fed every sample, returns only the transitions (the
+/// first sample sets the baseline; a degraded estimate is reported at most
+/// once per [`DEGRADED_REPORT_GAP_US`]). Shared with the logger.
+#[derive(Debug, Default, Clone)]
+pub struct FlightEvents {
+    armed: Option<bool>,
+    controller: Option<u32>,
+    rc_lost: Option<bool>,
+    safe_state: Option<u32>,
+    valid: Option<bool>,
+    degraded: bool,
+    degraded_reported_us: Option<u64>,
+    arm_notices: u32,
+    arm_notices_reported_us: u64,
+}
+
+pub const DEGRADED_REPORT_GAP_US: u64 = 2_000_000;
+/// A standing arm notice is said again this often (PX4 repeats its
+/// preflight failures too), until it is resolved.
+pub const ARM_NOTICE_REPEAT_US: u64 = 5_000_000;
+
+pub fn controller_name(id: u32) -> &'static str {
+    match id {
+        controller_id::PD_LIKE => "PD-like (6.10)",
+        controller_id::PID_LIKE => "PID-like (6.13)",
+        controller_id::NESTED => "nested (6.19)/(6.20)",
+        _ => "unknown",
+    }
+}
+
+impl FlightEvents {
+    fn push(out: &mut Vec<FlightEvent>, time_us: u64, severity: Severity, text: impl Into<String>) {
+        out.push(FlightEvent {
+            time_us,
+            severity,
+            text: text.into(),
+        });
+    }
+
+    pub fn control(&mut self, c: &ControlSample, out: &mut Vec<FlightEvent>) {
+        let t = c.trace.sensor_time_us;
+        let armed = c.flags & control_flags::ARMED != 0;
+        if self.armed.is_some_and(|a| a != armed) || (self.armed.is_none() && armed) {
+            let text = if armed { "Armed" } else { "Disarmed" };
+            Self::push(out, t, Severity::Notice, text);
+        }
+        self.armed = Some(armed);
+        match self.controller {
+            None => Self::push(
+                out,
+                t,
+                Severity::Info,
+                format!("Controller: {}", controller_name(c.controller_id)),
+            ),
+            Some(id) if id != c.controller_id => Self::push(
+                out,
+                t,
+                Severity::Notice,
+                format!(
+                    "Controller switched to {}",
+                    controller_name(c.controller_id)
+                ),
+            ),
+            _ => {}
+        }
+        self.controller = Some(c.controller_id);
+        let lost = c.flags & control_flags::RC_LOST != 0;
+        match (self.rc_lost, lost) {
+            (Some(false), true) => Self::push(
+                out,
+                t,
+                Severity::Warning,
+                "RC lost: levelling, thrust ramps down",
+            ),
+            (Some(true), false) => Self::push(out, t, Severity::Notice, "RC regained"),
+            _ => {}
+        }
+        self.rc_lost = Some(lost);
+        self.arm_notices(t, c.arm_notices, out);
+    }
+
+    /// The controller's reasons not to arm (`ipc_types::arm_notice` bits):
+    /// new ones at once, standing ones again every [`ARM_NOTICE_REPEAT_US`].
+    fn arm_notices(&mut self, t: u64, n: u32, out: &mut Vec<FlightEvent>) {
+        let fresh = n & !self.arm_notices;
+        let repeat = n != 0 && t >= self.arm_notices_reported_us + ARM_NOTICE_REPEAT_US;
+        if fresh != 0 || repeat {
+            let say = if repeat { n } else { fresh };
+            for (bit, text) in ipc_types::arm_notice::ALL {
+                if say & bit != 0 {
+                    let sev = if bit == ipc_types::arm_notice::AUTOPILOT_ARMED_STACK_DISARMED {
+                        Severity::Critical
+                    } else {
+                        Severity::Warning
+                    };
+                    Self::push(out, t, sev, text);
+                }
+            }
+            self.arm_notices_reported_us = t;
+        }
+        self.arm_notices = n;
+    }
+
+    pub fn actuator(&mut self, a: &ActuatorSample, out: &mut Vec<FlightEvent>) {
+        let t = a.trace.sensor_time_us;
+        let s = a.safe_state;
+        if self.safe_state != Some(s) && !(self.safe_state.is_none() && s == safe_state::NOMINAL) {
+            let (sev, text) = match s {
+                safe_state::NOMINAL => (Severity::Notice, "Failsafe cleared"),
+                safe_state::HOLD => (
+                    Severity::Warning,
+                    "Failsafe: input stale, holding the last command",
+                ),
+                safe_state::RAMP_DOWN => (Severity::Critical, "Failsafe: ramping the motors down"),
+                safe_state::DISARMED => (Severity::Critical, "Failsafe: motors disarmed"),
+                _ => (Severity::Warning, "Failsafe: unknown state"),
+            };
+            Self::push(out, t, sev, text);
+        }
+        self.safe_state = Some(s);
+    }
+
+    pub fn attitude(&mut self, a: &AttitudeSample, out: &mut Vec<FlightEvent>) {
+        let t = a.trace.sensor_time_us;
+        let valid = a.status & attitude_status::VALID != 0;
+        match (self.valid, valid) {
+            (Some(true), false) | (None, false) => {
+                let text = if a.status & attitude_status::IMU_STARVED != 0 && a.imu_rate_hz <= 0.0 {
+                    "Estimator invalid: IMU stream not yet proven at its rate".to_string()
+                } else if a.status & attitude_status::IMU_STARVED != 0 {
+                    format!(
+                        "Estimator invalid: IMU stream at {:.0} Hz, below its rate",
+                        a.imu_rate_hz
+                    )
+                } else {
+                    "Estimator invalid".to_string()
+                };
+                Self::push(out, t, Severity::Critical, text)
+            }
+            (Some(false), true) => Self::push(out, t, Severity::Notice, "Estimator valid again"),
+            _ => {}
+        }
+        self.valid = Some(valid);
+        let degraded = a.status & attitude_status::DEGRADED != 0;
+        if degraded
+            && !self.degraded
+            && self
+                .degraded_reported_us
+                .is_none_or(|r| t >= r + DEGRADED_REPORT_GAP_US)
+        {
+            self.degraded_reported_us = Some(t);
+            Self::push(
+                out,
+                t,
+                Severity::Warning,
+                format!(
+                    "Estimator degraded ({} missed deadlines, {} rejected samples)",
+                    a.missed_deadlines, a.rejected_samples
+                ),
+            );
+        }
+        self.degraded = degraded;
+    }
+}
