@@ -9,10 +9,9 @@
 
 use std::path::Path;
 
+use crate::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
 use crate::estimation::initial::initial_attitude;
-use crate::estimation::observer::{
-    AttitudeEstimator, Estimate, MagInput, ObserverError, ObserverSettings,
-};
+use crate::estimation::observer::ObserverError;
 use crate::io::{read_columns, InputError};
 use crate::math::{Quat, Vec3};
 

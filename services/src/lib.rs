@@ -14,16 +14,13 @@
 
 pub mod broad;
 pub mod cli;
-pub mod config;
 pub mod error;
 pub mod faults;
 pub mod io;
-pub mod params;
+pub mod logging;
 pub mod process;
 pub mod progress;
 pub mod report;
-pub mod runtime;
-pub mod stages;
 
 // The thesis math lives in `flight_core` (services/core); its modules keep
 // their paths here.
@@ -32,3 +29,9 @@ pub use flight_core::{control, estimation, identification, math, model};
 pub use flight_link as link;
 // The simulated vehicle is `flight_sim` (services/sim).
 pub use flight_sim as sim;
+// The configuration and live parameters are `flight_settings`
+// (services/settings), the run-time pieces `flight_runtime`
+// (services/runtime), the stages `flight_stages` (services/stages).
+pub use flight_runtime as runtime;
+pub use flight_settings::{config, params};
+pub use flight_stages as stages;

@@ -14,7 +14,7 @@ use std::time::Instant;
 use clap::Parser;
 use services::config::{Config, ControllerKind};
 use services::control::{AttitudeController, ControlInput, Mixer, PwmMap};
-use services::estimation::observer::AttitudeEstimator;
+use services::estimation::estimator::AttitudeEstimator;
 use services::math::{Quat, Vec3};
 use services::model::Vehicle;
 

@@ -43,6 +43,7 @@ fn time(n: usize, cold: bool, mut op: impl FnMut()) -> Histogram<u64> {
 
 fn main() {
     let args = Args::parse();
+    services::logging::init();
     runtime::node::quiet_iceoryx_log();
     let _ = runtime::rt::apply(&services::config::ProcessPlacement {
         core: args.core,

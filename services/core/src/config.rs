@@ -61,7 +61,7 @@ pub struct ObserverConfig {
     /// A magnetometer sample is reused (not fresh) for at most this long, s.
     pub mag_max_age_s: f64,
     /// Robustness extensions beyond the thesis, each off at 0
-    /// (`estimation::observer::Robustness` documents them).
+    /// (`estimation::estimator::Robustness` documents them).
     pub accel_reject_m_s2: f64,
     pub mag_norm_reject: f64,
     pub mag_dip_reject_rad: f64,

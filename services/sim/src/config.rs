@@ -191,177 +191,212 @@ pub struct Keyframe {
     pub altitude_m: f64,
 }
 
+/// The problems found in `[sim]`, each naming its key.
+#[derive(Default)]
+struct Problems(Vec<String>);
+
+impl Problems {
+    fn range(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
+        if !(x.is_finite() && x >= lo && x <= hi) {
+            self.0.push(format!(
+                "{key}: {x} is outside the allowed range [{lo}, {hi}]"
+            ));
+        }
+    }
+}
+
 impl SimConfig {
     /// Every range check of `[sim]`, each naming its key. Needs `[rc]` to
     /// check the script's sticks against Table 5.1.
     pub fn validate(&self, rc: &RcConfig) -> Vec<String> {
-        let mut p = Vec::new();
-        let mut range = |key: &str, x: f64, lo: f64, hi: f64| {
-            if !(x.is_finite() && x >= lo && x <= hi) {
-                p.push(format!(
-                    "{key}: {x} is outside the allowed range [{lo}, {hi}]"
-                ));
-            }
-        };
-        range(
+        let mut p = Problems::default();
+        self.check_plant(&mut p);
+        self.check_imu(&mut p);
+        self.check_mag(&mut p);
+        self.check_pilot(&mut p);
+        self.check_transmitter(rc, &mut p);
+        for (i, f) in self.faults.iter().enumerate() {
+            p.0.extend(
+                f.check()
+                    .into_iter()
+                    .map(|e| format!("sim.faults[{i}].{e}")),
+            );
+        }
+        self.validate_script(rc, &mut p.0);
+        p.0
+    }
+
+    /// The vehicle variation, the motors and the air.
+    fn check_plant(&self, p: &mut Problems) {
+        p.range(
             "sim.physics_substeps",
             self.physics_substeps as f64,
             1.0,
             100.0,
         );
-        range("sim.initial_yaw_deg", self.initial_yaw_deg, -360.0, 360.0);
+        p.range("sim.initial_yaw_deg", self.initial_yaw_deg, -360.0, 360.0);
         let v = &self.variation;
-        range("sim.variation.mass_scale", v.mass_scale, 0.2, 5.0);
-        range("sim.variation.inertia_scale", v.inertia_scale, 0.2, 5.0);
+        p.range("sim.variation.mass_scale", v.mass_scale, 0.2, 5.0);
+        p.range("sim.variation.inertia_scale", v.inertia_scale, 0.2, 5.0);
         for (i, x) in v.imu_misalignment_rad.iter().enumerate() {
-            range(
+            p.range(
                 &format!("sim.variation.imu_misalignment_rad[{i}]"),
                 *x,
                 -0.5,
                 0.5,
             );
         }
-        range(
+        p.range(
             "sim.motor.time_constant_s",
             self.motor.time_constant_s,
             1e-3,
             1.0,
         );
         let a = &self.aero;
-        range("sim.aero.rotor_drag_per_s", a.rotor_drag_per_s, 0.0, 10.0);
+        p.range("sim.aero.rotor_drag_per_s", a.rotor_drag_per_s, 0.0, 10.0);
         for (i, w) in a.wind_mean_ned_m_s.iter().enumerate() {
-            range(&format!("sim.aero.wind_mean_ned_m_s[{i}]"), *w, -50.0, 50.0);
+            p.range(&format!("sim.aero.wind_mean_ned_m_s[{i}]"), *w, -50.0, 50.0);
         }
-        range("sim.aero.gust_sigma_m_s", a.gust_sigma_m_s, 0.0, 30.0);
-        range(
+        p.range("sim.aero.gust_sigma_m_s", a.gust_sigma_m_s, 0.0, 30.0);
+        p.range(
             "sim.aero.gust_time_constant_s",
             a.gust_time_constant_s,
             0.01,
             1000.0,
         );
+    }
 
+    fn check_imu(&self, p: &mut Problems) {
         let m = &self.imu;
-        range("sim.imu.rate_hz", m.rate_hz, 50.0, 8000.0);
-        range(
+        p.range("sim.imu.rate_hz", m.rate_hz, 50.0, 8000.0);
+        p.range(
             "sim.imu.filter_cutoff_hz",
             m.filter_cutoff_hz,
             1.0,
             0.45 * m.rate_hz,
         );
-        range("sim.imu.temperature_c", m.temperature_c, -40.0, 85.0);
-        range(
+        p.range("sim.imu.temperature_c", m.temperature_c, -40.0, 85.0);
+        p.range(
             "sim.imu.gyro_noise_density_deg_s_rt_hz",
             m.gyro_noise_density_deg_s_rt_hz,
             0.0,
             1.0,
         );
         for (i, b) in m.gyro_bias_rad_s.iter().enumerate() {
-            range(&format!("sim.imu.gyro_bias_rad_s[{i}]"), *b, -0.5, 0.5);
+            p.range(&format!("sim.imu.gyro_bias_rad_s[{i}]"), *b, -0.5, 0.5);
         }
-        range(
+        p.range(
             "sim.imu.gyro_bias_walk_rad_s_rt_s",
             m.gyro_bias_walk_rad_s_rt_s,
             0.0,
             0.1,
         );
-        range(
+        p.range(
             "sim.imu.gyro_lsb_per_deg_s",
             m.gyro_lsb_per_deg_s,
             0.1,
             1000.0,
         );
-        range(
+        p.range(
             "sim.imu.gyro_range_deg_s",
             m.gyro_range_deg_s,
             100.0,
             5000.0,
         );
-        range(
+        p.range(
             "sim.imu.accel_noise_density_ug_rt_hz",
             m.accel_noise_density_ug_rt_hz,
             0.0,
             10_000.0,
         );
         for (i, b) in m.accel_bias_m_s2.iter().enumerate() {
-            range(&format!("sim.imu.accel_bias_m_s2[{i}]"), *b, -3.0, 3.0);
+            p.range(&format!("sim.imu.accel_bias_m_s2[{i}]"), *b, -3.0, 3.0);
         }
-        range(
+        p.range(
             "sim.imu.accel_bias_walk_m_s2_rt_s",
             m.accel_bias_walk_m_s2_rt_s,
             0.0,
             1.0,
         );
-        range("sim.imu.accel_lsb_per_g", m.accel_lsb_per_g, 1.0, 100_000.0);
-        range("sim.imu.accel_range_g", m.accel_range_g, 2.0, 64.0);
-        range(
+        p.range("sim.imu.accel_lsb_per_g", m.accel_lsb_per_g, 1.0, 100_000.0);
+        p.range("sim.imu.accel_range_g", m.accel_range_g, 2.0, 64.0);
+        p.range(
             "sim.imu.vibration_gyro_rad_s",
             m.vibration_gyro_rad_s,
             0.0,
             10.0,
         );
-        range(
+        p.range(
             "sim.imu.vibration_accel_m_s2",
             m.vibration_accel_m_s2,
             0.0,
             100.0,
         );
-        range(
+        p.range(
             "sim.imu.imbalance_accel_m_s2",
             m.imbalance_accel_m_s2,
             0.0,
             100.0,
         );
-        range(
+        p.range(
             "sim.physics_rate_hz (imu.rate_hz · physics_substeps)",
             m.rate_hz * self.physics_substeps as f64,
             1000.0,
             1e6,
         );
+    }
 
+    fn check_mag(&self, p: &mut Problems) {
+        let m = &self.imu;
         let g = &self.mag;
-        range("sim.mag.rate_hz", g.rate_hz, 1.0, m.rate_hz);
+        p.range("sim.mag.rate_hz", g.rate_hz, 1.0, m.rate_hz);
         for (i, x) in g.field_ned_gauss.iter().enumerate() {
-            range(&format!("sim.mag.field_ned_gauss[{i}]"), *x, -2.0, 2.0);
+            p.range(&format!("sim.mag.field_ned_gauss[{i}]"), *x, -2.0, 2.0);
         }
         for (i, x) in g.scale.iter().enumerate() {
-            range(&format!("sim.mag.scale[{i}]"), *x, 0.05, 20.0);
+            p.range(&format!("sim.mag.scale[{i}]"), *x, 0.05, 20.0);
         }
         for (i, x) in g.misalignment_rad.iter().enumerate() {
-            range(&format!("sim.mag.misalignment_rad[{i}]"), *x, -0.5, 0.5);
+            p.range(&format!("sim.mag.misalignment_rad[{i}]"), *x, -0.5, 0.5);
         }
         for (i, x) in g.offset_gauss.iter().enumerate() {
-            range(&format!("sim.mag.offset_gauss[{i}]"), *x, -10.0, 10.0);
+            p.range(&format!("sim.mag.offset_gauss[{i}]"), *x, -10.0, 10.0);
         }
-        range("sim.mag.noise_gauss", g.noise_gauss, 0.0, 1.0);
-        range("sim.mag.lsb_gauss", g.lsb_gauss, 0.0, 0.1);
-        range("sim.mag.range_gauss", g.range_gauss, 0.5, 100.0);
+        p.range("sim.mag.noise_gauss", g.noise_gauss, 0.0, 1.0);
+        p.range("sim.mag.lsb_gauss", g.lsb_gauss, 0.0, 0.1);
+        p.range("sim.mag.range_gauss", g.range_gauss, 0.5, 100.0);
         for (i, x) in g.current_field_gauss_per_a.iter().enumerate() {
-            range(
+            p.range(
                 &format!("sim.mag.current_field_gauss_per_a[{i}]"),
                 *x,
                 -0.1,
                 0.1,
             );
         }
+    }
 
+    fn check_pilot(&self, p: &mut Problems) {
         let pi = &self.pilot;
-        range("sim.pilot.kp_us_per_m", pi.kp_us_per_m, 0.0, 10_000.0);
-        range("sim.pilot.kd_us_per_m_s", pi.kd_us_per_m_s, 0.0, 10_000.0);
-        range("sim.pilot.ki_us_per_m_s", pi.ki_us_per_m_s, 0.0, 10_000.0);
-        range(
+        p.range("sim.pilot.kp_us_per_m", pi.kp_us_per_m, 0.0, 10_000.0);
+        p.range("sim.pilot.kd_us_per_m_s", pi.kd_us_per_m_s, 0.0, 10_000.0);
+        p.range("sim.pilot.ki_us_per_m_s", pi.ki_us_per_m_s, 0.0, 10_000.0);
+        p.range(
             "sim.pilot.correction_limit_us",
             pi.correction_limit_us,
             0.0,
             1000.0,
         );
-        range(
+        p.range(
             "sim.pilot.integral_limit_us",
             pi.integral_limit_us,
             0.0,
             pi.correction_limit_us,
         );
-        range("sim.pilot.integral_band_m", pi.integral_band_m, 0.0, 100.0);
+        p.range("sim.pilot.integral_band_m", pi.integral_band_m, 0.0, 100.0);
+    }
 
+    /// The channels must cover `[rc]`; the arm switch must cross mid-stick.
+    fn check_transmitter(&self, rc: &RcConfig, p: &mut Problems) {
         let t = &self.transmitter;
         let max_ch = [
             rc.roll.channel,
@@ -375,7 +410,7 @@ impl SimConfig {
         .max()
         .unwrap_or(0);
         if t.channel_count < max_ch || t.channel_count > 18 {
-            p.push(format!(
+            p.0.push(format!(
                 "sim.transmitter.channel_count: {} must cover every [rc] channel (≥ {max_ch}) and be ≤ 18",
                 t.channel_count
             ));
@@ -386,23 +421,14 @@ impl SimConfig {
             ("sim.transmitter.arm_off_us", t.arm_off_us),
         ] {
             if !(800..=2200).contains(&us) {
-                p.push(format!("{key}: {us} must be within 800–2200 µs"));
+                p.0.push(format!("{key}: {us} must be within 800–2200 µs"));
             }
         }
         if t.arm_on_us <= 1500 || t.arm_off_us >= 1500 {
-            p.push("sim.transmitter: arm_on_us must be above 1500 µs and arm_off_us below".into());
-        }
-
-        for (i, f) in self.faults.iter().enumerate() {
-            p.extend(
-                f.check()
-                    .into_iter()
-                    .map(|e| format!("sim.faults[{i}].{e}")),
+            p.0.push(
+                "sim.transmitter: arm_on_us must be above 1500 µs and arm_off_us below".into(),
             );
         }
-
-        self.validate_script(rc, &mut p);
-        p
     }
 
     fn validate_script(&self, rc: &RcConfig, p: &mut Vec<String>) {

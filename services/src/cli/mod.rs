@@ -241,6 +241,7 @@ fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
 
 /// Entry point of the `quadctl` binary.
 pub fn main() -> ExitCode {
+    crate::logging::init();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

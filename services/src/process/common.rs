@@ -96,10 +96,10 @@ pub fn read_status(path: &Path) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
 }
 
-/// Prints `role: message` on stderr (process start-up, warnings, events:
-/// never inside the 1 kHz cycle).
+/// Logs `message` as an event of the process `role` ([`crate::logging`]:
+/// start-up, warnings, events; never inside the 1 kHz cycle).
 pub fn log(role: &str, message: &str) {
-    eprintln!("[{role}] {message}");
+    tracing::info!(role, "{message}");
 }
 
 #[cfg(test)]

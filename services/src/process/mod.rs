@@ -52,6 +52,7 @@ pub fn run(cmd: &ProcessCommand) -> Result<(), CliError> {
 /// parses `<binary> [args]` as `quadctl process <role> [args]`.
 pub fn main_as(role: &str) -> std::process::ExitCode {
     use clap::Parser;
+    crate::logging::init();
     #[derive(Parser)]
     struct One {
         #[command(subcommand)]

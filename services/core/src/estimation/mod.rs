@@ -1,8 +1,9 @@
 //! Chapter 4: attitude estimation.
 //!
-//! - [`observer`]: the nonlinear observer (4.1)–(4.8) in quaternion form and
-//!   [`AttitudeEstimator`], the per-IMU-sample object (prefilters, observer,
-//!   optional robustness extensions) the estimator process calls;
+//! - [`observer`]: the nonlinear observer (4.1)–(4.8) in quaternion form;
+//! - [`estimator`]: [`AttitudeEstimator`], the per-IMU-sample object
+//!   (prefilters, observer, optional robustness extensions) the estimator
+//!   process calls;
 //! - [`filters`]: the low-pass prefilters of Section 4.3;
 //! - [`initial`]: Q̂(0) from one accelerometer + magnetometer sample;
 //! - [`calibration`]: Section 4.2 (gyro/accel bias at rest, the magnetometer
@@ -15,6 +16,7 @@
 //! steps.
 
 pub mod calibration;
+pub mod estimator;
 pub mod filters;
 pub mod initial;
 pub mod mag_field;
@@ -27,9 +29,7 @@ pub use calibration::{
     distortion_matrix, fit_magnetometer, AccelBiasCalibration, CalibrationError,
     GyroBiasCalibration, MagCalibration, MagCorrection,
 };
+pub use estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings, Robustness};
 pub use filters::LowPass3;
 pub use initial::{initial_attitude, InitialAttitudeError};
-pub use observer::{
-    AttitudeEstimator, Estimate, Gains, MagInput, Observer, ObserverError, ObserverSettings,
-    Robustness,
-};
+pub use observer::{Gains, Observer, ObserverError};

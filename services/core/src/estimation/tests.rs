@@ -5,7 +5,8 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
-use crate::estimation::observer::{AttitudeEstimator, Estimate, Gains, MagInput, ObserverSettings};
+use crate::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
+use crate::estimation::observer::Gains;
 use crate::math::{Quat, Vec3};
 use crate::test_config::Config;
 

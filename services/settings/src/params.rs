@@ -631,7 +631,7 @@ mod tests {
 
     #[test]
     fn the_ground_station_doc_lists_every_parameter() {
-        let doc = include_str!("../../docs/ground-station.md");
+        let doc = include_str!("../../../docs/ground-station.md");
         for p in PARAMS.iter().map(|p| p.name).chain([SAVE_PARAM]) {
             assert!(
                 doc.contains(&format!("`{p}`")),

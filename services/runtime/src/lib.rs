@@ -2,6 +2,8 @@
 //! real-time priority ([`rt`]), clean shutdown on SIGINT/SIGTERM
 //! ([`signals`]) and periodic loops on absolute deadlines ([`ticker`]).
 
+pub(crate) use flight_settings::config;
+
 pub mod node;
 pub mod rt;
 pub mod sdnotify;

@@ -7,8 +7,8 @@ fn shipped_default_loads_and_thesis_toml_has_the_thesis_values() {
     let d = Config::default_config();
     assert_eq!(d.controller.pd.alpha, 5.5);
     assert!(d.observer.drag_per_s > 0.0);
-    let c =
-        Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/thesis.toml")).unwrap();
+    let c = Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/thesis.toml"))
+        .unwrap();
     assert_eq!(c.observer.drag_per_s, 0.0);
     assert!(!c.observer.prefilter_in_gyro_frame && !c.observer.mag_yaw_only);
     assert_eq!(c.observer.output_lead_s, 0.0);
@@ -180,7 +180,7 @@ fn every_file_in_config_loads() {
     }
     let mut files = vec![];
     toml_files(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../config"),
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config"),
         &mut files,
     );
     assert!(

@@ -10,12 +10,11 @@ use ipc_types::{
 use serde::Serialize;
 
 use crate::config::Config;
+use crate::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
 use crate::estimation::initial::initial_attitude;
-use crate::estimation::observer::{
-    AttitudeEstimator, Estimate, Gains, MagInput, ObserverError, ObserverSettings,
-};
+use crate::estimation::observer::{Gains, ObserverError};
+use crate::imu_rate::ImuRateMonitor;
 use crate::math::{Quat, Vec3};
-use crate::stages::imu_rate::ImuRateMonitor;
 
 /// After (re)initialisation the estimate is flagged CONVERGING this long.
 pub const CONVERGING_S: f64 = 1.5;

@@ -21,9 +21,9 @@ pub use flight_core::config::{
 
 /// The configuration shipped in the repository, compiled in so the binaries
 /// run from anywhere.
-pub const DEFAULT_TOML: &str = include_str!("../../../config/default.toml");
+pub const DEFAULT_TOML: &str = include_str!("../../../../config/default.toml");
 /// `config/thesis.toml`: laid over the default, the exact thesis settings.
-pub const THESIS_TOML: &str = include_str!("../../../config/thesis.toml");
+pub const THESIS_TOML: &str = include_str!("../../../../config/thesis.toml");
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {

@@ -1,0 +1,490 @@
+//! One configuration's run: its work folder and configuration, the
+//! processes under test, the 1 kHz source and the load around them, the
+//! measured window, and the histograms made of what the actuator delivered.
+
+use std::any::Any;
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use bench::floor::{Floor, Hog, KeepAlive, StallDetector};
+use bench::procstat::ProcSample;
+use bench::relay;
+use bench::source::{self, histogram, SourceResult};
+use bench::variants::{from_bytes, Sockets};
+use hdrhistogram::Histogram;
+use ipc_types::{hop, ActuatorSample, TopicSubscriber};
+use services::config::Config;
+use services::link::pty::Pty;
+use services::runtime::{self, monotonic_ns};
+
+use crate::variant::{Transport, Variant};
+
+pub struct RunResult {
+    pub variant: Variant,
+    pub e2e: Histogram<u64>,
+    /// Ingest reception → the command ready for the link (the write excluded).
+    pub ready: Histogram<u64>,
+    /// The link write of the command (pty here; a UART driver on a vehicle).
+    pub write: Histogram<u64>,
+    pub hops: [Histogram<u64>; hop::COUNT],
+    pub round_trip: Histogram<u64>,
+    pub jitter: Histogram<u64>,
+    pub samples: u64,
+    pub sent: u64,
+    pub over_deadline: u64,
+    pub over_deadline_in_stall: u64,
+    pub estimator_missed: Option<u64>,
+    pub cpu_pct: f64,
+    pub switches_per_s: f64,
+    pub floor: Floor,
+}
+
+fn exe_dir() -> PathBuf {
+    std::env::current_exe()
+        .expect("exe")
+        .parent()
+        .expect("dir")
+        .to_path_buf()
+}
+
+fn quadctl() -> PathBuf {
+    let q = exe_dir().join("quadctl");
+    assert!(
+        q.exists(),
+        "{} not found: run `cargo build --release --workspace` first",
+        q.display()
+    );
+    q
+}
+
+fn config_for(base: &Config, v: &Variant, pty: &Path, instance: &str) -> Config {
+    let mut c = base
+        .with_overrides(&v.tweak.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+        .expect("variant overrides");
+    if v.transport == Transport::IoxFutex {
+        c.pipeline.wake = services::config::WakeConfig::Futex;
+    }
+    c.link.url = format!("serial:{}:921600", pty.display());
+    c.link.command_url = String::new();
+    c.pipeline.instance = instance.to_string();
+    if !v.realtime {
+        for p in [
+            &mut c.processes.ingest,
+            &mut c.processes.estimator,
+            &mut c.processes.controller,
+            &mut c.processes.actuator,
+        ] {
+            p.core = -1;
+            p.priority = 0;
+        }
+    }
+    c
+}
+
+struct Children(Vec<(String, Child)>);
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            // SAFETY: kill takes no pointers; the pid is our child.
+            unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        for (_, c) in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn spawn(cmd: &mut Command, name: &str, out: &mut Children) {
+    runtime::node::keep_descriptors_private(cmd);
+    let child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+    out.0.push((name.to_string(), child));
+}
+
+fn read_estimator_missed(status: &Path) -> Option<u64> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(status).ok()?).ok()?;
+    v["counters"]["missed_deadlines"].as_u64()
+}
+
+/// Runs one configuration for `seconds` (after a second of warm-up) and
+/// measures what its actuator delivered.
+pub fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunResult {
+    let setup = Setup::prepare(base, &v, dir);
+    let (pipeline, collector) = Pipeline::start(&v, &setup);
+    // Let the processes come up and wire themselves.
+    std::thread::sleep(Duration::from_millis(700));
+    let load = Load::start(base, &v, &setup);
+    let window = measure(&v, &setup, &pipeline, &collector, seconds);
+    let source = load.stop();
+    pipeline.stop(&setup);
+    collect(v, window, source)
+}
+
+/// A configuration's work folder, its pseudo-terminal and the pipeline
+/// configuration written there for its processes.
+struct Setup {
+    work: PathBuf,
+    pty: Arc<Pty>,
+    cfg: Config,
+    cfg_path: PathBuf,
+    socks: Sockets,
+    /// The bare relay's run tag (its slot files in /dev/shm).
+    relay_tag: String,
+}
+
+impl Setup {
+    fn prepare(base: &Config, v: &Variant, dir: &Path) -> Setup {
+        let tag = format!("lat-{}-{}", v.key(), std::process::id());
+        let work = dir.join("work").join(v.key());
+        let _ = std::fs::create_dir_all(&work);
+        let pty = Pty::open().expect("pty");
+        let cfg = config_for(base, v, pty.path(), &tag.replace('.', "_"));
+        let cfg_path = work.join("config.toml");
+        std::fs::write(&cfg_path, toml::to_string(&cfg).expect("toml")).expect("write config");
+        Setup {
+            socks: Sockets { dir: work.clone() },
+            relay_tag: format!("{}_{}", v.key(), std::process::id()),
+            work,
+            pty: Arc::new(pty),
+            cfg,
+            cfg_path,
+        }
+    }
+
+    fn estimator_status(&self) -> PathBuf {
+        self.work.join("estimator.status.json")
+    }
+}
+
+/// Where the actuator's samples arrive: the collector socket (the
+/// baselines) and the actuator topic (the real processes).
+struct Collector {
+    socket: UnixDatagram,
+    iox: Option<TopicSubscriber<ActuatorSample>>,
+}
+
+impl Collector {
+    fn drain(&self, res: &mut Vec<ActuatorSample>) {
+        if let Some(sub) = &self.iox {
+            let _ = sub.drain_events();
+            while let Ok(Some(a)) = sub.receive() {
+                res.push(a);
+            }
+        }
+        let mut buf = [0u8; 512];
+        while let Ok(n) = self.socket.recv(&mut buf) {
+            if let Some(a) = from_bytes::<ActuatorSample>(&buf[..n]) {
+                res.push(a);
+            }
+        }
+    }
+}
+
+/// The processes under test and the iceoryx2 node the harness reads the
+/// actuator topic on.
+struct Pipeline {
+    children: Children,
+    /// The node (its type is iceoryx2's, not named here): kept until the
+    /// processes have stopped.
+    node: Option<Box<dyn Any>>,
+}
+
+impl Pipeline {
+    fn start(v: &Variant, setup: &Setup) -> (Pipeline, Collector) {
+        let mut children = Children(vec![]);
+        let socket = UnixDatagram::bind(setup.socks.path("collector")).expect("collector");
+        socket.set_nonblocking(true).expect("nonblocking");
+        let mut collector = Collector { socket, iox: None };
+        let mut node: Option<Box<dyn Any>> = None;
+        match v.transport {
+            Transport::IoxEvent | Transport::IoxFutex | Transport::IoxKeepAlive => {
+                let (n, _) = runtime::node::create(&format!("latency-{}", std::process::id()))
+                    .expect("node");
+                collector.iox = Some(
+                    TopicSubscriber::<ActuatorSample>::open_with(
+                        &n,
+                        &setup.cfg.pipeline.instance,
+                        512,
+                        setup.cfg.pipeline.wake.into(),
+                    )
+                    .expect("sub"),
+                );
+                node = Some(Box::new(n));
+                spawn_processes(setup, &mut children);
+            }
+            // Consumers first: each stage's input is up before its producer.
+            Transport::Uds | Transport::BareRelay => {
+                spawn_baseline(v.transport, setup, &mut children)
+            }
+            Transport::InProcess => spawn_inproc(setup, &mut children),
+        }
+        (Pipeline { children, node }, collector)
+    }
+
+    fn pids(&self) -> Vec<u32> {
+        self.children.0.iter().map(|(_, c)| c.id()).collect()
+    }
+
+    /// Stops the processes, then removes what they leave in shared memory.
+    fn stop(self, setup: &Setup) {
+        drop(self.children);
+        drop(self.node);
+        ipc_types::doorbell::remove_bells(&setup.cfg.pipeline.instance);
+        relay::remove_slots(&setup.relay_tag);
+    }
+}
+
+/// The real pipeline: `quadctl process <role>` for the four stages.
+fn spawn_processes(setup: &Setup, children: &mut Children) {
+    for role in ["ingest", "estimator", "controller", "actuator"] {
+        let mut cmd = Command::new(quadctl());
+        cmd.args(["process", role, "--config"])
+            .arg(&setup.cfg_path)
+            .arg("--status-file")
+            .arg(setup.work.join(format!("{role}.status.json")));
+        spawn(&mut cmd, role, children);
+    }
+}
+
+/// The socket baseline or the bare relay: this binary's `run` role, one
+/// process a stage, consumers first.
+fn spawn_baseline(transport: Transport, setup: &Setup, children: &mut Children) {
+    let me = std::env::current_exe().expect("exe");
+    let prefix = if transport == Transport::Uds {
+        "uds"
+    } else {
+        "relay"
+    };
+    let pty = setup.pty.path().display().to_string();
+    for name in ["actuator", "controller", "estimator", "ingest"] {
+        let mut cmd = Command::new(&me);
+        cmd.args(["run", &format!("{prefix}-{name}"), "--config"])
+            .arg(&setup.cfg_path)
+            .args(["--pty", &pty, "--sock-dir"])
+            .arg(&setup.work)
+            .args(["--tag", &setup.relay_tag]);
+        spawn(&mut cmd, name, children);
+    }
+}
+
+/// The stages as function calls: one process.
+fn spawn_inproc(setup: &Setup, children: &mut Children) {
+    let me = std::env::current_exe().expect("exe");
+    let pty = setup.pty.path().display().to_string();
+    let mut cmd = Command::new(&me);
+    cmd.args(["run", "inproc", "--config"])
+        .arg(&setup.cfg_path)
+        .args(["--pty", &pty, "--sock-dir"])
+        .arg(&setup.work);
+    spawn(&mut cmd, "inproc", children);
+}
+
+/// What runs next to the pipeline while it is measured: the 1 kHz source,
+/// the CPU hog and the keep-alive spinner.
+struct Load {
+    stop: Arc<AtomicBool>,
+    source: JoinHandle<SourceResult>,
+    hog: Option<Hog>,
+    _keep: Option<KeepAlive>,
+}
+
+impl Load {
+    fn start(base: &Config, v: &Variant, setup: &Setup) -> Load {
+        // The source runs where the simulated Pixhawk would: its core, FIFO 70.
+        let stop = Arc::new(AtomicBool::new(false));
+        let src_placement = if v.realtime {
+            base.processes.sim.clone()
+        } else {
+            services::config::ProcessPlacement {
+                core: -1,
+                priority: 0,
+            }
+        };
+        let hog = v.hog.then(|| Hog::start(runtime::rt::num_cpus_online()));
+        let keep = (v.transport == Transport::IoxKeepAlive)
+            .then(|| KeepAlive::start(setup.cfg.processes.estimator.core.max(0) as usize));
+        let s2 = stop.clone();
+        let p2 = setup.pty.clone();
+        let source = std::thread::spawn(move || {
+            let _ = runtime::rt::apply(&src_placement);
+            source::run(&p2, 1000.0, s2)
+        });
+        Load {
+            stop,
+            source,
+            hog,
+            _keep: keep,
+        }
+    }
+
+    fn stop(self) -> SourceResult {
+        self.stop.store(true, Ordering::Relaxed);
+        let src_res = self.source.join().expect("source");
+        if let Some(h) = self.hog {
+            h.stop();
+        }
+        src_res
+    }
+}
+
+/// What the measured window saw.
+struct Window {
+    samples: Vec<ActuatorSample>,
+    /// The window's start (monotonic ns): samples received before are not counted.
+    t0: u64,
+    wall: f64,
+    before: Vec<Option<ProcSample>>,
+    after: Vec<Option<ProcSample>>,
+    floor: Floor,
+    estimator_missed: Option<u64>,
+}
+
+/// Skips the warm-up, then collects the actuator's samples for `seconds`
+/// with the machine's stalls, the processes' CPU and the estimator's
+/// missed deadlines over the same window.
+fn measure(
+    v: &Variant,
+    setup: &Setup,
+    pipeline: &Pipeline,
+    collector: &Collector,
+    seconds: f64,
+) -> Window {
+    // Warm-up: the first second (initialisation, page faults) is not measured.
+    std::thread::sleep(Duration::from_millis(1000));
+    let mut samples: Vec<ActuatorSample> = Vec::with_capacity((seconds * 1100.0) as usize);
+    collector.drain(&mut samples);
+    samples.clear();
+    let missed0 = read_estimator_missed(&setup.estimator_status());
+    let pids = pipeline.pids();
+    let before: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
+    let detector = StallDetector::start(Some(0), if v.realtime { 90 } else { 0 });
+    let t0 = monotonic_ns();
+    let until = t0 + (seconds * 1e9) as u64;
+    while monotonic_ns() < until {
+        std::thread::sleep(Duration::from_millis(10));
+        collector.drain(&mut samples);
+    }
+    let wall = (monotonic_ns() - t0) as f64 / 1e9;
+    let after: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
+    let floor = detector.stop();
+    std::thread::sleep(Duration::from_millis(50));
+    collector.drain(&mut samples);
+    let missed1 = read_estimator_missed(&setup.estimator_status());
+    Window {
+        samples,
+        t0,
+        wall,
+        before,
+        after,
+        floor,
+        estimator_missed: match (missed0, missed1) {
+            (Some(a), Some(b)) => Some(b.saturating_sub(a)),
+            _ => None,
+        },
+    }
+}
+
+/// The processes' CPU seconds and context switches between two readings.
+fn cpu_and_switches(before: &[Option<ProcSample>], after: &[Option<ProcSample>]) -> (f64, f64) {
+    let (mut cpu, mut switches) = (0.0, 0.0);
+    for (b, a) in before.iter().zip(after) {
+        if let (Some(b), Some(a)) = (b, a) {
+            let d = b.delta(a);
+            cpu += d.cpu_s;
+            switches += (d.voluntary_switches + d.involuntary_switches) as f64;
+        }
+    }
+    (cpu, switches)
+}
+
+/// The latency histograms and deadline counts of one window's samples.
+struct Latencies {
+    e2e: Histogram<u64>,
+    ready: Histogram<u64>,
+    write: Histogram<u64>,
+    hops: [Histogram<u64>; hop::COUNT],
+    jitter: Histogram<u64>,
+    over: u64,
+    over_stall: u64,
+}
+
+impl Latencies {
+    /// Sorts `samples` by IMU sequence and records those received from `t0` on.
+    fn of(samples: &mut [ActuatorSample], t0: u64, floor: &Floor) -> Latencies {
+        let mut l = Latencies {
+            e2e: histogram(),
+            ready: histogram(),
+            write: histogram(),
+            hops: [histogram(), histogram(), histogram(), histogram()],
+            jitter: histogram(),
+            over: 0,
+            over_stall: 0,
+        };
+        let period = 1_000_000u64;
+        let mut prev: Option<&ActuatorSample> = None;
+        samples.sort_by_key(|a| a.trace.imu_seq);
+        for a in samples.iter() {
+            let t = &a.trace;
+            if t.rx_ns < t0 || t.hop_ns.contains(&0) {
+                continue;
+            }
+            let mut p = t.rx_ns;
+            for (i, &h) in t.hop_ns.iter().enumerate() {
+                let _ = l.hops[i].record(h.saturating_sub(p).max(1));
+                p = h;
+            }
+            let e = t.hop_ns[hop::ACTUATOR].saturating_sub(t.rx_ns).max(1);
+            let _ = l.e2e.record(e);
+            let _ = l.write.record((a.write_ns as u64).max(1));
+            let _ = l.ready.record(e.saturating_sub(a.write_ns as u64).max(1));
+            if e > period {
+                l.over += 1;
+                if floor.stalled_during(t.rx_ns, t.hop_ns[hop::ACTUATOR], period) {
+                    l.over_stall += 1;
+                }
+            }
+            if let Some(q) = prev {
+                if a.trace.imu_seq == q.trace.imu_seq + 1 {
+                    let d = t.hop_ns[hop::ESTIMATOR] as i64 - q.trace.hop_ns[hop::ESTIMATOR] as i64;
+                    let _ = l.jitter.record((d - period as i64).unsigned_abs().max(1));
+                }
+            }
+            prev = Some(a);
+        }
+        l
+    }
+}
+
+fn collect(v: Variant, mut w: Window, src_res: SourceResult) -> RunResult {
+    let (cpu, switches) = cpu_and_switches(&w.before, &w.after);
+    let l = Latencies::of(&mut w.samples, w.t0, &w.floor);
+    RunResult {
+        variant: v,
+        e2e: l.e2e,
+        ready: l.ready,
+        write: l.write,
+        hops: l.hops,
+        round_trip: src_res.round_trip,
+        jitter: l.jitter,
+        samples: w.samples.len() as u64,
+        sent: src_res.imu_sent,
+        over_deadline: l.over,
+        over_deadline_in_stall: l.over_stall,
+        estimator_missed: w.estimator_missed,
+        cpu_pct: 100.0 * cpu / w.wall,
+        switches_per_s: switches / w.wall,
+        floor: w.floor,
+    }
+}

@@ -1,0 +1,190 @@
+//! The configurations the harness measures: the transport of each pipeline
+//! variant, its placement and load, and the matrix a run goes through.
+
+use services::runtime;
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Transport {
+    /// (a) iceoryx2, event wake-ups: the real processes, default config.
+    IoxEvent,
+    /// (b) the real processes with `pipeline.wake = "futex"`.
+    IoxFutex,
+    /// (b) the real processes, event wake-ups, the pipeline core kept busy
+    /// by a SCHED_IDLE spinner.
+    IoxKeepAlive,
+    /// (c) UNIX domain sockets.
+    Uds,
+    /// (d) plain function calls in one process.
+    InProcess,
+    /// (f) the machine's IPC floor: four processes, one shared-memory slot
+    /// and a futex per hop, no iceoryx2, no stage math.
+    BareRelay,
+}
+
+impl Transport {
+    fn label(self) -> &'static str {
+        match self {
+            Transport::IoxEvent => "(a) iceoryx2, event wake-ups",
+            Transport::IoxFutex => "(b) iceoryx2, futex doorbell wake-ups",
+            Transport::IoxKeepAlive => "(b) iceoryx2, events, core kept busy (SCHED_IDLE spinner)",
+            Transport::Uds => "(c) UNIX domain sockets",
+            Transport::InProcess => "(d) function calls, one process",
+            Transport::BareRelay => "(f) bare relay: shared-memory slot + futex",
+        }
+    }
+    fn key(self) -> &'static str {
+        match self {
+            Transport::IoxEvent => "iox-event",
+            Transport::IoxFutex => "iox-futex",
+            Transport::IoxKeepAlive => "iox-keepalive",
+            Transport::Uds => "uds",
+            Transport::InProcess => "inproc",
+            Transport::BareRelay => "relay",
+        }
+    }
+}
+
+/// Priorities falling along the chain on the pipeline's core: a woken
+/// consumer runs when its producer blocks, and a spinning consumer never
+/// holds off its producer.
+const CHAIN_BLOCK: &[&str] = &[
+    "processes.ingest.priority=84",
+    "processes.estimator.priority=83",
+    "processes.controller.priority=82",
+    "processes.actuator.priority=81",
+];
+const CHAIN_SPIN_THEN_BLOCK: &[&str] = &[
+    "processes.ingest.priority=84",
+    "processes.estimator.priority=83",
+    "processes.controller.priority=82",
+    "processes.actuator.priority=81",
+    "pipeline.wait=\"spin_then_block\"",
+];
+const SPIN_OWN_CORES: &[&str] = &[
+    "processes.ingest.core=1",
+    "processes.estimator.core=2",
+    "processes.controller.core=3",
+    "processes.actuator.core=4",
+    "pipeline.wait=\"spin\"",
+];
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub struct Variant {
+    pub transport: Transport,
+    /// Pinned cores + SCHED_FIFO from [processes.*] (else: OS placement, normal priority).
+    pub realtime: bool,
+    pub hog: bool,
+    /// Extra config overrides defining a variant of the pipeline (e.g. (b)).
+    pub tweak: &'static [&'static str],
+    pub name: &'static str,
+}
+
+impl Variant {
+    pub fn key(&self) -> String {
+        format!(
+            "{}{}{}{}",
+            self.transport.key(),
+            if self.name.is_empty() {
+                String::new()
+            } else {
+                // the key names files and iceoryx2 services: [A-Za-z0-9_-] only
+                // ("600 s" was refused as an instance name)
+                let name: String = self
+                    .name
+                    .chars()
+                    .map(|c| {
+                        if c.is_ascii_alphanumeric() || c == '_' {
+                            c
+                        } else {
+                            '-'
+                        }
+                    })
+                    .collect();
+                format!("-{name}")
+            },
+            if self.realtime { "-rt" } else { "-os" },
+            if self.hog { "-hog" } else { "-idle" }
+        )
+    }
+    pub fn label(&self) -> String {
+        format!(
+            "{}{}, {}, {}",
+            self.transport.label(),
+            if self.name.is_empty() {
+                String::new()
+            } else {
+                format!(" [{}]", self.name)
+            },
+            if self.realtime {
+                "pinned + FIFO"
+            } else {
+                "OS scheduling"
+            },
+            if self.hog { "CPU hog" } else { "idle" }
+        )
+    }
+
+    /// The `--long` run: 600 s of (a), pinned + FIFO, idle.
+    pub fn long_run() -> Variant {
+        Variant {
+            transport: Transport::IoxEvent,
+            realtime: true,
+            hog: false,
+            tweak: &[],
+            name: "600 s",
+        }
+    }
+}
+
+/// Every configuration of a run, in the order they are measured: each
+/// transport pinned and unpinned, idle and under the hog, then the wait
+/// strategies.
+pub fn matrix(quick: bool) -> Vec<Variant> {
+    let mut variants = vec![];
+    for realtime in [true, false] {
+        for hog in [false, true] {
+            for transport in [
+                Transport::IoxEvent,
+                Transport::IoxFutex,
+                Transport::IoxKeepAlive,
+                Transport::Uds,
+                Transport::InProcess,
+                Transport::BareRelay,
+            ] {
+                // The quick run keeps the baselines to the headline cases.
+                if quick && transport != Transport::IoxEvent && (hog || !realtime) {
+                    continue;
+                }
+                variants.push(Variant {
+                    transport,
+                    realtime,
+                    hog,
+                    tweak: &[],
+                    name: "",
+                });
+            }
+        }
+    }
+    // pipeline.wait: the strategies need priorities that fall along the
+    // chain on the shared core (the config refuses spin_then_block without);
+    // "block" under the same priorities separates their effect from the
+    // strategy's. "spin" needs a core per stage (five here with the
+    // stand-in autopilot): it runs only where the machine has them.
+    let spin_cores = runtime::rt::num_cpus_online() >= 5;
+    for (tweak, name) in [
+        (CHAIN_BLOCK, "chain-block"),
+        (CHAIN_SPIN_THEN_BLOCK, "chain-spin_then_block"),
+    ]
+    .into_iter()
+    .chain(spin_cores.then_some((SPIN_OWN_CORES, "spin-own-cores")))
+    {
+        variants.push(Variant {
+            transport: Transport::IoxEvent,
+            realtime: true,
+            hog: false,
+            tweak,
+            name,
+        });
+    }
+    variants
+}

@@ -1,0 +1,186 @@
+//! The launched pipeline: the four processes under the [`Supervisor`]
+//! until SIGINT/SIGTERM, their restarts and a status line from their status
+//! files.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use super::{CliError, LaunchArgs};
+use crate::config::Config;
+use crate::process::common::read_status;
+use crate::process::supervisor::{ChildSpec, EventKind, Role, Supervisor};
+use crate::runtime::{self, monotonic_ns};
+
+/// Starts the pipeline set and keeps it running until SIGINT/SIGTERM.
+pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
+    let (run_dir, mut sup) = start(args, config)?;
+    let started = monotonic_ns();
+    let interval_ns = (args.status_interval_s * 1e9) as u64;
+    let mut next_status = started + interval_ns;
+    let mut events_seen = 0;
+    // Under systemd (Type=notify, WatchdogSec=): ready once the children
+    // run, then a watchdog ping from every turn of this loop that is due.
+    let notifier = runtime::sdnotify::Notifier::from_env();
+    if let Some(n) = &notifier {
+        let _ = n.notify("READY=1");
+    }
+    let mut next_ping = started;
+    while !runtime::signals::stop_requested() {
+        sup.poll();
+        if let Some((n, every)) = notifier
+            .as_ref()
+            .and_then(|n| n.watchdog_interval.map(|i| (n, i)))
+        {
+            let now = monotonic_ns();
+            if now >= next_ping {
+                next_ping = now + every.as_nanos() as u64;
+                let _ = n.notify("WATCHDOG=1");
+            }
+        }
+        for e in &sup.events[events_seen..] {
+            if let Some(text) = event_text(e.role, &e.what) {
+                println!(
+                    "[{:7.1} s] {text}",
+                    (e.t_ns.saturating_sub(started)) as f64 / 1e9
+                );
+            }
+        }
+        events_seen = sup.events.len();
+        let now = monotonic_ns();
+        if now >= next_status {
+            next_status = now + interval_ns;
+            println!(
+                "[{:7.1} s] {}",
+                (now - started) as f64 / 1e9,
+                status_line(&run_dir, &sup)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    println!("stopping the pipeline");
+    if let Some(n) = &notifier {
+        let _ = n.notify("STOPPING=1");
+    }
+    sup.stop_all(Duration::from_secs(2));
+    let restarts: u32 = Role::PIPELINE.iter().map(|r| sup.restarts(*r)).sum();
+    println!(
+        "stopped after {:.1} s, {restarts} restart(s)",
+        (monotonic_ns() - started) as f64 / 1e9
+    );
+    Ok(())
+}
+
+/// Writes the effective configuration into the run folder and spawns the
+/// four pipeline processes under a new supervisor.
+fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), CliError> {
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("launch-{}", crate::runtime::run_stamp()))
+    });
+    std::fs::create_dir_all(&run_dir)
+        .map_err(|e| CliError::context(run_dir.display().to_string(), e))?;
+    let cfg_path = run_dir.join("config.toml");
+    let mut effective = config.clone();
+    // The children must share this instance even if QUAD_INSTANCE changes.
+    effective.pipeline.instance = config.instance();
+    std::fs::write(
+        &cfg_path,
+        toml::to_string(&effective).map_err(CliError::runtime)?,
+    )
+    .map_err(CliError::runtime)?;
+
+    let mut sup = Supervisor::new().map_err(CliError::runtime)?;
+    for role in Role::PIPELINE {
+        sup.spawn(ChildSpec {
+            role,
+            args: vec![
+                "--config".into(),
+                cfg_path.display().to_string(),
+                "--status-file".into(),
+                status_path(&run_dir, role).display().to_string(),
+            ],
+            log: run_dir.join(format!("{}.log", role.name())),
+            restart: true,
+            program: None,
+        })
+        .map_err(CliError::runtime)?;
+    }
+    println!(
+        "launched instance {:?} on {} ({:?}); logs and status in {}",
+        effective.pipeline.instance,
+        config.link.url,
+        config.actuator.backend,
+        run_dir.display()
+    );
+    Ok((run_dir, sup))
+}
+
+fn status_path(run_dir: &Path, role: Role) -> PathBuf {
+    run_dir.join(format!("{}.status.json", role.name()))
+}
+
+fn event_text(role: Role, e: &EventKind) -> Option<String> {
+    let r = role.name();
+    match e {
+        EventKind::Started { pid } => Some(format!("{r} started (pid {pid})")),
+        EventKind::Exited { code, signal } => Some(match (code, signal) {
+            (Some(c), _) => format!("{r} exited with status {c}"),
+            (_, Some(s)) => format!("{r} killed by signal {s}"),
+            _ => format!("{r} exited"),
+        }),
+        EventKind::Restarted { pid, attempt } => {
+            Some(format!("{r} restarted (pid {pid}, attempt {attempt})"))
+        }
+        EventKind::StaleNodesRemoved { count } => {
+            Some(format!("removed {count} stale node(s) of {r}"))
+        }
+        EventKind::RestartFailed { error } => Some(format!("{r} could not be restarted: {error}")),
+    }
+}
+
+/// One line from the status files the processes write.
+fn status_line(run_dir: &Path, sup: &Supervisor) -> String {
+    let get = |role: Role| read_status(&status_path(run_dir, role));
+    let ingest = get(Role::Ingest);
+    let actuator = get(Role::Actuator);
+    let num = |v: &Option<serde_json::Value>, k: &str| {
+        v.as_ref().and_then(|s| s.get(k)).and_then(|x| x.as_f64())
+    };
+    let link = match ingest
+        .as_ref()
+        .and_then(|s| s.get("connected"))
+        .and_then(|x| x.as_bool())
+    {
+        Some(true) => "connected",
+        Some(false) => "DISCONNECTED",
+        None => "starting",
+    };
+    let readback = num(&ingest, "readback_flags").map_or("?", |f| {
+        let f = f as u32;
+        use ipc_types::readback_flags as rb;
+        if f & rb::FAILSAFE != 0 {
+            "FAILSAFE"
+        } else if f & rb::WARNING != 0 {
+            "WARNING"
+        } else if f & rb::MISMATCH != 0 {
+            "mismatch"
+        } else if f & rb::MATCH != 0 {
+            "ok"
+        } else {
+            "no commands"
+        }
+    });
+    let state = num(&actuator, "safe_state").map_or("?", |s| match s as u32 {
+        ipc_types::safe_state::NOMINAL => "nominal",
+        ipc_types::safe_state::HOLD => "HOLD",
+        ipc_types::safe_state::RAMP_DOWN => "RAMP_DOWN",
+        ipc_types::safe_state::DISARMED => "disarmed",
+        _ => "?",
+    });
+    let restarts: u32 = Role::PIPELINE.iter().map(|r| sup.restarts(*r)).sum();
+    format!(
+        "link {link}, IMU {:.0} Hz, reconnects {:.0} | actuator {state}, {:.0} commands, read-back {readback} | restarts {restarts}",
+        num(&ingest, "imu_rate_hz").unwrap_or(0.0),
+        num(&ingest, "reconnects").unwrap_or(0.0),
+        num(&actuator, "commands_sent").unwrap_or(0.0),
+    )
+}

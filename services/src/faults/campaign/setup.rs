@@ -1,0 +1,117 @@
+//! What the flights share before and during the faults: the campaign's
+//! flight configuration and spec, take-off, the steady-hover condition the
+//! real-time flights wait for between faults, and precise injection times.
+
+use std::time::Duration;
+
+use ipc_types::truth_flags;
+
+use super::Options;
+use crate::config::Config;
+use crate::faults::analysis;
+use crate::faults::flight::{Flight, FlightData, FlightError, FlightSpec};
+use crate::process::supervisor::Role;
+use crate::runtime::monotonic_ns;
+
+/// The campaign's flight configuration: the default scenario cut after its
+/// take-off (hover until `end_s`), no ground-station link or flight log, a
+/// unique instance. Lockstep as `quadctl fly --lockstep` sets it.
+pub fn flight_config(base: &Config, tag: &str, lockstep: bool, end_s: f64) -> Config {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let mut c = base.clone();
+    c.telemetry.enabled = false;
+    c.logger.enabled = false;
+    // disarmed, armed, spool_up, takeoff, hover
+    c.sim.script.keyframes.truncate(5);
+    c.sim.script.end_s = end_s;
+    if lockstep {
+        c.estimator.watchdog = false;
+        c.actuator.input_deadline_ms = 1000.0;
+        c.processes.sim.core = c.processes.estimator.core;
+    }
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    c.pipeline.instance = format!("faults-{tag}-{}-{n}", std::process::id());
+    c
+}
+
+pub(super) fn spec(
+    o: &Options,
+    name: &str,
+    config: Config,
+    lockstep: bool,
+    record_imu: bool,
+) -> FlightSpec {
+    FlightSpec {
+        exe: o.exe.clone(),
+        dir: o.dir.join(name),
+        config,
+        lockstep,
+        truth_log: None,
+        record_imu,
+    }
+}
+
+fn hovering(f: &Flight) -> bool {
+    f.truth().is_some_and(|t| {
+        -t.position_m[2] > 1.0
+            && analysis::tilt_deg(&t.q) < 5.0
+            && t.flags & truth_flags::OFFBOARD_LOST == 0
+    })
+}
+
+/// Every pipeline process up, NOMINAL commands for 300 ms, hovering level.
+pub(super) fn steady(f: &Flight) -> bool {
+    Role::PIPELINE.iter().all(|r| f.running(*r)) && f.nominal_for(300_000_000) && hovering(f)
+}
+
+pub(super) fn takeoff(f: &mut Flight) -> Result<(), FlightError> {
+    if f.pump_until(Duration::from_secs(45), |f| {
+        hovering(f) && f.truth().is_some_and(|t| t.velocity_m_s[2].abs() < 0.2)
+    }) && f.pump_until(Duration::from_secs(10), steady)
+    {
+        Ok(())
+    } else {
+        Err(FlightError::Start(format!(
+            "the vehicle did not take off and hover (see {})",
+            f.dir().display()
+        )))
+    }
+}
+
+/// Busy-waits the last half millisecond for a precise injection time.
+pub(super) fn spin_until(t_ns: u64) {
+    loop {
+        let now = monotonic_ns();
+        if now >= t_ns {
+            return;
+        }
+        if t_ns - now > 600_000 {
+            std::thread::sleep(Duration::from_nanos(t_ns - now - 500_000));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// The next time at `phase_ns` after an IMU reception (the cycle's start as
+/// the newest command saw it), at least 0.3 ms ahead.
+pub(super) fn next_at_phase(f: &Flight, phase_ns: u64, period_ns: u64) -> u64 {
+    let now = monotonic_ns();
+    let rx = f
+        .data
+        .actuator
+        .last()
+        .map(|a| a.trace.rx_ns)
+        .filter(|&r| r != 0 && r <= now)
+        .unwrap_or(now);
+    let mut t = rx + phase_ns;
+    while t < now + 300_000 {
+        t += period_ns;
+    }
+    t
+}
+
+/// The publish time of the flight's last truth sample (u64::MAX: none).
+pub(super) fn end_of(data: &FlightData) -> u64 {
+    data.truth.last().map_or(u64::MAX, |t| t.publish_ns)
+}
