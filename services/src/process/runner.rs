@@ -253,23 +253,34 @@ impl<'a, T: Serialize> StatusDoc<'a, T> {
     }
 }
 
-/// Runs stage `S` as this process until SIGINT/SIGTERM.
-pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
+/// What every process does first: its configuration, the stop signals, its
+/// CPU placement and priority (`[processes.<role>]`) and its iceoryx2 node
+/// (cleaning up the nodes of dead processes).
+pub fn start(
+    role: &'static str,
+    args: &ProcessArgs,
+) -> Result<(Config, Node<ipc::Service>), CliError> {
     let config = args.load_config()?;
     runtime::signals::install();
-    let placement = config.processes.of(S::ROLE).ok_or_else(|| {
-        CliError::Usage(format!(
-            "{} has no [processes.{}] section",
-            S::ROLE,
-            S::ROLE
-        ))
-    })?;
+    let placement = config
+        .processes
+        .of(role)
+        .ok_or_else(|| CliError::Usage(format!("{role} has no [processes.{role}] section")))?;
     for w in runtime::rt::apply(placement).warnings {
-        log(S::ROLE, &w);
+        log(role, &w);
     }
-    let instance = config.instance();
-    let (node, _) = runtime::node::create(&format!("{}-{}", S::ROLE, std::process::id()))
+    let (node, removed) = runtime::node::create(&format!("{role}-{}", std::process::id()))
         .map_err(CliError::runtime)?;
+    if removed > 0 {
+        log(role, &format!("removed {removed} dead node(s)"));
+    }
+    Ok((config, node))
+}
+
+/// Runs stage `S` as this process until SIGINT/SIGTERM.
+pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
+    let (config, node) = start(S::ROLE, args)?;
+    let instance = config.instance();
     let wake = config.pipeline.wake.into();
     let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::INPUT_BUFFER, wake)
         .map_err(CliError::runtime)?;

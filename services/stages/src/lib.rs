@@ -24,6 +24,7 @@ pub mod controller;
 pub mod estimator;
 pub mod imu_rate;
 pub mod ingest;
+pub mod ingest_session;
 pub mod link_watch;
 pub mod rate_target;
 pub mod readback;
