@@ -195,9 +195,11 @@ fn functions(code: &[&str]) -> Vec<(String, usize, usize)> {
                     .collect()
             })
             .unwrap_or_default();
-        let mut depth = 0i32;
+        // `{}` depth of the body; `()`/`[]` depth of the signature, where a
+        // `;` is part of a type (`[f64; 3]`), not the end of a declaration
+        let (mut depth, mut nest) = (0i32, 0i32);
         let mut opened = false;
-        for (j, l) in code.iter().enumerate().skip(start) {
+        'lines: for (j, l) in code.iter().enumerate().skip(start) {
             for ch in l.chars() {
                 match ch {
                     '{' => {
@@ -205,15 +207,14 @@ fn functions(code: &[&str]) -> Vec<(String, usize, usize)> {
                         opened = true;
                     }
                     '}' => depth -= 1,
-                    ';' if !opened && depth == 0 => break,
+                    '(' | '[' if !opened => nest += 1,
+                    ')' | ']' if !opened => nest -= 1,
+                    ';' if !opened && nest == 0 => break 'lines,
                     _ => {}
                 }
             }
             if opened && depth <= 0 {
                 found.push((name.clone(), start + 1, j - start + 1));
-                break;
-            }
-            if !opened && l.contains(';') && depth == 0 {
                 break;
             }
         }
@@ -227,12 +228,16 @@ fn rel(p: &Path) -> String {
 
 #[test]
 fn the_size_checker_sees_through_strings_and_comments() {
-    let src = "fn a() {\n    let s = \"}}}\"; // }\n    let c = '}';\n    let r = r#\"{\"#;\n}\nfn b<'x>(v: &'x str) -> &'x str {\n    v\n}\n";
+    let src = "fn a() {\n    let s = \"}}}\"; // }\n    let c = '}';\n    let r = r#\"{\"#;\n}\nfn b<'x>(v: &'x str) -> &'x str {\n    v\n}\nfn d(&self) -> u8;\nfn e(v: [f64; 3]) -> [f32; 3] {\n    v.map(|x| x as f32)\n}\n";
     let code = code_only(src);
     let lines: Vec<&str> = code.lines().collect();
     assert_eq!(
         functions(&lines),
-        vec![("a".to_string(), 1, 5), ("b".to_string(), 6, 3)]
+        vec![
+            ("a".to_string(), 1, 5),
+            ("b".to_string(), 6, 3),
+            ("e".to_string(), 10, 3)
+        ]
     );
 }
 

@@ -324,44 +324,39 @@ impl Logger {
 
     /// The rows of this cycle's samples, with the flight events they show.
     fn encode(&mut self, inputs: &mut Inputs) {
-        let (status, rows, events, pending) = (
-            &mut self.status,
-            &mut self.rows,
-            &mut self.events,
-            &mut self.pending,
-        );
+        let rows = &mut self.status.rows;
         for s in inputs.imu.drain(..) {
             if let Some(prev) = self.last_imu_seq {
                 if s.trace.imu_seq > prev + 1 {
-                    status.imu_gaps += s.trace.imu_seq - prev - 1;
+                    self.status.imu_gaps += s.trace.imu_seq - prev - 1;
                 }
             }
             self.last_imu_seq = Some(s.trace.imu_seq);
-            status.rows.imu += 1;
-            rows.imu(&s);
+            rows.imu += 1;
+            self.rows.imu(&s);
         }
         for s in inputs.rc.drain(..) {
-            status.rows.rc += 1;
-            rows.rc(&s);
+            rows.rc += 1;
+            self.rows.rc(&s);
         }
         for s in inputs.att.drain(..) {
-            status.rows.attitude += 1;
-            events.attitude(&s, pending);
-            rows.attitude(&s);
+            rows.attitude += 1;
+            self.events.attitude(&s, &mut self.pending);
+            self.rows.attitude(&s);
         }
         for s in inputs.ctl.drain(..) {
-            status.rows.control += 1;
-            events.control(&s, pending);
-            rows.control(&s);
+            rows.control += 1;
+            self.events.control(&s, &mut self.pending);
+            self.rows.control(&s);
         }
         for s in inputs.act.drain(..) {
-            status.rows.actuator += 1;
-            events.actuator(&s, pending);
-            rows.actuator(&s);
+            rows.actuator += 1;
+            self.events.actuator(&s, &mut self.pending);
+            self.rows.actuator(&s);
         }
         for s in inputs.truth.drain(..) {
-            status.rows.truth += 1;
-            rows.truth(&s);
+            rows.truth += 1;
+            self.rows.truth(&s);
         }
         for p in inputs.prm.drain(..) {
             self.status.rows.params += 1;
