@@ -207,3 +207,25 @@ fn the_examples_run() {
         .unwrap_or_else(|| panic!("{csv}"));
     assert!(total < 4.5, "{csv}");
 }
+
+#[test]
+fn a_soak_of_a_bad_length_or_pyulog_without_a_soak_is_a_usage_error() {
+    for (args, says) in [
+        (&["faults", "--soak", "5"][..], "a soak lasts 10 s to 24 h"),
+        (
+            &["faults", "--soak", "inf"][..],
+            "a soak lasts 10 s to 24 h",
+        ),
+        (&["faults", "--soak", "half an hour"][..], "invalid float"),
+        (&["faults", "--pyulog", "python3"][..], "--soak"),
+        (
+            &["faults", "--soak", "60", "--only", "kill"][..],
+            "cannot be used with",
+        ),
+    ] {
+        let out = run_quadctl(args, &std::env::temp_dir(), Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}

@@ -7,13 +7,15 @@
 //! targets: every trial detected, the safe command within the deadline +
 //! 5 ms (a trial overlapping a measured machine stall is reported as such),
 //! every motor command inside [PWM_min, PWM_max], recovered, no panic, no
-//! silent loss. The flights run one at a time (they share the pipeline core).
+//! silent loss. A short soak (`quadctl faults --soak`) runs the random
+//! faults with the flight log and the ground-station link on. The flights
+//! run one at a time (they share the pipeline core).
 
 mod common;
 
 use std::sync::Mutex;
 
-use common::{check, quadctl, scratch};
+use common::{check, python_or_skip, quadctl, scratch};
 use services::faults::stall::{StallDetector, DEFAULT_THRESHOLD_NS};
 use services::faults::{campaign, checks, Options, Report};
 
@@ -74,4 +76,38 @@ fn the_shared_memory_of_a_killed_run_is_cleaned_by_the_next_start() {
     let o = Options::ci(quadctl(), scratch("faults-stale"));
     let r = checks::stale_shared_memory(&o).expect("stale shared memory");
     check(&r, "stale shared memory");
+}
+
+/// The soak, short: random faults every 10–30 s with the logger and
+/// telemetry on (memory and descriptors are reported, but judged only for
+/// processes that lived 3 minutes, so not here); the log read back to its
+/// end by our reader and by pyulog, row for row what the logger wrote.
+#[test]
+fn a_short_soak_recovers_from_every_fault_and_its_log_reads_back_whole() {
+    let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let py = python_or_skip();
+    let o = Options::ci(quadctl(), scratch("faults-soak"));
+    let det = StallDetector::start(DEFAULT_THRESHOLD_NS);
+    let r = campaign::soak_flight(&o, 40.0, &det, py.as_deref()).expect("soak");
+    eprintln!("{}", r.to_table());
+    check(&r.report, "soak");
+    assert!(r.ulog.complete(), "{:?}", r.ulog);
+    assert!(py.is_none() || r.ulog.pyulog_rows.is_some(), "{:?}", r.ulog);
+    for role in [
+        "sim",
+        "ingest",
+        "estimator",
+        "controller",
+        "actuator",
+        "telemetry",
+        "logger",
+    ] {
+        assert!(
+            r.resources
+                .iter()
+                .any(|g| g.role == role && g.rss_kb_last > 0),
+            "{role} was not sampled: {:?}",
+            r.resources
+        );
+    }
 }

@@ -271,7 +271,12 @@ fn no_source_file_or_function_is_over_the_readme_sizes() {
 #[test]
 fn each_stage_process_is_the_runner_plus_its_stage() {
     let r = repo().join("services/src/process");
-    for f in ["estimator.rs", "controller.rs", "actuator/mod.rs"] {
+    for f in [
+        "estimator.rs",
+        "controller.rs",
+        "actuator/mod.rs",
+        "ingest/mod.rs",
+    ] {
         let src = std::fs::read_to_string(r.join(f)).unwrap();
         let n = src.lines().count();
         assert!(
@@ -279,7 +284,7 @@ fn each_stage_process_is_the_runner_plus_its_stage() {
             "process/{f}: {n} lines (over {MAX_STAGE_PROCESS_LINES})"
         );
         assert!(
-            src.contains("runner::run_stage::<"),
+            src.contains("runner::run_stage::<") || src.contains("runner::run_source::<"),
             "process/{f} does not run on the stage runner"
         );
     }

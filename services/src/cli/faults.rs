@@ -38,8 +38,26 @@ pub struct FaultsArgs {
     #[arg(long)]
     pub json: bool,
     /// Run only these parts [default: all]
-    #[arg(long, value_enum, value_delimiter = ',')]
+    #[arg(long, value_enum, value_delimiter = ',', conflicts_with = "soak")]
     pub only: Vec<Part>,
+    /// Instead of the campaign: fly this many seconds in real time with a
+    /// random fault every 10–30 s (kills, link, sensors, PARAM_SET floods),
+    /// checking memory, descriptors and the flight log
+    #[arg(long, value_name = "SECONDS", value_parser = soak_seconds)]
+    pub soak: Option<f64>,
+    /// With --soak: also read the flight log back with pyulog, using this
+    /// Python (one that imports pyulog)
+    #[arg(long, value_name = "PYTHON", requires = "soak")]
+    pub pyulog: Option<PathBuf>,
+}
+
+fn soak_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    if v.is_finite() && (10.0..=86_400.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{s}: a soak lasts 10 s to 24 h"))
+    }
 }
 
 pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
@@ -64,6 +82,9 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
         progress: true,
     };
     let start = std::time::Instant::now();
+    if let Some(seconds) = args.soak {
+        return soak(&o, seconds, args, start);
+    }
     let parts = if args.only.is_empty() {
         Part::ALL.to_vec()
     } else {
@@ -102,5 +123,63 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
         Ok(())
     } else {
         Err(CliError::runtime("fault campaign: targets missed"))
+    }
+}
+
+/// `--soak`: the soak's trials (the campaign's table), its processes'
+/// memory and descriptors, the flight log read back; report.json beside.
+fn soak(
+    o: &Options,
+    seconds: f64,
+    args: &FaultsArgs,
+    start: std::time::Instant,
+) -> Result<(), CliError> {
+    let det =
+        crate::faults::stall::StallDetector::start(crate::faults::stall::DEFAULT_THRESHOLD_NS);
+    let r = campaign::soak_flight(o, seconds, &det, args.pyulog.as_deref())
+        .map_err(CliError::runtime)?;
+    let json = serde_json::to_string_pretty(&r).map_err(CliError::runtime)?;
+    let _ = std::fs::write(o.dir.join("soak.json"), &json);
+    if args.verbose {
+        for t in &r.report.trials {
+            eprintln!(
+                "{:<36} {} {}",
+                t.fault,
+                if t.passed() { "ok  " } else { "FAIL" },
+                t.detail
+            );
+        }
+    }
+    let out = format!("{}\n{}", r.report.to_table(), r.to_table());
+    if args.json {
+        eprintln!("{out}");
+        println!("{json}");
+    } else {
+        println!("{out}");
+        for f in r.report.failures() {
+            println!("missed: {f}");
+        }
+        for g in r.growing() {
+            println!(
+                "missed: {} (pid {}) grew {:+.2} % RSS, {:+} descriptors after its first minute",
+                g.role,
+                g.pid,
+                g.rss_growth().unwrap_or(0.0) * 100.0,
+                g.fd_growth().unwrap_or(0)
+            );
+        }
+        if !r.ulog.complete() {
+            println!("missed: the flight log is not complete ({})", r.ulog.path);
+        }
+    }
+    eprintln!(
+        "soak: {:.0} s, run folder {}",
+        start.elapsed().as_secs_f64(),
+        o.dir.display()
+    );
+    if r.passed() {
+        Ok(())
+    } else {
+        Err(CliError::runtime("soak: targets missed"))
     }
 }

@@ -71,7 +71,9 @@ pub enum Command {
     )]
     Calibrate(calibrate::CalibrateArgs),
     /// The fault-injection campaign (docs/failsafe.md): kill, cut, corrupt; prints the table.
-    #[command(after_help = "Example:\n  quadctl faults --only kill --kill-trials 5")]
+    #[command(
+        after_help = "Examples:\n  quadctl faults --only kill --kill-trials 5\n  quadctl faults --soak 1800 --pyulog target/pyenv/bin/python"
+    )]
     Faults(faults::FaultsArgs),
     /// Run one process of the stack (the launcher starts these).
     #[command(subcommand, hide = true)]

@@ -414,6 +414,7 @@ pub fn stale_shared_memory(o: &Options) -> Result<Report, FlightError> {
         lockstep: false,
         truth_log: None,
         record_imu: false,
+        readers: false,
     })?;
     let flew = f.pump_until(Duration::from_secs(20), |f| {
         f.data.actuator.len() > 1000

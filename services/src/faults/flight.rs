@@ -52,6 +52,9 @@ pub struct FlightSpec {
     pub truth_log: Option<PathBuf>,
     /// Also record every ImuSample (the sensor-fault checks read it).
     pub record_imu: bool,
+    /// Also start the topic readers the configuration enables (`[logger]`
+    /// to `<dir>/flight.ulg`, `[telemetry]`), as `quadctl fly` does.
+    pub readers: bool,
 }
 
 /// Everything the topics carried, in arrival order.
@@ -177,7 +180,10 @@ impl Flight {
         start
             .start_pipeline(&mut sup, &Role::PIPELINE, &url, &command_url)
             .map_err(|e| FlightError::Start(e.to_string()))?;
-        let imu_readers = 1 + usize::from(spec.record_imu);
+        let mut imu_readers = 1 + usize::from(spec.record_imu);
+        if spec.readers {
+            imu_readers += start_readers(&start, &mut sup, &spec.config)?;
+        }
         crate::process::supervisor::wait_until_wired(
             &node,
             &instance,
@@ -205,6 +211,32 @@ impl Flight {
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The running child's pid.
+    pub fn pid(&self, role: Role) -> Option<u32> {
+        self.sup.pid(role)
+    }
+
+    /// Takes every recorded sample from before `t_ns` out of [`Self::data`]
+    /// (a long flight judges as it goes and keeps only a window).
+    pub fn take_before(&mut self, t_ns: u64) -> FlightData {
+        fn split<T>(v: &mut Vec<T>, t_ns: u64, time: impl Fn(&T) -> u64) -> Vec<T> {
+            let n = v.iter().position(|x| time(x) >= t_ns).unwrap_or(v.len());
+            v.drain(..n).collect()
+        }
+        let d = &mut self.data;
+        FlightData {
+            truth: split(&mut d.truth, t_ns, |t| t.publish_ns),
+            imu: split(&mut d.imu, t_ns, |s| s.trace.rx_ns),
+            attitude: split(&mut d.attitude, t_ns, |a| {
+                a.trace.hop_ns[ipc_types::hop::ESTIMATOR]
+            }),
+            control: split(&mut d.control, t_ns, |c| {
+                c.trace.hop_ns[ipc_types::hop::CONTROLLER]
+            }),
+            actuator: split(&mut d.actuator, t_ns, FlightData::sent_ns),
+        }
     }
 
     pub fn started_ns(&self) -> u64 {
@@ -403,6 +435,35 @@ fn drain<T: TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) {
     while let Ok(Some(s)) = sub.receive() {
         out.push(s);
     }
+}
+
+/// Starts the readers `config` enables, as `quadctl fly` does; how many of
+/// them read the IMU topic.
+fn start_readers(
+    start: &FlightStart,
+    sup: &mut Supervisor,
+    config: &Config,
+) -> Result<usize, FlightError> {
+    let err = |e: crate::process::launch::LaunchError| FlightError::Start(e.to_string());
+    let mut imu_readers = 0;
+    if config.logger.enabled {
+        let out = start.dir.join("flight.ulg").display().to_string();
+        start
+            .start_reader(sup, Role::Logger, vec!["--output".into(), out])
+            .map_err(err)?;
+        imu_readers += 1;
+    }
+    if config.telemetry.enabled {
+        let extra = vec![
+            "--logger-status".into(),
+            start.status_path(Role::Logger).display().to_string(),
+        ];
+        start
+            .start_reader(sup, Role::Telemetry, extra)
+            .map_err(err)?;
+        imu_readers += 1;
+    }
+    Ok(imu_readers)
 }
 
 /// Lines of the children's logs that report a panic.

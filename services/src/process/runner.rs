@@ -1,7 +1,10 @@
-//! The one loop of every pipeline stage process (estimator, controller,
-//! actuator): configuration, signals, CPU placement and priority, the
-//! iceoryx2 node, the wake-up topic and the output topic, the status file —
-//! and, per wake-up, the stage's side inputs, its inputs and its output.
+//! The one loop of every pipeline stage process: configuration, signals,
+//! CPU placement and priority, the iceoryx2 node, the status file, and the
+//! wait. A topic-woken stage (estimator, controller, actuator: [`Stage`],
+//! [`run_stage`]) gets its wake-up and output topics and, per wake-up, its
+//! side inputs, its inputs and its output; a stage woken by an outside
+//! link's bytes (ingest: [`Source`], [`run_source`]) gets the link opened,
+//! read and reopened when it fails or the stage says so.
 //!
 //! A stage declares what it reads and writes ([`Stage::Input`],
 //! [`Stage::Output`]), how queued inputs are taken ([`Take`]), when it must
@@ -354,5 +357,103 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
         status_file.maybe_write(monotonic_ns(), &StatusDoc::of(&mut stage, &counters));
     }
     status_file.write(monotonic_ns(), &StatusDoc::of(&mut stage, &counters));
+    Ok(())
+}
+
+/// What a [`Source`] has due before its next read.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SourceDue {
+    /// Write the status file now (the stage's housekeeping ran).
+    pub write_status: bool,
+    /// Drop the link and reopen it (why: the peer fell silent, …).
+    pub reconnect: Option<String>,
+    /// How long the read may wait for bytes, ns.
+    pub wait_ns: u64,
+}
+
+/// The outside link a [`Source`] reads: bytes, waiting at most `timeout`
+/// for the first (0: nothing came).
+pub trait ByteLink {
+    fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> std::io::Result<usize>;
+}
+
+impl ByteLink for crate::link::Link {
+    fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> std::io::Result<usize> {
+        crate::link::Link::recv(self, buf, timeout)
+    }
+}
+
+/// How long a source waits before it retries a link that did not open.
+pub const RECONNECT_WAIT_NS: u64 = 1_000_000_000;
+
+/// A stage woken by an outside link's bytes instead of a topic (ingest and
+/// the autopilot link). Its steps run in the 1 kHz cycle except
+/// [`Source::open`], [`Source::connect`] and [`Source::status`].
+pub trait Source: Sized {
+    const ROLE: &'static str;
+    type Link: ByteLink;
+    /// The status file's document (with its own `role`).
+    type Status: Serialize;
+
+    /// Builds the stage and opens its topics.
+    fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError>;
+    /// Opens the link (at `now_ns`) or says why not (retried after
+    /// [`RECONNECT_WAIT_NS`]).
+    fn connect(&mut self, now_ns: u64) -> Result<Self::Link, String>;
+    /// Timers due before the next read (heartbeats, stream requests, the
+    /// silence watch).
+    fn before_read(&mut self, link: &mut Self::Link, now_ns: u64) -> SourceDue;
+    /// Bytes read from the link at `rx_ns`.
+    fn on_bytes(&mut self, link: &mut Self::Link, bytes: &[u8], rx_ns: u64);
+    /// The link is down: `why` it was dropped (None: it did not open).
+    fn disconnected(&mut self, why: Option<String>);
+    /// The stage's status, brought up to date.
+    fn status(&mut self) -> &Self::Status;
+}
+
+/// Runs source stage `S` as this process until SIGINT/SIGTERM: opens the
+/// link, reads it, and reopens it when a read fails or the stage asks.
+pub fn run_source<S: Source>(args: &ProcessArgs) -> Result<(), CliError> {
+    let (config, node) = start(S::ROLE, args)?;
+    let mut stage = S::open(&config, &node)?;
+    let mut status_file = StatusFile::new(args.status_file.as_deref());
+    let mut buf = [0u8; 4096];
+    while !runtime::signals::stop_requested() {
+        let mut link = match stage.connect(monotonic_ns()) {
+            Ok(l) => l,
+            Err(e) => {
+                stage.disconnected(None);
+                log(S::ROLE, &format!("{e}; retrying in 1 s"));
+                status_file.write(monotonic_ns(), stage.status());
+                runtime::ticker::sleep_until(monotonic_ns() + RECONNECT_WAIT_NS);
+                continue;
+            }
+        };
+        let why = loop {
+            if runtime::signals::stop_requested() {
+                break None;
+            }
+            let now = monotonic_ns();
+            let due = stage.before_read(&mut link, now);
+            if due.write_status {
+                status_file.write(now, stage.status());
+            }
+            if due.reconnect.is_some() {
+                break due.reconnect;
+            }
+            match link.recv(&mut buf, Duration::from_nanos(due.wait_ns)) {
+                Ok(0) => {}
+                Ok(n) => stage.on_bytes(&mut link, &buf[..n], monotonic_ns()),
+                Err(e) => {
+                    log(S::ROLE, &format!("link error: {e}; reconnecting"));
+                    break Some(format!("link error: {e}"));
+                }
+            }
+        };
+        if why.is_some() {
+            stage.disconnected(why);
+        }
+    }
+    status_file.write(monotonic_ns(), stage.status());
     Ok(())
 }

@@ -120,7 +120,7 @@ fn mark_ready(f: &mut Flight, kills: &mut [KillInput]) {
 /// Independent failures: waits until `role` has been up for 1.1 s, so the
 /// supervisor's backoff has started over (a process killed again within a
 /// second is a crash loop), then for the flight to be steady.
-fn wait_out_backoff(f: &mut Flight, role: Role) {
+pub(super) fn wait_out_backoff(f: &mut Flight, role: Role) {
     let up_since = f
         .events()
         .iter()

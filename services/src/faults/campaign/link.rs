@@ -12,7 +12,7 @@ use super::setup::{end_of, flight_config, spec, steady, takeoff};
 use super::Options;
 use crate::config::Config;
 use crate::faults::analysis::{self, failsafe, first_sent_after, motion, Report, Trial};
-use crate::faults::flight::{Flight, FlightData, FlightError, FlightRecord};
+use crate::faults::flight::{Flight, FlightData, FlightError};
 use crate::faults::stall::{overlapping, Stall, StallDetector};
 use crate::process::sim::SimControl;
 use crate::process::supervisor::Role;
@@ -27,14 +27,14 @@ fn parser_counts(f: &Flight) -> [u64; 3] {
     ]
 }
 
-struct LinkEvent {
-    kind: LinkKind,
-    t_ns: u64,
+pub(super) struct LinkEvent {
+    pub kind: LinkKind,
+    pub t_ns: u64,
     before: [u64; 3],
     after: [u64; 3],
 }
 
-enum LinkKind {
+pub(super) enum LinkKind {
     Outage { ms: f64 },
     Corrupt { name: &'static str, ms: f64 },
 }
@@ -65,8 +65,8 @@ pub fn link_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightErr
     for (i, e) in events.iter().enumerate() {
         let window_end = events.get(i + 1).map_or(end, |n| n.t_ns).min(end);
         let mut t = match e.kind {
-            LinkKind::Outage { ms } => outage_trial(e, ms, window_end, &rec, &c, &stalls),
-            LinkKind::Corrupt { name, ms } => corrupt_trial(e, name, ms, window_end, &rec, &c),
+            LinkKind::Outage { ms } => outage_trial(e, ms, window_end, &rec.data, &c, &stalls),
+            LinkKind::Corrupt { name, ms } => corrupt_trial(e, name, ms, window_end, &rec.data, &c),
         };
         if bogus + nonfinite > 0 {
             t.recovered = false;
@@ -144,7 +144,7 @@ fn inject_link_faults(o: &Options, f: &mut Flight) -> Result<Vec<LinkEvent>, Fli
 
 /// One link fault: waits for a steady flight, sends `cmd`, pumps `wait`,
 /// and records it with the parser's counters around it.
-fn inject(
+pub(super) fn inject(
     f: &mut Flight,
     events: &mut Vec<LinkEvent>,
     kind: LinkKind,
@@ -165,15 +165,14 @@ fn inject(
     Ok(())
 }
 
-fn outage_trial(
+pub(super) fn outage_trial(
     e: &LinkEvent,
     ms: f64,
     window_end: u64,
-    rec: &FlightRecord,
+    d: &FlightData,
     c: &Config,
     stalls: &[Stall],
 ) -> Trial {
-    let d = &rec.data;
     let mut t = Trial::new(format!("link outage {ms:.0} ms"), e.t_ns);
     t.deadline_ms = Some(c.actuator.input_deadline_ms);
     let end_ns = e.t_ns + (ms * 1e6) as u64;
@@ -240,15 +239,14 @@ fn outage_trial(
     t
 }
 
-fn corrupt_trial(
+pub(super) fn corrupt_trial(
     e: &LinkEvent,
     name: &str,
     ms: f64,
     window_end: u64,
-    rec: &FlightRecord,
+    d: &FlightData,
     c: &Config,
 ) -> Trial {
-    let d = &rec.data;
     let mut t = Trial::new(name, e.t_ns);
     let to = (e.t_ns + ((ms + 20.0) * 1e6) as u64).min(window_end);
     let discarded = e.after[0].saturating_sub(e.before[0]);

@@ -34,6 +34,7 @@ mod mag;
 mod options;
 mod sensors;
 mod setup;
+mod soak;
 mod starve;
 
 pub use disk::disk_full_flight;
@@ -44,6 +45,7 @@ pub use mag::mag_flights;
 pub use options::{Options, Part};
 pub use sensors::sensor_flight;
 pub use setup::flight_config;
+pub use soak::{soak_flight, SoakReport};
 pub use starve::starve_flight;
 
 use super::analysis::Report;

@@ -135,7 +135,7 @@ fn sensor_cases() -> Vec<SensorCase> {
 
 /// The bit a valid new reading of the sensor sets (the magnetometer's held
 /// value between its 100 Hz readings carries MAG without MAG_FRESH).
-fn valid_bit(s: SensorKind) -> u32 {
+pub(super) fn valid_bit(s: SensorKind) -> u32 {
     match s {
         SensorKind::Gyro => imu_valid::GYRO,
         SensorKind::Accel => imu_valid::ACCEL,
@@ -144,7 +144,7 @@ fn valid_bit(s: SensorKind) -> u32 {
 }
 
 /// The estimator's flag for a sample without this sensor.
-fn unused_flag(s: SensorKind) -> u32 {
+pub(super) fn unused_flag(s: SensorKind) -> u32 {
     match s {
         SensorKind::Gyro => attitude_status::INPUT_REJECTED,
         SensorKind::Accel => attitude_status::ACCEL_UNUSED,

@@ -48,6 +48,7 @@ pub(super) fn spec(
         lockstep,
         truth_log: None,
         record_imu,
+        readers: false,
     }
 }
 

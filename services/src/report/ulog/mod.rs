@@ -32,7 +32,7 @@ mod writer;
 
 pub use encode::Encoder;
 pub use export::export_csv;
-pub use reader::{parse, read, TopicData, UlogError, UlogFile};
+pub use reader::{count_rows, parse, read, RowCounts, TopicData, UlogError, UlogFile};
 pub use writer::{Chunk, ChunkWriter, Storage, WriterStats};
 
 const MAGIC: [u8; 7] = [0x55, 0x4c, 0x6f, 0x67, 0x01, 0x12, 0x35];

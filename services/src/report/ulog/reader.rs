@@ -158,6 +158,85 @@ impl Format {
     }
 }
 
+/// Rows per topic of a log of any length, read message by message (a
+/// half-hour soak's log is too large to [`read`] whole).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RowCounts {
+    /// Data rows per topic name (all instances).
+    pub rows: BTreeMap<String, u64>,
+    pub messages: u64,
+    pub dropouts: u64,
+    /// Bytes at the end that did not form a whole message.
+    pub truncated_bytes: u64,
+}
+
+/// Counts the rows of every topic in the log at `path`, streaming it.
+pub fn count_rows(path: &Path) -> Result<RowCounts, UlogError> {
+    use std::io::Read;
+    let file = std::fs::File::open(path).map_err(|source| UlogError::Read { source })?;
+    let mut r = std::io::BufReader::with_capacity(1 << 20, file);
+    let mut head = [0u8; 16];
+    r.read_exact(&mut head).map_err(|_| UlogError::Magic)?;
+    if head[..7] != MAGIC {
+        return Err(UlogError::Magic);
+    }
+    let mut out = RowCounts::default();
+    // msg_id → (topic, rows)
+    let mut subs: BTreeMap<u16, (String, u64)> = BTreeMap::new();
+    let (mut at, mut buf) = (16usize, vec![0u8; u16::MAX as usize]);
+    let done = |mut out: RowCounts, subs: BTreeMap<u16, (String, u64)>| {
+        for (name, n) in subs.into_values() {
+            *out.rows.entry(name).or_default() += n;
+        }
+        Ok(out)
+    };
+    loop {
+        let mut h = [0u8; 3];
+        let got = read_up_to(&mut r, &mut h).map_err(|source| UlogError::Read { source })?;
+        if got < 3 {
+            out.truncated_bytes = got as u64;
+            return done(out, subs);
+        }
+        let size = u16::from_le_bytes([h[0], h[1]]) as usize;
+        let p = &mut buf[..size];
+        let got = read_up_to(&mut r, p).map_err(|source| UlogError::Read { source })?;
+        if got < size {
+            out.truncated_bytes = (3 + got) as u64;
+            return done(out, subs);
+        }
+        out.messages += 1;
+        match h[2] {
+            b'A' if size >= 3 => {
+                let name = String::from_utf8_lossy(&p[3..]).into_owned();
+                subs.insert(u16::from_le_bytes([p[1], p[2]]), (name, 0));
+            }
+            b'D' if size >= 2 => {
+                let id = u16::from_le_bytes([p[0], p[1]]);
+                subs.get_mut(&id)
+                    .ok_or_else(|| malformed(at, format!("data for unsubscribed id {id}")))?
+                    .1 += 1;
+            }
+            b'O' => out.dropouts += 1,
+            _ => {}
+        }
+        at += 3 + size;
+    }
+}
+
+/// Reads until `buf` is full or the end; how much came.
+fn read_up_to(r: &mut impl std::io::Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
 /// A `Malformed` error at the message that starts at byte `offset`.
 fn malformed(offset: usize, message: String) -> UlogError {
     UlogError::Malformed { offset, message }

@@ -217,3 +217,31 @@ fn csv_export_names_files_like_ulog2csv() {
     assert_eq!(files.len(), 2);
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn streamed_row_counts_match_the_whole_file_read_and_see_a_cut_tail() {
+    let (_, b) = demo();
+    let dir = std::env::temp_dir().join(format!("ulog-count-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("demo.ulg");
+    std::fs::write(&p, &b).unwrap();
+    let c = count_rows(&p).unwrap();
+    assert_eq!(
+        c.rows.get("demo"),
+        Some(&(parse(&b).unwrap().topics[0].len() as u64))
+    );
+    assert_eq!(c.rows["demo"], 5);
+    assert_eq!(c.truncated_bytes, 0);
+    // A row cut in half: four whole rows, the rest counted as truncated.
+    let cut = &b[..b.len() - 30];
+    std::fs::write(&p, cut).unwrap();
+    let c = count_rows(&p).unwrap();
+    assert!(c.rows["demo"] <= 5 && c.truncated_bytes > 0, "{c:?}");
+    assert_eq!(
+        c.truncated_bytes,
+        parse(cut).unwrap().truncated_bytes as u64
+    );
+    std::fs::write(&p, b"not a log at all").unwrap();
+    assert!(matches!(count_rows(&p), Err(UlogError::Magic)));
+    let _ = std::fs::remove_dir_all(&dir);
+}

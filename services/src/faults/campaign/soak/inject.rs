@@ -1,0 +1,372 @@
+//! The soak's faults: what can be drawn, how each is injected into the
+//! running flight, and its judgement from the samples recorded around it
+//! (the same trials as the campaign's kill and link flights; the sensor
+//! and PARAM_SET-flood trials here).
+
+use std::net::UdpSocket;
+use std::time::Duration;
+
+use ipc_types::imu_valid;
+use rand::rngs::StdRng;
+use rand::Rng;
+
+use super::super::integrity::{bogus_imu, non_finite_attitude};
+use super::super::kill::wait_out_backoff;
+use super::super::link::{corrupt_trial, inject, outage_trial, LinkKind};
+use super::super::sensors::{unused_flag, valid_bit};
+use super::super::setup::{next_at_phase, spin_until, steady};
+use crate::config::Config;
+use crate::faults::analysis::{kill_trial, motion, KillInput, RecoveryLimits, Trial};
+use crate::faults::flight::{Flight, FlightData, FlightError};
+use crate::faults::stall::StallDetector;
+use crate::link::frame::FrameEncoder;
+use crate::link::messages;
+use crate::process::sim::SimControl;
+use crate::process::supervisor::Role;
+use crate::runtime::monotonic_ns;
+use crate::sim::{FaultKind, SensorKind};
+
+/// One drawn fault.
+#[derive(Debug, Clone, Copy)]
+pub enum SoakFault {
+    Kill(Role),
+    Outage,
+    /// 0: corrupted bytes, 1: truncated frames, 2: random bytes.
+    Corrupt(u8),
+    Sensor(usize),
+    ParamFlood,
+}
+
+/// (name, effect, sensor, duration s) of the sensor faults drawn.
+const SENSOR_FAULTS: [(&str, FaultKind, SensorKind, f64); 5] = [
+    (
+        "IMU: gyro NaN",
+        FaultKind::Nan {
+            sensor: SensorKind::Gyro,
+        },
+        SensorKind::Gyro,
+        0.2,
+    ),
+    (
+        "IMU: accel NaN",
+        FaultKind::Nan {
+            sensor: SensorKind::Accel,
+        },
+        SensorKind::Accel,
+        0.3,
+    ),
+    (
+        "IMU: gyro spikes 100 rad/s",
+        FaultKind::Spikes {
+            sensor: SensorKind::Gyro,
+            magnitude: 100.0,
+            probability: 0.05,
+        },
+        SensorKind::Gyro,
+        0.5,
+    ),
+    (
+        "IMU: accel dropout",
+        FaultKind::Dropout {
+            sensor: SensorKind::Accel,
+        },
+        SensorKind::Accel,
+        0.3,
+    ),
+    (
+        "IMU: mag spikes 50 G",
+        FaultKind::Spikes {
+            sensor: SensorKind::Mag,
+            magnitude: 50.0,
+            probability: 0.3,
+        },
+        SensorKind::Mag,
+        0.5,
+    ),
+];
+
+impl SoakFault {
+    /// Half the faults are kills of a random pipeline process, the rest
+    /// link, sensor and ground-station faults.
+    pub fn draw(rng: &mut StdRng) -> Self {
+        match rng.random_range(0..8) {
+            0..4 => Self::Kill(Role::PIPELINE[rng.random_range(0..Role::PIPELINE.len())]),
+            4 => Self::Outage,
+            5 => Self::Corrupt(rng.random_range(0..3)),
+            6 => Self::Sensor(rng.random_range(0..SENSOR_FAULTS.len())),
+            _ => Self::ParamFlood,
+        }
+    }
+
+    pub fn name(self) -> String {
+        match self {
+            Self::Kill(r) => format!("kill -9 {}", r.name()),
+            Self::Outage => "link outage 200 ms".into(),
+            Self::Corrupt(k) => CORRUPT[k as usize % 3].0.into(),
+            Self::Sensor(i) => SENSOR_FAULTS[i % SENSOR_FAULTS.len()].0.into(),
+            Self::ParamFlood => FLOOD_NAME.into(),
+        }
+    }
+}
+
+const CORRUPT: [(&str, f64); 3] = [
+    ("link: corrupted bytes 5 %", 1000.0),
+    ("link: truncated frames 5 %", 1000.0),
+    ("link: 4 KiB random bytes", 10.0),
+];
+
+const FLOOD_NAME: &str = "PARAM_SET flood (foreign + armed)";
+
+/// What a fault needs beside the flight.
+pub struct Injector<'a> {
+    pub c: &'a Config,
+    pub det: &'a StallDetector,
+    pub gcs: &'a Gcs,
+    pub period_ns: u64,
+}
+
+impl Injector<'_> {
+    /// Injects `fault` once the flight is steady and judges it when the
+    /// flight is steady again (or 6 s later). None: nothing was injected
+    /// (the process to kill was down).
+    pub fn run(
+        &self,
+        f: &mut Flight,
+        fault: SoakFault,
+        rng: &mut StdRng,
+    ) -> Result<Option<Trial>, FlightError> {
+        f.pump_until(Duration::from_secs(6), steady);
+        Ok(match fault {
+            SoakFault::Kill(role) => self.kill(f, role, rng),
+            SoakFault::Outage => {
+                let mut ev = vec![];
+                let cmd = SimControl::LinkOutage { duration_ms: 200.0 };
+                inject(f, &mut ev, LinkKind::Outage { ms: 200.0 }, cmd, ms(1500))?;
+                settle(f);
+                let stalls = self.det.stalls();
+                Some(outage_trial(
+                    &ev[0],
+                    200.0,
+                    monotonic_ns(),
+                    &f.data,
+                    self.c,
+                    &stalls,
+                ))
+            }
+            SoakFault::Corrupt(k) => {
+                let (name, ms_) = CORRUPT[k as usize % 3];
+                let cmd = match k {
+                    0 => SimControl::Corrupt {
+                        probability: 0.05,
+                        duration_ms: ms_,
+                    },
+                    1 => SimControl::Truncate {
+                        probability: 0.05,
+                        duration_ms: ms_,
+                    },
+                    _ => SimControl::Garbage { bytes: 4096 },
+                };
+                let mut ev = vec![];
+                // The parser's counters are in the 1 Hz status file.
+                inject(
+                    f,
+                    &mut ev,
+                    LinkKind::Corrupt { name, ms: ms_ },
+                    cmd,
+                    ms(2400),
+                )?;
+                settle(f);
+                Some(corrupt_trial(
+                    &ev[0],
+                    name,
+                    ms_,
+                    monotonic_ns(),
+                    &f.data,
+                    self.c,
+                ))
+            }
+            SoakFault::Sensor(i) => Some(self.sensor(f, i)?),
+            SoakFault::ParamFlood => Some(self.flood(f)?),
+        })
+    }
+
+    /// kill -9 at a random phase of the cycle; the supervisor restarts it.
+    fn kill(&self, f: &mut Flight, role: Role, rng: &mut StdRng) -> Option<Trial> {
+        wait_out_backoff(f, role);
+        let phase = rng.random_range(0..self.period_ns);
+        spin_until(next_at_phase(f, phase, self.period_ns));
+        let kill_ns = f.kill(role)?;
+        f.pump(ms(100));
+        let ready = f.pump_until(Duration::from_secs(6), steady);
+        let k = KillInput {
+            role,
+            kill_ns,
+            window_end_ns: monotonic_ns(),
+            ready_again_ns: ready.then(monotonic_ns),
+            deadline_ms: if role == Role::Actuator {
+                self.c.autopilot.offboard_loss_timeout_s * 1e3
+            } else {
+                self.c.actuator.input_deadline_ms
+            },
+            pwm_lo: self.c.pwm.disarmed_us.min(self.c.pwm.min_us),
+            pwm_hi: self.c.pwm.max_us,
+            period_ns: self.period_ns,
+        };
+        let stalls = self.det.stalls();
+        let limits = RecoveryLimits::default();
+        Some(kill_trial(&k, &f.data, f.events(), &stalls, &limits))
+    }
+
+    /// A bad IMU value from the simulated Pixhawk: rejected (the valid bit
+    /// cleared by ingest, or the estimator's flag), nothing bogus published,
+    /// the vehicle steady after it.
+    fn sensor(&self, f: &mut Flight, i: usize) -> Result<Trial, FlightError> {
+        let (name, effect, sensor, duration_s) = SENSOR_FAULTS[i % SENSOR_FAULTS.len()];
+        let t_ns = f.sim_control(&SimControl::Fault { effect, duration_s })?;
+        let to = t_ns + ((duration_s + 0.1) * 1e9) as u64;
+        f.pump(Duration::from_nanos(to.saturating_sub(monotonic_ns())));
+        let ready = settle(f);
+        let d = &f.data;
+        let mut t = Trial::new(name, t_ns);
+        let imu: Vec<_> = d
+            .imu
+            .iter()
+            .filter(|s| (t_ns..=to).contains(&s.trace.rx_ns))
+            .copied()
+            .collect();
+        let rejected_in = imu
+            .iter()
+            .filter(|s| s.valid & valid_bit(sensor) == 0)
+            .count();
+        let flagged = d
+            .attitude
+            .iter()
+            .filter(|a| (t_ns..=to).contains(&a.trace.hop_ns[ipc_types::hop::ESTIMATOR]))
+            .filter(|a| a.status & unused_flag(sensor) != 0)
+            .count();
+        // The magnetometer's held value between readings carries no MAG_FRESH.
+        let rejected = if sensor == SensorKind::Mag {
+            imu.iter().filter(|s| s.valid & imu_valid::MAG == 0).count()
+        } else {
+            rejected_in
+        };
+        let window = FlightData {
+            attitude: d
+                .attitude
+                .iter()
+                .filter(|a| a.trace.hop_ns[ipc_types::hop::ESTIMATOR] >= t_ns)
+                .copied()
+                .collect(),
+            ..FlightData::default()
+        };
+        let bogus = bogus_imu(&imu, self.c) + non_finite_attitude(&window.attitude);
+        let m = motion(&d.truth, t_ns, monotonic_ns());
+        t.detected = rejected + flagged > 0;
+        t.recovered = bogus == 0
+            && ready
+            && m.is_some_and(|m| m.max_tilt_deg <= 20.0 && m.min_altitude_m >= 0.5);
+        t.detail = format!(
+            "{} IMU samples in the window, {rejected} rejected by ingest, {flagged} flagged by the estimator, {bogus} bogus published, max tilt {} °",
+            imu.len(),
+            m.map_or("?".into(), |m| format!("{:.1}", m.max_tilt_deg))
+        );
+        Ok(t)
+    }
+
+    /// 1000 PARAM_SET from a system id outside `telemetry.gcs_system_ids`
+    /// (zeroing a gain) and 1000 from the allowed ground station switching
+    /// the controller while armed, in 1 s: every one refused and counted,
+    /// the parameters unchanged, the flight steady.
+    fn flood(&self, f: &mut Flight) -> Result<Trial, FlightError> {
+        let status = |f: &Flight| f.status(Role::Telemetry).unwrap_or_default();
+        let n = |s: &serde_json::Value, path: &[&str]| {
+            path.iter().fold(s, |v, k| &v[*k]).as_u64().unwrap_or(0)
+        };
+        let before = status(f);
+        let t_ns = monotonic_ns();
+        let sent = self.gcs.flood(f, 1000)?;
+        f.pump(ms(2400));
+        let ready = settle(f);
+        let after = status(f);
+        let d = |path: &[&str]| n(&after, path).saturating_sub(n(&before, path));
+        let foreign = d(&["foreign_system_refused"]);
+        let armed = d(&["params", "refused_armed"]) + d(&["params", "sets_refused"]);
+        let accepted = d(&["params", "sets_accepted"]);
+        let revision_same = n(&after, &["params_revision"]) == n(&before, &["params_revision"]);
+        let m = motion(&f.data.truth, t_ns, monotonic_ns());
+        let mut t = Trial::new(FLOOD_NAME, t_ns);
+        t.detected = foreign > 0 && armed > 0;
+        t.recovered = revision_same
+            && accepted == 0
+            && ready
+            && f.restarts(Role::Telemetry) == 0
+            && m.is_some_and(|m| m.max_tilt_deg <= 20.0 && m.min_altitude_m >= 0.5);
+        // Frames the socket dropped (over its buffer) are lost, not refused.
+        t.lost = (sent as u64).saturating_sub(foreign + armed);
+        t.lost_unit = "frames (socket)";
+        t.detail = format!(
+            "{sent} sent: {foreign} refused as foreign, {armed} refused while armed, {accepted} accepted, {} frame-budget hits, parameters revision {}",
+            d(&["frame_budget_hits"]),
+            if revision_same { "unchanged" } else { "CHANGED" }
+        );
+        Ok(t)
+    }
+}
+
+/// Pumps until the flight is steady again (6 s at most); whether it was.
+fn settle(f: &mut Flight) -> bool {
+    f.pump(ms(100));
+    f.pump_until(Duration::from_secs(6), steady)
+}
+
+fn ms(n: u64) -> Duration {
+    Duration::from_millis(n)
+}
+
+/// The flooding ground station: a UDP socket aimed at telemetry's `udpin`.
+pub struct Gcs {
+    socket: UdpSocket,
+    target: (u8, u8),
+}
+
+impl Gcs {
+    pub fn open(port: u16, c: &Config) -> Result<Self, FlightError> {
+        let io = |what: &str| {
+            let what = what.to_string();
+            move |source| FlightError::Io { what, source }
+        };
+        let socket = UdpSocket::bind("127.0.0.1:0").map_err(io("flood socket"))?;
+        socket
+            .connect(("127.0.0.1", port))
+            .map_err(io("flood socket connect"))?;
+        Ok(Self {
+            socket,
+            target: (c.telemetry.system_id, c.telemetry.component_id),
+        })
+    }
+
+    /// `n` frames from system 77 and `n` from 255, over about a second,
+    /// pumping the flight between bursts; how many went out.
+    fn flood(&self, f: &mut Flight, n: usize) -> Result<usize, FlightError> {
+        let (ts, tc) = self.target;
+        let mut foreign = FrameEncoder::new(77, 190);
+        let mut allowed = FrameEncoder::new(255, 190);
+        let zero_gain = messages::param_set("ATT_PD_ALPHA", 0.0, ts, tc);
+        let switch = messages::param_set("ATT_CTRL_KIND", 2.0, ts, tc);
+        let mut sent = 0;
+        for burst in 0..n.div_ceil(20) {
+            for _ in 0..20.min(n - burst * 20) {
+                sent += usize::from(self.socket.send(foreign.encode(&zero_gain)).is_ok());
+                sent += usize::from(self.socket.send(allowed.encode(&switch)).is_ok());
+            }
+            f.pump(ms(20));
+        }
+        Ok(sent)
+    }
+
+    /// Says hello first, so telemetry's `udpin` locks onto this peer.
+    pub fn heartbeat(&self) {
+        let mut e = FrameEncoder::new(255, 190);
+        let _ = self.socket.send(e.encode(&messages::heartbeat_companion()));
+    }
+}

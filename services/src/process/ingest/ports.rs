@@ -1,0 +1,78 @@
+//! The ingest session's effects ([`IngestPorts`]): frames out on the open
+//! link, samples out on the topics, log lines, the clock.
+
+use iceoryx2::prelude::{ipc, Node};
+use ipc_types::{ImuSample, RcSample, ReadbackSample, TopicPublisher};
+use mavlink::dialects::common::MavMessage;
+
+use crate::config::Config;
+use crate::error::CliError;
+use crate::link::frame::FrameEncoder;
+use crate::link::{Link, LinkUrl};
+use crate::process::common::log;
+use crate::runtime::monotonic_ns;
+use crate::stages::ingest_session::IngestPorts;
+
+/// The topics ingest publishes.
+pub struct Outputs {
+    pub imu: TopicPublisher<ImuSample>,
+    pub rc: TopicPublisher<RcSample>,
+    pub readback: TopicPublisher<ReadbackSample>,
+}
+
+impl Outputs {
+    /// The IMU topic wakes the estimator; RC and the read-back are polled.
+    pub fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
+        let (instance, wake) = (config.instance(), config.pipeline.wake.into());
+        Ok(Self {
+            imu: TopicPublisher::open_with(node, &instance, wake).map_err(CliError::runtime)?,
+            rc: TopicPublisher::open(node, &instance).map_err(CliError::runtime)?,
+            readback: TopicPublisher::open(node, &instance).map_err(CliError::runtime)?,
+        })
+    }
+}
+
+/// `link.url`, parsed.
+pub fn link_url(config: &Config) -> Result<LinkUrl, CliError> {
+    config.link.url.parse().map_err(|e| {
+        let hint = match config.link.url.as_str() {
+            "sim" => " — \"sim\" is resolved by the launcher (quadctl fly)",
+            _ => "",
+        };
+        CliError::Usage(format!("link.url: {e}{hint}"))
+    })
+}
+
+/// The open link and the topics, for one call into the session.
+pub struct Ports<'a> {
+    pub link: &'a mut Link,
+    pub encoder: &'a mut FrameEncoder,
+    pub out: &'a Outputs,
+}
+
+impl IngestPorts for Ports<'_> {
+    fn can_send(&self) -> bool {
+        self.link.can_send()
+    }
+    fn send(&mut self, msg: &MavMessage) {
+        let _ = self.link.send(self.encoder.encode(msg));
+    }
+    fn imu(&mut self, s: &ImuSample) -> bool {
+        self.out.imu.publish(s).is_ok()
+    }
+    // Silent: nobody waits on RC (the controller reads it when the attitude
+    // wakes it) or the read-back (the actuator polls it), and an unread
+    // notification costs each of its readers a drain.
+    fn rc(&mut self, s: &RcSample) -> bool {
+        self.out.rc.publish_silent(s).is_ok()
+    }
+    fn readback(&mut self, s: &ReadbackSample) -> bool {
+        self.out.readback.publish_silent(s).is_ok()
+    }
+    fn log(&mut self, role: &str, text: &str) {
+        log(role, text);
+    }
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
