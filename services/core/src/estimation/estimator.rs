@@ -40,6 +40,10 @@ pub struct Robustness {
     /// that of m_I (≈ rad for small differences). 0: off.
     pub mag_dip_reject_rad: f64,
     /// At rest, b̂ is pulled to the low-passed gyro with this rate, 1/s. 0: off.
+    /// Never while airborne once the pipeline has said the vehicle is on the
+    /// ground ([`AttitudeEstimator::set_airborne`]): a steady hover looks like
+    /// rest and would drag b̂; offline (no airborne flag) the detector alone
+    /// decides.
     pub rest_bias_gain: f64,
     /// Rest: the low-passed gyro stays below this, rad/s…
     pub rest_gyro_rad_s: f64,
@@ -232,6 +236,9 @@ pub struct AttitudeEstimator {
     /// The rotors carry the vehicle ([`set_airborne`](Self::set_airborne)):
     /// only then does the drag model hold.
     airborne: bool,
+    /// `set_airborne(false)` was called: the airborne flag is known (the
+    /// pipeline), not assumed (a recording).
+    airborne_known: bool,
     mag_field: MagFieldTracker,
 }
 
@@ -280,6 +287,7 @@ impl AttitudeEstimator {
             rest_s: 0.0,
             drag_v_b: Vec3::zeros(),
             airborne: true,
+            airborne_known: false,
             mag_field: MagFieldTracker::new(mag_field_settings(&s.robust), reference_field(&s)),
         })
     }
@@ -577,6 +585,7 @@ impl AttitudeEstimator {
     pub fn set_airborne(&mut self, airborne: bool) {
         if !airborne {
             self.drag_v_b = Vec3::zeros();
+            self.airborne_known = true;
         }
         self.airborne = airborne;
     }
@@ -632,6 +641,10 @@ impl AttitudeEstimator {
     fn rest_bias(&mut self, omega: &Vec3, accel: &Vec3, dt: f64) {
         let r = self.settings.robust;
         if r.rest_bias_gain <= 0.0 {
+            return;
+        }
+        if self.airborne && self.airborne_known {
+            self.rest_s = 0.0;
             return;
         }
         let w = self.rest_gyro_lp.update(omega, dt);

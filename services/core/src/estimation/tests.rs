@@ -594,6 +594,36 @@ fn rest_detection_finds_the_gyro_bias_in_seconds() {
 }
 
 #[test]
+fn rest_bias_stays_off_in_flight_once_the_pipeline_said_grounded() {
+    // A steady hover looks like rest: b̂ must not be pulled to the gyro then.
+    let b = Vec3::new(0.5, 0.5, 0.5).map(f64::to_radians);
+    let mut s = thesis_settings();
+    s.robust.rest_bias_gain = 1.0;
+    s.robust.rest_gyro_rad_s = 0.03;
+    s.robust.rest_accel_m_s2 = 0.3;
+    s.robust.rest_time_s = 1.0;
+    let bias_after = |airborne: Option<bool>| {
+        let mut est = start(s, Quat::IDENTITY, Vec3::zeros());
+        if let Some(a) = airborne {
+            est.set_airborne(false);
+            est.set_airborne(a);
+        }
+        at_rest(&mut est, 1000.0, 5.0, b, 7, |_| Vec3::zeros(), |_, _| {});
+        (
+            est.at_rest(),
+            (est.update(&b, None, None, 1e-3).bias_rad_s - b).norm(),
+        )
+    };
+    let (rest, grounded) = bias_after(Some(false));
+    assert!(rest && grounded < 0.2 * b.norm(), "grounded: {grounded}");
+    let (rest, flying) = bias_after(Some(true));
+    assert!(!rest && flying > 0.8 * b.norm(), "airborne: {flying}");
+    // offline (no airborne flag ever set) the detector alone decides
+    let (rest, offline) = bias_after(None);
+    assert!(rest && offline < 0.2 * b.norm(), "offline: {offline}");
+}
+
+#[test]
 fn accel_norm_gate_drops_the_gravity_terms_under_acceleration() {
     let mut s = thesis_settings();
     s.robust.accel_reject_m_s2 = 2.0;
