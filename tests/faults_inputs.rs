@@ -132,7 +132,10 @@ fn a_wait_on_a_deadline_already_due_returns_at_once() {
         );
     }
     // And the timeout is precise (poll's high-resolution timer, not the
-    // 4 ms tick of a socket timeout): the median of 1.5 ms waits is < 3 ms.
+    // 4 ms tick of a socket timeout): the quickest of 15 waits of 1.5 ms is
+    // under 3 ms. (The quickest: a tick-based wait is never under 4 ms, but
+    // a median fails whenever the parallel flights' FIFO processes keep this
+    // SCHED_OTHER thread from running on time — seen in CI at 1.6–9.2 ms.)
     let mut v: Vec<Duration> = (0..15)
         .map(|_| {
             let t = Instant::now();
@@ -141,7 +144,7 @@ fn a_wait_on_a_deadline_already_due_returns_at_once() {
         })
         .collect();
     v.sort();
-    assert!(v[7] < Duration::from_millis(3), "{v:?}");
+    assert!(v[0] < Duration::from_millis(3), "{v:?}");
 }
 
 #[test]

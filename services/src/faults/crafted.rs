@@ -350,7 +350,9 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
     // The estimator's own IMU queue holds ESTIMATOR_IMU_QUEUE samples:
     // bursts faster than real time must not outrun a loaded estimator (the
     // counters are compared exactly), so the writer waits while the
-    // estimator is more than a quarter queue behind ingest.
+    // estimator is more than a quarter queue behind ingest — up to 10 s: it
+    // runs SCHED_OTHER here, and beside the suite's real-time flights it was
+    // seen held off for over a second (6 samples overwritten in its queue).
     let behind = |imu: &[ImuSample], att: &[AttitudeSample]| {
         let published = imu.last().map_or(0, |s| s.trace.imu_seq);
         let done = att.last().map_or(0, |a| a.trace.imu_seq);
@@ -363,7 +365,7 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
             std::thread::sleep(Duration::from_millis(1));
             let _ = pty.read(&mut sink);
             drain(&mut imu, &mut attitude);
-            let give_up = monotonic_ns() + 1_000_000_000;
+            let give_up = monotonic_ns() + 10_000_000_000;
             while behind(&imu, &attitude) && monotonic_ns() < give_up {
                 std::thread::sleep(Duration::from_millis(1));
                 let _ = pty.read(&mut sink);
