@@ -562,17 +562,22 @@ fn mag_norm_and_dip_rejection_keep_yaw_under_a_disturbance() {
     assert!(yaw_under_disturbance(with(0.1, 0.0), turned) > 20.0);
 }
 
-#[test]
-fn rest_detection_finds_the_gyro_bias_in_seconds() {
-    // 0.5 °/s per axis, as above: (4.8) alone needs ≈ 100 s; at rest the
-    // pull to the low-passed gyro (1/s) gets there within 10 s.
-    let b = Vec3::new(0.5, 0.5, 0.5).map(f64::to_radians);
+/// The thesis settings with the rest pull of `config/observer-broad.toml`.
+fn rest_settings() -> ObserverSettings {
     let mut s = thesis_settings();
     s.robust.rest_bias_gain = 1.0;
     s.robust.rest_gyro_rad_s = 0.03;
     s.robust.rest_accel_m_s2 = 0.3;
     s.robust.rest_time_s = 1.0;
-    let mut est = start(s, Quat::IDENTITY, Vec3::zeros());
+    s
+}
+
+#[test]
+fn rest_detection_finds_the_gyro_bias_in_seconds() {
+    // 0.5 °/s per axis, as above: (4.8) alone needs ≈ 100 s; at rest the
+    // pull to the low-passed gyro (1/s) gets there within 10 s.
+    let b = Vec3::new(0.5, 0.5, 0.5).map(f64::to_radians);
+    let mut est = start(rest_settings(), Quat::IDENTITY, Vec3::zeros());
     let mut worst: f64 = 0.0;
     let mut rest_seen = false;
     at_rest(
@@ -597,11 +602,7 @@ fn rest_detection_finds_the_gyro_bias_in_seconds() {
 fn rest_bias_stays_off_in_flight_once_the_pipeline_said_grounded() {
     // A steady hover looks like rest: b̂ must not be pulled to the gyro then.
     let b = Vec3::new(0.5, 0.5, 0.5).map(f64::to_radians);
-    let mut s = thesis_settings();
-    s.robust.rest_bias_gain = 1.0;
-    s.robust.rest_gyro_rad_s = 0.03;
-    s.robust.rest_accel_m_s2 = 0.3;
-    s.robust.rest_time_s = 1.0;
+    let s = rest_settings();
     let bias_after = |airborne: Option<bool>| {
         let mut est = start(s, Quat::IDENTITY, Vec3::zeros());
         if let Some(a) = airborne {
