@@ -17,7 +17,7 @@ use super::super::sensors::{unused_flag, valid_bit};
 use super::super::setup::{next_at_phase, spin_until, steady};
 use crate::config::Config;
 use crate::faults::analysis::{kill_trial, motion, KillInput, RecoveryLimits, Trial};
-use crate::faults::flight::{Flight, FlightData, FlightError};
+use crate::faults::flight::{Flight, FlightError};
 use crate::faults::stall::StallDetector;
 use crate::link::frame::FrameEncoder;
 use crate::link::messages;
@@ -234,32 +234,26 @@ impl Injector<'_> {
             .filter(|s| (t_ns..=to).contains(&s.trace.rx_ns))
             .copied()
             .collect();
-        let rejected_in = imu
-            .iter()
-            .filter(|s| s.valid & valid_bit(sensor) == 0)
-            .count();
+        // The magnetometer's held value between readings carries no
+        // MAG_FRESH: a rejected one has MAG cleared.
+        let bit = match sensor {
+            SensorKind::Mag => imu_valid::MAG,
+            s => valid_bit(s),
+        };
+        let rejected = imu.iter().filter(|s| s.valid & bit == 0).count();
         let flagged = d
             .attitude
             .iter()
             .filter(|a| (t_ns..=to).contains(&a.trace.hop_ns[ipc_types::hop::ESTIMATOR]))
             .filter(|a| a.status & unused_flag(sensor) != 0)
             .count();
-        // The magnetometer's held value between readings carries no MAG_FRESH.
-        let rejected = if sensor == SensorKind::Mag {
-            imu.iter().filter(|s| s.valid & imu_valid::MAG == 0).count()
-        } else {
-            rejected_in
-        };
-        let window = FlightData {
-            attitude: d
-                .attitude
-                .iter()
-                .filter(|a| a.trace.hop_ns[ipc_types::hop::ESTIMATOR] >= t_ns)
-                .copied()
-                .collect(),
-            ..FlightData::default()
-        };
-        let bogus = bogus_imu(&imu, self.c) + non_finite_attitude(&window.attitude);
+        let after: Vec<_> = d
+            .attitude
+            .iter()
+            .filter(|a| a.trace.hop_ns[ipc_types::hop::ESTIMATOR] >= t_ns)
+            .copied()
+            .collect();
+        let bogus = bogus_imu(&imu, self.c) + non_finite_attitude(&after);
         let m = motion(&d.truth, t_ns, monotonic_ns());
         t.detected = rejected + flagged > 0;
         t.recovered = bogus == 0

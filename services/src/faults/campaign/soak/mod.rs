@@ -171,11 +171,8 @@ fn soak_config(base: &Config, seconds: f64, port: u16) -> Config {
 
 /// A free UDP port on loopback (bound and released).
 fn free_port() -> Result<u16, FlightError> {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").map_err(|source| FlightError::Io {
-        what: "free port".into(),
-        source,
-    })?;
-    s.local_addr()
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
         .map(|a| a.port())
         .map_err(|source| FlightError::Io {
             what: "free port".into(),
