@@ -250,6 +250,24 @@ impl Link {
         }
     }
 
+    /// Drops the bytes the kernel holds for this link, unread: a tty keeps
+    /// receiving while nobody reads it (the actuator and the sim hold it
+    /// open), so a restarted reader would otherwise take hundreds of ms of
+    /// old IMU frames for new ones. A new socket holds nothing. Returns the
+    /// bytes that were ready to read (the line buffer's; more queued behind
+    /// it go too).
+    pub fn discard_pending_input(&mut self) -> io::Result<usize> {
+        match &mut self.transport {
+            Transport::Tty(p) => {
+                let pending = serialport::SerialPort::bytes_to_read(p).unwrap_or(0) as usize;
+                serialport::SerialPort::clear(p, serialport::ClearBuffer::Input)
+                    .map_err(|e| io::Error::other(e.to_string()))?;
+                Ok(pending)
+            }
+            Transport::Udp { .. } => Ok(0),
+        }
+    }
+
     /// Whether a datagram peer is known (a `udpin` link learns it from the
     /// first packet and cannot send before).
     pub fn can_send(&self) -> bool {

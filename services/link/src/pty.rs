@@ -105,4 +105,28 @@ mod tests {
         let n = pty.read(&mut buf).unwrap();
         assert_eq!(&buf[..n], b"cmd");
     }
+
+    #[test]
+    fn a_reopened_serial_link_discards_what_came_while_nobody_read() {
+        let pty = Pty::open().unwrap();
+        let url = LinkUrl::Serial {
+            device: pty.path().to_path_buf(),
+            baud: 921_600,
+        };
+        // Written while no reader is attached: the pty keeps it, more than
+        // its 4 KB line buffer.
+        let mut written = 0;
+        for _ in 0..16 {
+            written += pty.write(&[0x55; 1024]).unwrap_or(0);
+        }
+        assert!(written > 8192, "{written}");
+        std::thread::sleep(Duration::from_millis(20));
+        let mut link = Link::open(&url).unwrap();
+        assert!(link.discard_pending_input().unwrap() > 0);
+        let mut buf = [0u8; 16];
+        assert_eq!(link.recv(&mut buf, Duration::from_millis(50)).unwrap(), 0);
+        pty.write(b"new").unwrap();
+        let n = link.recv(&mut buf, Duration::from_secs(1)).unwrap();
+        assert_eq!(&buf[..n], b"new");
+    }
 }

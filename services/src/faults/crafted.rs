@@ -53,6 +53,8 @@ impl Expected {
 /// The bytes to write, one frame (or one burst of garbage) per entry.
 pub struct Script {
     pub writes: Vec<Vec<u8>>,
+    /// IMU samples ingest has published once it has read `writes[..=i]`.
+    pub published_after: Vec<u64>,
     pub expected: Expected,
 }
 
@@ -61,6 +63,10 @@ struct Builder {
     noise: Normal<f64>,
     enc: FrameEncoder,
     w: Vec<Vec<u8>>,
+    published_after: Vec<u64>,
+    /// The newest sample time written that ingest accepts, and how many it accepts.
+    accepted_us: u64,
+    accepted: u64,
     e: Expected,
     t_us: u64,
     frames: u64,
@@ -87,12 +93,22 @@ impl Builder {
                 .enc
                 .encode(&messages::heartbeat_autopilot(false))
                 .to_vec();
-            self.w.push(hb);
+            self.write(hb);
         }
         self.frames += 1;
         let frame = self.enc.encode(&messages::highres_imu(f)).to_vec();
-        self.w.push(frame);
+        // Ingest publishes a sample whose time advances.
+        if f.time_usec > self.accepted_us {
+            self.accepted_us = f.time_usec;
+            self.accepted += 1;
+        }
+        self.write(frame);
         self.e.imu_received += 1;
+    }
+
+    fn write(&mut self, bytes: Vec<u8>) {
+        self.w.push(bytes);
+        self.published_after.push(self.accepted);
     }
 
     fn goods(&mut self, n: usize) {
@@ -120,6 +136,9 @@ pub fn script(seed: u64, c: &Config) -> Script {
         noise: Normal::new(0.0, 0.01).expect("σ > 0"),
         enc: FrameEncoder::new(1, 1),
         w: vec![],
+        published_after: vec![],
+        accepted_us: 0,
+        accepted: 0,
         e: Expected::default(),
         t_us: 1_000_000,
         frames: 0,
@@ -190,7 +209,7 @@ pub fn script(seed: u64, c: &Config) -> Script {
         let mut bytes = b.enc.encode(&messages::highres_imu(&f)).to_vec();
         let i = b.rng.random_range(10..bytes.len() - 2);
         bytes[i] ^= b.rng.random_range(1..=255u8);
-        b.w.push(bytes);
+        b.write(bytes);
         b.e.corrupted += 1;
         b.e.sequence_gaps += 1;
         b.goods(5);
@@ -200,7 +219,7 @@ pub fn script(seed: u64, c: &Config) -> Script {
         let mut g = vec![0u8; 100];
         b.rng.fill(&mut g[..]);
         b.e.garbage_bytes += g.len() as u64;
-        b.w.push(g);
+        b.write(g);
         b.goods(10);
     }
     // A stuck gyro: the same reading again and again.
@@ -216,6 +235,7 @@ pub fn script(seed: u64, c: &Config) -> Script {
     b.goods(300);
     Script {
         writes: b.w,
+        published_after: b.published_after,
         expected: b.e,
     }
 }
@@ -349,14 +369,15 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
     };
     // The estimator's own IMU queue holds ESTIMATOR_IMU_QUEUE samples:
     // bursts faster than real time must not outrun a loaded estimator (the
-    // counters are compared exactly), so the writer waits while the
-    // estimator is more than a quarter queue behind ingest — up to 10 s: it
-    // runs SCHED_OTHER here, and beside the suite's real-time flights it was
-    // seen held off for over a second (6 samples overwritten in its queue).
-    let behind = |imu: &[ImuSample], att: &[AttitudeSample]| {
-        let published = imu.last().map_or(0, |s| s.trace.imu_seq);
-        let done = att.last().map_or(0, |a| a.trace.imu_seq);
-        published.saturating_sub(done) as usize > ipc_types::topics::ESTIMATOR_IMU_QUEUE / 4
+    // counters are compared exactly), so the writer waits while more than a
+    // quarter queue of the samples it wrote are not yet estimated — written
+    // but unread by ingest included: ingest and the estimator run
+    // SCHED_OTHER here, and beside the suite's real-time flights an ingest
+    // held off read a long backlog at once and published it as one burst
+    // faster than the estimator on its core (37 samples overwritten).
+    let in_flight = |written: u64, att: &[AttitudeSample]| {
+        let estimated = att.last().map_or(0, |a| a.trace.imu_seq + 1);
+        written.saturating_sub(estimated) as usize > ipc_types::topics::ESTIMATOR_IMU_QUEUE / 4
     };
     for (i, bytes) in s.writes.iter().enumerate() {
         write_all(&pty, bytes)?;
@@ -366,7 +387,7 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
             let _ = pty.read(&mut sink);
             drain(&mut imu, &mut attitude);
             let give_up = monotonic_ns() + 10_000_000_000;
-            while behind(&imu, &attitude) && monotonic_ns() < give_up {
+            while in_flight(s.published_after[i], &attitude) && monotonic_ns() < give_up {
                 std::thread::sleep(Duration::from_millis(1));
                 let _ = pty.read(&mut sink);
                 drain(&mut imu, &mut attitude);
@@ -543,7 +564,7 @@ mod tests {
         let mut parser = FrameParser::new();
         let mut stage = IngestStage::new(&c).unwrap();
         let mut published = 0u64;
-        for w in &s.writes {
+        for (i, w) in s.writes.iter().enumerate() {
             parser.push(w, |_, msg| {
                 if let messages::MavMessage::HIGHRES_IMU(d) = msg {
                     if stage.imu(&messages::read_highres_imu(&d), 1, 1).is_some() {
@@ -551,7 +572,16 @@ mod tests {
                     }
                 }
             });
+            // The writer's back-pressure counts on this: never more, and at
+            // most a frame behind (garbage may hold the parser on a false
+            // start until the next write).
+            let after = s.published_after[i];
+            assert!(
+                published <= after && published + 1 >= after,
+                "write {i}: {published} vs {after}"
+            );
         }
+        assert_eq!(Some(&published), s.published_after.last());
         let e = s.expected;
         let k = stage.counters;
         assert_eq!(k.imu_received, e.imu_received);

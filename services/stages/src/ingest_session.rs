@@ -43,6 +43,9 @@ pub struct IngestStatus {
     pub link: String,
     pub connected: bool,
     pub reconnects: u64,
+    /// Bytes the link held ready from before a (re)connect, dropped unread
+    /// (old frames, not news; at least this many).
+    pub stale_bytes_dropped: u64,
     /// Why the last reconnect happened (None before the first).
     pub last_reconnect: Option<String>,
     /// Times no HEARTBEAT came for `link.heartbeat_timeout_ms` while the
@@ -136,8 +139,9 @@ impl IngestSession {
         })
     }
 
-    /// A new connection, opened at `now_ns`.
-    pub fn connected(&mut self, now_ns: u64) {
+    /// A new connection: the link is open at `now_ns`; `stale_bytes` it held were dropped.
+    pub fn connected(&mut self, now_ns: u64, stale_bytes: usize) {
+        self.status.stale_bytes_dropped += stale_bytes as u64;
         self.readback.reset();
         self.stage.reset_link();
         self.status.connected = true;
@@ -476,7 +480,7 @@ mod tests {
         let c = Config::thesis_config();
         let mut s = IngestSession::new(&c, "test".into()).unwrap();
         let mut p = Fake::default();
-        s.connected(0);
+        s.connected(0, 0);
         let due = s.before_receive(&mut p, 0);
         assert!(due.write_status && due.reconnect.is_none());
         let names: Vec<&str> = p.sent.iter().map(|m| m.message_name()).collect();

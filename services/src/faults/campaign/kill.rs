@@ -22,6 +22,7 @@ use crate::faults::flight::{Flight, FlightData, FlightError, FlightRecord};
 use crate::faults::stall::{overlapping, Stall, StallDetector};
 use crate::process::supervisor::{EventKind, Role};
 use crate::runtime::monotonic_ns;
+use crate::stages::imu_rate::FLAP_US;
 
 /// kill -9 of each pipeline process `o.kill_trials` times, then one
 /// actuator kill without restart (the autopilot's failsafe).
@@ -119,8 +120,16 @@ fn mark_ready(f: &mut Flight, kills: &mut [KillInput]) {
 
 /// Independent failures: waits until `role` has been up for 1.1 s, so the
 /// supervisor's backoff has started over (a process killed again within a
-/// second is a crash loop), then for the flight to be steady.
+/// second is a crash loop), then for the flight to be steady. Ingest waits
+/// [`FLAP_US`] + 0.6 s: its stream starving again within `FLAP_US` of its
+/// recovery (≈ 0.25 s after the restart) is a flapping link, which the
+/// estimator trusts only after `estimator.rate_recover_s` at rate (the
+/// starve flight's case, not an independent kill).
 pub(super) fn wait_out_backoff(f: &mut Flight, role: Role) {
+    let up_for_ns = match role {
+        Role::Ingest => FLAP_US * 1000 + 600_000_000,
+        _ => 1_100_000_000,
+    };
     let up_since = f
         .events()
         .iter()
@@ -133,7 +142,7 @@ pub(super) fn wait_out_backoff(f: &mut Flight, role: Role) {
                 )
         })
         .map_or(0, |e| e.t_ns);
-    let up_at = up_since + 1_100_000_000;
+    let up_at = up_since + up_for_ns;
     if monotonic_ns() < up_at {
         f.pump(Duration::from_nanos(up_at - monotonic_ns()));
         f.pump_until(Duration::from_secs(6), steady);
