@@ -78,20 +78,28 @@ fn the_shared_memory_of_a_killed_run_is_cleaned_by_the_next_start() {
     check(&r, "stale shared memory");
 }
 
-/// The soak, short: random faults every 10–30 s with the logger and
-/// telemetry on (memory and descriptors are reported, but judged only for
+/// The soak, short: random faults every 10–30 s (a logger kill among
+/// them) with the logger and telemetry on (memory and descriptors are reported, but judged only for
 /// processes that lived 3 minutes, so not here); the log read back to its
 /// end by our reader and by pyulog, row for row what the logger wrote.
 #[test]
 fn a_short_soak_recovers_from_every_fault_and_its_log_reads_back_whole() {
     let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let py = python_or_skip();
-    let o = Options::ci(quadctl(), scratch("faults-soak"));
+    let mut o = Options::ci(quadctl(), scratch("faults-soak"));
+    // Seed 3 draws a kill of the logger at ~11 s, then of the controller.
+    o.seed = 3;
     let det = StallDetector::start(DEFAULT_THRESHOLD_NS);
     let r = campaign::soak_flight(&o, 40.0, &det, py.as_deref()).expect("soak");
     eprintln!("{}", r.to_table());
     check(&r.report, "soak");
+    assert_eq!(
+        trials(&r.report, "kill -9 logger"),
+        1,
+        "pick a seed that kills the logger"
+    );
     assert!(r.ulog.complete(), "{:?}", r.ulog);
+    assert_eq!(r.ulog.killed.len(), 1, "{:?}", r.ulog);
     assert!(py.is_none() || r.ulog.pyulog_rows.is_some(), "{:?}", r.ulog);
     for role in [
         "sim",

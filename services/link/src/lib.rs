@@ -250,6 +250,17 @@ impl Link {
         }
     }
 
+    /// [`Link::open`], then [`Link::discard_pending_input`]: a reader that
+    /// starts on what arrives from now on; the bytes dropped.
+    pub fn open_discarding(url: &LinkUrl) -> Result<(Link, usize), LinkError> {
+        let mut link = Self::open(url)?;
+        let what = url.to_string();
+        let dropped = link
+            .discard_pending_input()
+            .map_err(|source| LinkError::Open { what, source })?;
+        Ok((link, dropped))
+    }
+
     /// Drops the bytes the kernel holds for this link, unread: a tty keeps
     /// receiving while nobody reads it (the actuator and the sim hold it
     /// open), so a restarted reader would otherwise take hundreds of ms of

@@ -121,8 +121,8 @@ mod tests {
         }
         assert!(written > 8192, "{written}");
         std::thread::sleep(Duration::from_millis(20));
-        let mut link = Link::open(&url).unwrap();
-        assert!(link.discard_pending_input().unwrap() > 0);
+        let (mut link, dropped) = Link::open_discarding(&url).unwrap();
+        assert!(dropped > 0);
         let mut buf = [0u8; 16];
         assert_eq!(link.recv(&mut buf, Duration::from_millis(50)).unwrap(), 0);
         pty.write(b"new").unwrap();

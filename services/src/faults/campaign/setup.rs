@@ -60,9 +60,26 @@ fn hovering(f: &Flight) -> bool {
     })
 }
 
-/// Every pipeline process up, NOMINAL commands for 300 ms, hovering level.
+/// The last `steps` simulator steps level (< 5°) and calm: body rates
+/// under 0.2 rad/s. A vehicle still swinging from the last fault is not
+/// steady although NOMINAL and level for an instant (seen: a kill 0.3 s
+/// into a recovery, the held pulses 400 µs apart, 23° of tilt after it).
+fn calm_for(f: &Flight, steps: usize) -> bool {
+    let t = &f.data.truth;
+    t.len() >= steps
+        && t[t.len() - steps..].iter().all(|s| {
+            analysis::tilt_deg(&s.q) < 5.0
+                && s.rate_rad_s.iter().map(|w| w * w).sum::<f64>() < 0.2 * 0.2
+        })
+}
+
+/// Every pipeline process up, NOMINAL commands for 300 ms, hovering level
+/// and calm for the last 200 steps.
 pub(super) fn steady(f: &Flight) -> bool {
-    Role::PIPELINE.iter().all(|r| f.running(*r)) && f.nominal_for(300_000_000) && hovering(f)
+    Role::PIPELINE.iter().all(|r| f.running(*r))
+        && f.nominal_for(300_000_000)
+        && hovering(f)
+        && calm_for(f, 200)
 }
 
 pub(super) fn takeoff(f: &mut Flight) -> Result<(), FlightError> {

@@ -18,8 +18,8 @@ use crate::process::sim::SimControl;
 /// The IMU stream starved to 25-sample bursts once a second, RC fine
 /// (seen on a UDP link whose stream followed another socket: the stack
 /// armed on stray samples and flipped). The actuator must enter its
-/// failsafe within `input_deadline_ms` and ramp down within
-/// `input_deadline_ms + hold_ms`, never return to NOMINAL during the
+/// failsafe within `input_deadline_ms` and ramp down `hold_ms` after it
+/// (+ the margin), never return to NOMINAL during the
 /// starvation, end DISARMED, and stay disarmed afterwards until the pilot
 /// arms again (the scripted switch stays on).
 pub fn starve_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightError> {
@@ -70,8 +70,13 @@ pub fn starve_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightE
             .count()
     });
     let ramp_ms = ramp_ns.map(|r| (r - t_ns) as f64 / 1e6);
+    // The ramp follows the HOLD by hold_ms; the HOLD's own time is the time
+    // to safe (judged with the stall that may have delayed it).
+    let ramp_after_hold_ms = ramp_ns
+        .zip(safe_ns)
+        .map(|(r, s)| r.saturating_sub(s) as f64 / 1e6);
     let ramp_in_time =
-        ramp_ms.is_some_and(|m| m <= a.input_deadline_ms + a.hold_ms + analysis::TARGET_MARGIN_MS);
+        ramp_after_hold_ms.is_some_and(|m| m <= a.hold_ms + analysis::TARGET_MARGIN_MS);
     t.detected = safe_ns.is_some();
     t.recovered =
         ramp_in_time && nominal_after_safe == 0 && disarmed_ns.is_some_and(|x| x <= end_ns);
@@ -81,10 +86,11 @@ pub fn starve_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightE
     });
     t.lost = imu_lost(d, t_ns, end_ns);
     t.detail = format!(
-        "HOLD after {}, RAMP_DOWN after {} ms (bound {:.0}), DISARMED after {} ms, {nominal_after_safe} armed NOMINAL commands after the failsafe",
+        "HOLD after {}, RAMP_DOWN after {} ms ({} ms after the HOLD, bound {:.0}), DISARMED after {} ms, {nominal_after_safe} armed NOMINAL commands after the failsafe",
         t.time_to_safe_ms.map_or("—".into(), |m| format!("{m:.1} ms")),
         ramp_ms.map_or("—".into(), |m| format!("{m:.0}")),
-        a.input_deadline_ms + a.hold_ms,
+        ramp_after_hold_ms.map_or("—".into(), |m| format!("{m:.0}")),
+        a.hold_ms + analysis::TARGET_MARGIN_MS,
         disarmed_ns.map_or("—".into(), |x| format!("{:.0}", (x - t_ns) as f64 / 1e6)),
     );
     report.trials.push(t);

@@ -56,8 +56,7 @@ impl Source for IngestProcess {
     }
 
     fn connect(&mut self, now_ns: u64) -> Result<Link, String> {
-        let mut link = Link::open(&self.url).map_err(|e| e.to_string())?;
-        let stale = link.discard_pending_input().map_err(|e| e.to_string())?;
+        let (link, stale) = Link::open_discarding(&self.url).map_err(|e| e.to_string())?;
         self.parser.reset();
         self.session.connected(now_ns, stale);
         Ok(link)

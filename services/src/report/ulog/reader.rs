@@ -168,6 +168,10 @@ pub struct RowCounts {
     pub dropouts: u64,
     /// Bytes at the end that did not form a whole message.
     pub truncated_bytes: u64,
+    /// The earliest and the latest timestamp of a data row, µs (None: no
+    /// row with a time; 0 is none); every format starts with `uint64_t timestamp`.
+    pub first_timestamp_us: Option<u64>,
+    pub last_timestamp_us: Option<u64>,
 }
 
 /// Counts the rows of every topic in the log at `path`, streaming it.
@@ -215,6 +219,12 @@ pub fn count_rows(path: &Path) -> Result<RowCounts, UlogError> {
                 subs.get_mut(&id)
                     .ok_or_else(|| malformed(at, format!("data for unsubscribed id {id}")))?
                     .1 += 1;
+                // 0 is a row logged before any sample time (not a time).
+                if size >= 10 && p[2..10] != [0; 8] {
+                    let t = u64::from_le_bytes(p[2..10].try_into().expect("8 bytes"));
+                    out.first_timestamp_us = Some(out.first_timestamp_us.map_or(t, |f| f.min(t)));
+                    out.last_timestamp_us = Some(out.last_timestamp_us.map_or(t, |l| l.max(t)));
+                }
             }
             b'O' => out.dropouts += 1,
             _ => {}

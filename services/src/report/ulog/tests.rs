@@ -232,11 +232,16 @@ fn streamed_row_counts_match_the_whole_file_read_and_see_a_cut_tail() {
     );
     assert_eq!(c.rows["demo"], 5);
     assert_eq!(c.truncated_bytes, 0);
+    assert_eq!(
+        (c.first_timestamp_us, c.last_timestamp_us),
+        (Some(1_000), Some(1_004))
+    );
     // A row cut in half: four whole rows, the rest counted as truncated.
     let cut = &b[..b.len() - 30];
     std::fs::write(&p, cut).unwrap();
     let c = count_rows(&p).unwrap();
     assert!(c.rows["demo"] <= 5 && c.truncated_bytes > 0, "{c:?}");
+    assert_eq!(c.last_timestamp_us, Some(999 + c.rows["demo"]));
     assert_eq!(
         c.truncated_bytes,
         parse(cut).unwrap().truncated_bytes as u64

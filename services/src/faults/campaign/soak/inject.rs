@@ -4,9 +4,10 @@
 //! and PARAM_SET-flood trials here).
 
 use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use ipc_types::imu_valid;
+use ipc_types::{imu_valid, safe_state};
 use rand::rngs::StdRng;
 use rand::Rng;
 
@@ -16,13 +17,14 @@ use super::super::link::{corrupt_trial, inject, outage_trial, LinkKind};
 use super::super::sensors::{unused_flag, valid_bit};
 use super::super::setup::{next_at_phase, spin_until, steady};
 use crate::config::Config;
-use crate::faults::analysis::{kill_trial, motion, KillInput, RecoveryLimits, Trial};
-use crate::faults::flight::{Flight, FlightError};
+use crate::faults::analysis::{event_after, kill_trial, motion, KillInput, RecoveryLimits, Trial};
+use crate::faults::flight::{Flight, FlightData, FlightError};
 use crate::faults::stall::StallDetector;
 use crate::link::frame::FrameEncoder;
 use crate::link::messages;
 use crate::process::sim::SimControl;
-use crate::process::supervisor::Role;
+use crate::process::supervisor::{EventKind, Role};
+use crate::report::ulog::count_rows;
 use crate::runtime::monotonic_ns;
 use crate::sim::{FaultKind, SensorKind};
 
@@ -35,6 +37,8 @@ pub enum SoakFault {
     Corrupt(u8),
     Sensor(usize),
     ParamFlood,
+    /// kill -9 of the flight logger (restarted on a new file).
+    KillLogger,
 }
 
 /// (name, effect, sensor, duration s) of the sensor faults drawn.
@@ -86,15 +90,16 @@ const SENSOR_FAULTS: [(&str, FaultKind, SensorKind, f64); 5] = [
 ];
 
 impl SoakFault {
-    /// Half the faults are kills of a random pipeline process, the rest
-    /// link, sensor and ground-station faults.
+    /// Half the faults are kills of a random pipeline process, one in ten a
+    /// kill of the logger, the rest link, sensor and ground-station faults.
     pub fn draw(rng: &mut StdRng) -> Self {
-        match rng.random_range(0..8) {
-            0..4 => Self::Kill(Role::PIPELINE[rng.random_range(0..Role::PIPELINE.len())]),
-            4 => Self::Outage,
-            5 => Self::Corrupt(rng.random_range(0..3)),
-            6 => Self::Sensor(rng.random_range(0..SENSOR_FAULTS.len())),
-            _ => Self::ParamFlood,
+        match rng.random_range(0..10) {
+            0..5 => Self::Kill(Role::PIPELINE[rng.random_range(0..Role::PIPELINE.len())]),
+            5 => Self::Outage,
+            6 => Self::Corrupt(rng.random_range(0..3)),
+            7 => Self::Sensor(rng.random_range(0..SENSOR_FAULTS.len())),
+            8 => Self::ParamFlood,
+            _ => Self::KillLogger,
         }
     }
 
@@ -105,6 +110,7 @@ impl SoakFault {
             Self::Corrupt(k) => CORRUPT[k as usize % 3].0.into(),
             Self::Sensor(i) => SENSOR_FAULTS[i % SENSOR_FAULTS.len()].0.into(),
             Self::ParamFlood => FLOOD_NAME.into(),
+            Self::KillLogger => "kill -9 logger".into(),
         }
     }
 }
@@ -187,6 +193,7 @@ impl Injector<'_> {
             }
             SoakFault::Sensor(i) => Some(self.sensor(f, i)?),
             SoakFault::ParamFlood => Some(self.flood(f)?),
+            SoakFault::KillLogger => self.kill_logger(f),
         })
     }
 
@@ -215,6 +222,94 @@ impl Injector<'_> {
         let stalls = self.det.stalls();
         let limits = RecoveryLimits::default();
         Some(kill_trial(&k, &f.data, f.events(), &stalls, &limits))
+    }
+
+    /// kill -9 of the logger: the flight does not notice (no failsafe
+    /// command), the killed file reads to its end and lacks at most its
+    /// last buffer — the chunk being filled (`logger.chunk_kib`, sent at
+    /// the latest after 1 s) and the poll in progress; the replacement
+    /// writes a new file. The rows between are the restart's, reported.
+    fn kill_logger(&self, f: &mut Flight) -> Option<Trial> {
+        let file_of = |f: &Flight| {
+            f.status(Role::Logger)
+                .and_then(|s| s["file"].as_str().map(PathBuf::from))
+        };
+        wait_out_backoff(f, Role::Logger);
+        let killed = file_of(f)?;
+        let kill_ns = f.kill(Role::Logger)?;
+        let first_row = |p: &Path| count_rows(p).ok().and_then(|c| c.first_timestamp_us);
+        let replaced = |f: &Flight| {
+            file_of(f)
+                .filter(|p| *p != killed)
+                .and_then(|p| first_row(&p))
+        };
+        let written = f.pump_until(Duration::from_secs(4), |f| replaced(f).is_some());
+        let ready = settle(f);
+        let new_first_us = replaced(f);
+        let mut t = Trial::new("kill -9 logger", kill_ns);
+        t.lost_unit = "ms of log";
+        let exited = event_after(f.events(), Role::Logger, kill_ns, u64::MAX, |w| {
+            matches!(w, EventKind::Exited { .. })
+        });
+        let restarted = event_after(f.events(), Role::Logger, kill_ns, u64::MAX, |w| {
+            matches!(w, EventKind::Restarted { .. })
+        });
+        let kill_us = f
+            .data
+            .imu
+            .iter()
+            .rev()
+            .find(|s| s.trace.rx_ns <= kill_ns)
+            .map(|s| s.trace.sensor_time_us);
+        let read = count_rows(&killed);
+        let bytes = std::fs::metadata(&killed).map_or(0, |m| m.len());
+        let failsafe = f
+            .data
+            .actuator
+            .iter()
+            .filter(|a| FlightData::sent_ns(a) >= kill_ns)
+            .filter(|a| a.safe_state != safe_state::NOMINAL)
+            .count();
+        let lg = &self.c.logger;
+        let poll_us = 1e6 / lg.poll_hz;
+        let (lost_us, bound_us) = match (&read, kill_us) {
+            (Ok(c), Some(k)) => {
+                let (a, b) = (
+                    c.first_timestamp_us.unwrap_or(k),
+                    c.last_timestamp_us.unwrap_or(0),
+                );
+                // The chunk's span at this file's data rate, or the 1 s flush.
+                let rate_b_per_us = bytes as f64 / (b.saturating_sub(a)).max(1) as f64;
+                let chunk_us = (lg.chunk_kib as f64 * 1024.0 / rate_b_per_us).min(1e6);
+                (Some(k.saturating_sub(b)), chunk_us + 2.0 * poll_us)
+            }
+            _ => (None, 0.0),
+        };
+        let gap_us = new_first_us.zip(kill_us).map(|(n, k)| n.saturating_sub(k));
+        t.detected = exited.is_some();
+        t.reported = exited.is_some() && restarted.is_some();
+        t.recovered = restarted.is_some()
+            && written
+            && ready
+            && failsafe == 0
+            && read
+                .as_ref()
+                .is_ok_and(|c| c.truncated_bytes < 3 + u16::MAX as u64)
+            && lost_us.is_some_and(|l| l as f64 <= bound_us);
+        t.lost = (lost_us.unwrap_or(0) + gap_us.unwrap_or(0)) / 1000;
+        t.detail = match &read {
+            Ok(c) => format!(
+                "{}: {} rows read to the end ({} bytes cut), its last row {} ms before the kill (last buffer ≤ {:.0} ms); the replacement's first row {} ms after it; {failsafe} failsafe commands",
+                killed.display(),
+                c.rows.values().sum::<u64>(),
+                c.truncated_bytes,
+                lost_us.map_or("?".into(), |l| format!("{:.0}", l as f64 / 1e3)),
+                bound_us / 1e3,
+                gap_us.map_or("—".into(), |g| format!("{:.0}", g as f64 / 1e3)),
+            ),
+            Err(e) => format!("{}: NOT READ: {e}", killed.display()),
+        };
+        Some(t)
     }
 
     /// A bad IMU value from the simulated Pixhawk: rejected (the valid bit

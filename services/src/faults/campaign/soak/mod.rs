@@ -1,13 +1,14 @@
 //! `quadctl faults --soak <s>`: the real-time hover with the flight log and
 //! the ground-station link on, for `s` seconds, with a fault every 10–30 s
-//! drawn at random ([`SoakFault`]): kill -9 of a pipeline process (the
-//! supervisor restarts it), a 200 ms link outage, corrupted link bytes, a
+//! drawn at random ([`SoakFault`]): kill -9 of a pipeline process or of the
+//! logger (the supervisor restarts it), a 200 ms link outage, corrupted link bytes, a
 //! bad IMU value, a PARAM_SET flood. Each fault is judged from the topics
 //! recorded around it once the flight is steady again, and older samples
 //! are dropped (counted first: every command sent is checked against
 //! [PWM_min, PWM_max]); the processes' memory and descriptors are sampled
 //! every 5 s ([`resources`]); at the end the flight log is read back to its
-//! last message and its rows compared with what the logger wrote.
+//! last message and its rows compared with what the logger wrote, and the
+//! files of killed loggers are read to their ends.
 
 mod inject;
 pub mod resources;
@@ -61,11 +62,26 @@ pub struct UlogCheck {
     /// given), or why it could not.
     pub pyulog_rows: Option<BTreeMap<String, u64>>,
     pub pyulog_error: Option<String>,
+    /// The files of killed loggers, each read to its end.
+    pub killed: Vec<KilledLog>,
+}
+
+/// The file of a killed logger, read back.
+#[derive(Debug, Clone, Serialize)]
+pub struct KilledLog {
+    pub path: String,
+    pub rows: u64,
+    pub truncated_bytes: u64,
+    /// Ours or pyulog's, when one could not read it.
+    pub error: Option<String>,
+    /// pyulog's rows (when run): the same as ours.
+    pub pyulog_rows: Option<u64>,
 }
 
 impl UlogCheck {
-    /// Every row the logger wrote is in the file (a killed logger could
-    /// lose its last buffer; this one is stopped cleanly).
+    /// Every row the last logger wrote is in its file (it is stopped
+    /// cleanly), and every killed logger's file reads to its end (what it
+    /// lost is its trial's).
     pub fn complete(&self) -> bool {
         let Some(c) = &self.counts else { return false };
         !self.logged.is_empty()
@@ -76,6 +92,10 @@ impl UlogCheck {
             && c.truncated_bytes == 0
             && self.pyulog_error.is_none()
             && self.pyulog_rows.as_ref().is_none_or(|p| *p == c.rows)
+            && self
+                .killed
+                .iter()
+                .all(|k| k.error.is_none() && k.pyulog_rows.is_none_or(|p| p == k.rows))
     }
 }
 
@@ -154,6 +174,20 @@ impl SoakReport {
                 (None, e) => format!("NOT READ: {}", e.clone().unwrap_or_default()),
             }
         );
+        for k in &u.killed {
+            let _ = writeln!(
+                s,
+                "killed logger's {}: {} rows read to the end ({} bytes cut); pyulog: {}{}",
+                k.path,
+                k.rows,
+                k.truncated_bytes,
+                k.pyulog_rows
+                    .map_or("not run".into(), |p| format!("{p} rows")),
+                k.error
+                    .as_ref()
+                    .map_or(String::new(), |e| format!("; FAILED: {e}"))
+            );
+        }
         s
     }
 }
@@ -279,10 +313,26 @@ pub fn soak_flight(
     })
 }
 
-/// The flight log read to its end, against the logger's final row counts.
+/// The flight log read to its end, against the logger's final row counts;
+/// the files of killed loggers read to their ends.
 fn check_ulog(dir: &std::path::Path, pyulog: Option<&std::path::Path>) -> UlogCheck {
-    let path = dir.join("flight.ulg");
     let status = read_status(&dir.join("logger.status.json")).unwrap_or_default();
+    let path = status["file"]
+        .as_str()
+        .map_or_else(|| dir.join("flight.ulg"), std::path::PathBuf::from);
+    let killed = std::fs::read_dir(dir)
+        .map(|d| {
+            let mut v: Vec<_> = d
+                .filter_map(|e| Some(e.ok()?.path()))
+                .filter(|p| p.extension().is_some_and(|e| e == "ulg") && *p != path)
+                .collect();
+            v.sort();
+            v
+        })
+        .unwrap_or_default()
+        .into_iter()
+        .map(|p| killed_log(&p, pyulog))
+        .collect();
     let logged = status["rows"]
         .as_object()
         .map(|m| {
@@ -310,6 +360,26 @@ fn check_ulog(dir: &std::path::Path, pyulog: Option<&std::path::Path>) -> UlogCh
         error,
         logged,
         bytes_lost: status["bytes_lost"].as_u64().unwrap_or(0),
+        killed,
+    }
+}
+
+fn killed_log(path: &std::path::Path, pyulog: Option<&std::path::Path>) -> KilledLog {
+    let ours = count_rows(path);
+    let py = pyulog.map(|py| pyulog_rows(py, path).map(|r| r.values().sum::<u64>()));
+    let (rows, truncated_bytes) = ours
+        .as_ref()
+        .map_or((0, 0), |c| (c.rows.values().sum(), c.truncated_bytes));
+    KilledLog {
+        path: path.display().to_string(),
+        rows,
+        truncated_bytes,
+        error: match (&ours, &py) {
+            (Err(e), _) => Some(e.to_string()),
+            (_, Some(Err(e))) => Some(e.clone()),
+            _ => None,
+        },
+        pyulog_rows: py.and_then(Result::ok),
     }
 }
 
