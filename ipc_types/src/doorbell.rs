@@ -216,6 +216,21 @@ mod tests {
     }
 
     #[test]
+    fn a_finished_instance_s_bells_are_removed_and_no_other() {
+        let (mine, other) = (
+            format!("test-{}-rm", std::process::id()),
+            format!("test-{}-rm2", std::process::id()),
+        );
+        let a = Doorbell::open(&format!("{mine}/imu")).unwrap();
+        let b = Doorbell::open(&format!("{other}/imu")).unwrap();
+        remove_bells(&mine);
+        assert!(!a.path().exists());
+        assert!(b.path().exists());
+        remove_bells(&other);
+        assert!(!b.path().exists());
+    }
+
+    #[test]
     fn the_bell_is_private_and_never_opened_through_a_link() {
         use std::os::unix::fs::PermissionsExt as _;
         let name = format!("test-{}/private", std::process::id());

@@ -215,6 +215,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
     flight.sup.signal(Role::Sim, libc::SIGUSR1);
     flight.collect(progress, &script);
     flight.sup.stop_all(Duration::from_secs(2));
+    ipc_types::doorbell::remove_bells(&config.pipeline.instance);
     flight.drain();
 
     let rec = &flight.rec;

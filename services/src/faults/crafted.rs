@@ -401,6 +401,7 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
         drain(&mut imu, &mut attitude);
     }
     sup.stop_all(Duration::from_secs(3));
+    ipc_types::doorbell::remove_bells(&inst);
     drain(&mut imu, &mut attitude);
     let ingest = read_status(&dir.join("ingest.status.json")).unwrap_or_default();
     let estimator = read_status(&dir.join("estimator.status.json")).unwrap_or_default();

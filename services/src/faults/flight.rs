@@ -382,6 +382,8 @@ impl Flight {
     pub fn finish(mut self) -> FlightRecord {
         self.pump(Duration::from_millis(20));
         self.sup.stop_all(Duration::from_secs(3));
+        // The flight's doorbell files (iceoryx2 removes its own resources).
+        ipc_types::doorbell::remove_bells(&self.config.pipeline.instance);
         std::thread::sleep(Duration::from_millis(20));
         self.drain_all();
         self.write_records();

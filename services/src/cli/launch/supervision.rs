@@ -62,6 +62,7 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
         let _ = n.notify("STOPPING=1");
     }
     sup.stop_all(Duration::from_secs(2));
+    ipc_types::doorbell::remove_bells(&config.instance());
     let restarts: u32 = Role::PIPELINE.iter().map(|r| sup.restarts(*r)).sum();
     println!(
         "stopped after {:.1} s, {restarts} restart(s)",
