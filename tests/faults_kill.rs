@@ -79,9 +79,10 @@ fn the_shared_memory_of_a_killed_run_is_cleaned_by_the_next_start() {
 }
 
 /// The soak, short: random faults every 10–30 s (a logger kill among
-/// them) with the logger and telemetry on (memory and descriptors are reported, but judged only for
-/// processes that lived 3 minutes, so not here); the log read back to its
-/// end by our reader and by pyulog, row for row what the logger wrote.
+/// them) with the logger and telemetry on (memory and descriptors are
+/// reported, but judged only for processes that lived 3 minutes, so not
+/// here); the log read back to its end by our reader and by pyulog, row
+/// for row what the logger wrote.
 #[test]
 fn a_short_soak_recovers_from_every_fault_and_its_log_reads_back_whole() {
     let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());

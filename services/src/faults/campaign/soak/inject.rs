@@ -4,7 +4,7 @@
 //! and PARAM_SET-flood trials here).
 
 use std::net::UdpSocket;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use ipc_types::{imu_valid, safe_state};
@@ -237,11 +237,11 @@ impl Injector<'_> {
         wait_out_backoff(f, Role::Logger);
         let killed = file_of(f)?;
         let kill_ns = f.kill(Role::Logger)?;
-        let first_row = |p: &Path| count_rows(p).ok().and_then(|c| c.first_timestamp_us);
+        // The replacement's file and its first row time, once it has one.
         let replaced = |f: &Flight| {
             file_of(f)
                 .filter(|p| *p != killed)
-                .and_then(|p| first_row(&p))
+                .and_then(|p| count_rows(&p).ok()?.first_timestamp_us)
         };
         let written = f.pump_until(Duration::from_secs(4), |f| replaced(f).is_some());
         let ready = settle(f);

@@ -1,8 +1,8 @@
 //! `quadctl faults --soak <s>`: the real-time hover with the flight log and
 //! the ground-station link on, for `s` seconds, with a fault every 10–30 s
 //! drawn at random ([`SoakFault`]): kill -9 of a pipeline process or of the
-//! logger (the supervisor restarts it), a 200 ms link outage, corrupted link bytes, a
-//! bad IMU value, a PARAM_SET flood. Each fault is judged from the topics
+//! logger (the supervisor restarts it), a 200 ms link outage, corrupted
+//! link bytes, a bad IMU value, a PARAM_SET flood. Each fault is judged from the topics
 //! recorded around it once the flight is steady again, and older samples
 //! are dropped (counted first: every command sent is checked against
 //! [PWM_min, PWM_max]); the processes' memory and descriptors are sampled
