@@ -80,15 +80,26 @@ fn workspace() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// One real-time simulator at a time in this binary (the test threads run
+/// the others meanwhile): each steps 1 kHz physics on the wall clock, and
+/// two of them with their pipelines on 2 cores fell behind (a CI run, and 3
+/// of 6 whole-binary runs here on 2026-12-21: 6168 deadline misses in 13 939
+/// steps, IMU at 460–810 Hz, a 6.5 s stick recording 401 µs short of its
+/// rest). Held from [`Sim::start`] until the sim is dropped.
+static REAL_TIME_SIM: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// The simulated Pixhawk alone, real time, behind a stable device symlink.
 struct Sim {
     _group: Group,
     dir: PathBuf,
     device: PathBuf,
+    /// After `_group`: released once the process is gone.
+    _one: std::sync::MutexGuard<'static, ()>,
 }
 
 impl Sim {
     fn start(dir: &Path, name: &str, sets: &[&str]) -> Sim {
+        let one = REAL_TIME_SIM.lock().unwrap_or_else(|e| e.into_inner());
         let device = dir.join("ttyPX4");
         let link_file = dir.join("sim.url");
         let _ = std::fs::remove_file(&link_file);
@@ -124,6 +135,7 @@ impl Sim {
             _group: group,
             dir: dir.to_path_buf(),
             device,
+            _one: one,
         }
     }
 
@@ -158,6 +170,14 @@ fn status(path: &Path) -> Value {
         .unwrap_or(Value::Null)
 }
 
+/// HIGHRES_IMU negotiated up to 1 kHz: the sim's own stream interval says it
+/// was set (its default is 50 Hz), ingest's measured rate (over 10 times
+/// the default) that it arrives. The exact rate is the real-time sim's pace
+/// on a loaded machine (886 Hz seen alone here), judged by the flights' mean.
+fn imu_at_1khz(sim: &Value, ingest: &Value) -> bool {
+    num(sim, &["imu_stream_interval_us"]) == 1000.0 && num(ingest, &["imu_rate_hz"]) >= 500.0
+}
+
 fn num(v: &Value, path: &[&str]) -> f64 {
     let mut x = v;
     for p in path {
@@ -167,12 +187,23 @@ fn num(v: &Value, path: &[&str]) -> f64 {
 }
 
 /// Polls `f` until it holds or `timeout` passes.
-fn eventually(timeout: Duration, what: &str, mut f: impl FnMut() -> bool) {
+fn eventually(timeout: Duration, what: &str, f: impl FnMut() -> bool) {
+    eventually_or(timeout, what, f, String::new)
+}
+
+/// [`eventually`], the failure showing `context()` (the states it read).
+fn eventually_or(
+    timeout: Duration,
+    what: &str,
+    mut f: impl FnMut() -> bool,
+    context: impl Fn() -> String,
+) {
     let start = Instant::now();
     while !f() {
         assert!(
             start.elapsed() < timeout,
-            "timed out after {timeout:?} waiting for {what}"
+            "timed out after {timeout:?} waiting for {what}\n{}",
+            context()
         );
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -520,7 +551,7 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
     // Up: ingest asked for 1 kHz (the sim starts at 50 Hz) and the motor
     // commands reach the sim.
     eventually(Duration::from_secs(20), "the pipeline at 1 kHz", || {
-        num(&ingest(), &["imu_rate_hz"]) >= 900.0 && num(&actuator(), &["commands_sent"]) > 500.0
+        imu_at_1khz(&sim.status(), &ingest()) && num(&actuator(), &["commands_sent"]) > 500.0
     });
     assert!(num(&ingest(), &["stream_requests"]) >= 1.0);
     let received = |s: &Sim| num(&s.status(), &["commands_received"]);
@@ -572,13 +603,30 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
     eventually(Duration::from_secs(5), "the sim unplugged", || {
         num(&sim.status(), &["unplugs"]) >= 1.0
     });
+    // On a timeout: what ingest and the sim reported, and the launcher's log.
+    let states = || {
+        let log = std::fs::read_to_string(dir.join("launch.out")).unwrap_or_default();
+        let tail: Vec<&str> = log.lines().rev().take(40).collect();
+        format!(
+            "ingest: {}\nsim: {}\nlaunch.out (last 40 lines, newest first):\n{}",
+            ingest(),
+            sim.status(),
+            tail.join("\n")
+        )
+    };
     let before = received(&sim);
-    eventually(Duration::from_secs(15), "commands after the replug", || {
-        received(&sim) > before + 200.0
-    });
-    eventually(Duration::from_secs(10), "1 kHz negotiated again", || {
-        num(&ingest(), &["imu_rate_hz"]) >= 900.0 && num(&ingest(), &["stream_requests"]) > requests
-    });
+    eventually_or(
+        Duration::from_secs(15),
+        "commands after the replug",
+        || received(&sim) > before + 200.0,
+        states,
+    );
+    eventually_or(
+        Duration::from_secs(10),
+        "1 kHz negotiated again",
+        || imu_at_1khz(&sim.status(), &ingest()) && num(&ingest(), &["stream_requests"]) > requests,
+        states,
+    );
     assert!(
         num(&actuator(), &["link_reopens"]) >= 1.0,
         "the actuator reopened the device: {}",
@@ -964,13 +1012,17 @@ fn calibrate_rc_and_esc_record_table_5_1_from_the_sticks() {
     let dir = scratch("dep-cal-rc");
     let name = "dep-cal-rc";
     // The transmitter of Table 5.1 (the sim's [rc]); the pilot sweeps every
-    // stick at 3–5 s (for rc) and the throttle at 11–13 s (for esc).
+    // stick at 1.2–3.5 s (for rc) and the throttle at 10.7–12 s (for esc).
+    // The recordings run on the wall clock, the script on the sim's: a
+    // loaded machine runs the real-time sim at down to 55–70 % pace (seen
+    // here on 2026-12-21), so each recording is long enough at 60 % to end
+    // after 1.5 s of sticks at rest.
     let centre = [1513, 1500, 1516, 971];
     let frames = [
         keyframe(0.0, "rest", centre),
-        keyframe(3.0, "low", [968, 955, 968, 971]),
-        keyframe(4.0, "high", [2062, 2045, 2062, 2062]),
-        keyframe(5.0, "centre", centre),
+        keyframe(1.5, "low", [968, 955, 968, 971]),
+        keyframe(2.5, "high", [2062, 2045, 2062, 2062]),
+        keyframe(3.5, "centre", centre),
         keyframe(11.0, "throttle_up", [1513, 1500, 1516, 2062]),
         keyframe(12.0, "throttle_down", centre),
     ];
@@ -983,7 +1035,7 @@ fn calibrate_rc_and_esc_record_table_5_1_from_the_sticks() {
         &sim.url(),
         "[rc.pitch]\nmin_us = 1000\ntrim_us = 1500\nmax_us = 2000\n",
     );
-    let o = calibrate(&dir, "rc", &cfg, &["--duration-s", "6.5"]);
+    let o = calibrate(&dir, "rc", &cfg, &["--duration-s", "8"]);
     assert!(o.status.success(), "{}", text(&o));
     let c = Config::load(&cfg).unwrap();
     let r = &c.rc;
@@ -996,10 +1048,10 @@ fn calibrate_rc_and_esc_record_table_5_1_from_the_sticks() {
     assert_eq!((r.pitch.channel, r.roll.channel), (1, 2));
 
     // ESC range from the throttle's endpoints (wait for the second sweep).
-    eventually(Duration::from_secs(20), "the sim at 8 s", || {
-        num(&sim.status(), &["sim_time_s"]) > 8.0
+    eventually(Duration::from_secs(30), "the sim at 9.5 s", || {
+        num(&sim.status(), &["sim_time_s"]) > 9.5
     });
-    let o = calibrate(&dir, "esc", &cfg, &["--duration-s", "6"]);
+    let o = calibrate(&dir, "esc", &cfg, &["--duration-s", "8"]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
         text(&o).contains("PWM_MAIN_MIN") && text(&o).contains("ESC_CALIBRATION"),
@@ -1072,13 +1124,6 @@ fn truth_rows(dir: &Path, from: f64, to: f64) -> Vec<(f64, f64, f64, bool)> {
         .collect()
 }
 
-/// One standard launch flight at a time: each is a real-time simulator and
-/// seven processes on 2 cores. Their earlier stream losses (CI, and 1 in 5
-/// whole-binary runs here) were HEARTBEAT reconnects while the IMU flowed:
-/// the simulator's heartbeat ran on simulated time, which lags the wall
-/// clock when a loaded host skips steps, past the 1.2 s timeout.
-static ONE_LAUNCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// `quadctl launch` against the simulated Pixhawk set up as a standard PX4
 /// vehicle flies arm → take-off → hover (within 2°) → land → disarm.
 /// Returns the run folder and the sim's and ingest's last status.
@@ -1088,10 +1133,11 @@ fn launch_standard_flight(
     launch_sets: &[&str],
 ) -> (PathBuf, Value, Value) {
     // A stall of this 2-core machine that starves the real-time simulator's
-    // IMU stream during the arming gesture makes the stack refuse to arm
-    // (no flight on a starved link: the behaviour wanted). That flight says
-    // nothing about the launch path, so it is flown once more; a refusal
-    // without a measured starvation, or a second one, fails.
+    // IMU stream (or slows it below its rate) during the arming gesture
+    // makes the stack refuse to arm (no flight on a starved link: the
+    // behaviour wanted). That flight says nothing about the launch path, so
+    // it is flown once more; a refusal without a measured starvation or
+    // slow stream, or a second one, fails.
     if let Some(r) = launch_standard_flight_once(name, sim_sets, launch_sets, false) {
         return r;
     }
@@ -1108,7 +1154,6 @@ fn launch_standard_flight_once(
     launch_sets: &[&str],
     last_try: bool,
 ) -> Option<(PathBuf, Value, Value)> {
-    let _one = ONE_LAUNCH.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch(name);
     // Arm at 25 s of sim time: the sim starts first, then the preflight and
     // the pipeline's start-up; it was up at 4–5.3 s (printed below). Arming
@@ -1139,7 +1184,7 @@ fn launch_standard_flight_once(
     let ingest = || status(&run.join("ingest.status.json"));
     let launch_text = || std::fs::read_to_string(dir.join("launch.out")).unwrap_or_default();
     eventually(Duration::from_secs(25), "the pipeline at 1 kHz", || {
-        num(&ingest(), &["imu_rate_hz"]) >= 900.0
+        imu_at_1khz(&sim.status(), &ingest())
             && num(
                 &status(&run.join("controller.status.json")),
                 &["counters", "cycles"],
@@ -1169,7 +1214,11 @@ fn launch_standard_flight_once(
         rates.push(num(&i, &["imu_rate_hz"]));
         reconnects = reconnects.max(num(&i, &["reconnects"]));
         std::thread::sleep(Duration::from_millis(450));
+        // The landing window [t_arm + 18, t_arm + 19) is read from truth.csv
+        // below: wait for a row past it (the sim writes the log through a
+        // 64 KiB buffer, ~0.3 s of rows behind its status).
         num(&sim.status(), &["sim_time_s"]) >= t_arm + 18.0
+            && !truth_rows(&dir, t_arm + 19.0, f64::INFINITY).is_empty()
     });
     launch.signal_leader(libc::SIGTERM);
     let _ = launch.wait(Duration::from_secs(10));
@@ -1231,11 +1280,16 @@ fn launch_standard_flight_once(
     );
 
     let armed_rows = truth_rows(&dir, t_arm, t_arm + 17.5);
-    if !last_try && !armed_rows.iter().any(|r| r.3) {
+    let flew = armed_rows.iter().any(|r| r.3 && r.2 > 1.0);
+    if !last_try && !flew {
         let c = status(&run.join("controller.status.json"));
         let e = status(&run.join("estimator.status.json"));
+        // Starved (the stream stopped) or degraded (below its rate: the
+        // real-time sim at 60 % pace, seen here with the autopilot armed
+        // from its switch and the stack refusing, "IMU stream below its rate").
         if num(&c, &["counters", "arm_refused"]) >= 1.0
-            && num(&e, &["counters", "starvations"]) >= 1.0
+            && (num(&e, &["counters", "starvations"]) >= 1.0
+                || num(&c, &["counters", "degraded_inputs"]) >= 1.0)
         {
             eprintln!("{name}: {c}\n{e}");
             return None;

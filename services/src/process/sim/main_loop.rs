@@ -262,6 +262,7 @@ impl SimLoop {
         status.armed = armed;
         status.offboard_lost = lost;
         status.truth_log_lost_rows = self.truth_log.lost;
+        status.imu_stream_interval_us = status.imu_interval_us * u64::from(self.ep.imu_decimation);
         if let Port::Udp { peer_changes, .. } = &self.ep.port {
             status.udp_peer_changes = *peer_changes;
         }

@@ -119,6 +119,9 @@ pub struct SimStatus {
     pub truth_log_lost_rows: u64,
     pub parser: crate::link::frame::ParserStats,
     pub imu_interval_us: u64,
+    /// HIGHRES_IMU's stream interval now (the sensor's times the decimation
+    /// SET_MESSAGE_INTERVAL set; the default after boot or a replug; 0: off).
+    pub imu_stream_interval_us: u64,
     /// Autopilot time (µs) of simulation time 0.
     pub clock_base_us: u64,
     /// Time from an IMU sample's send to the arrival of its command (link-inclusive), µs.
