@@ -80,13 +80,18 @@ fn workspace() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// One real-time simulator at a time in this binary (the test threads run
-/// the others meanwhile): each steps 1 kHz physics on the wall clock, and
-/// two of them with their pipelines on 2 cores fell behind (a CI run, and 3
-/// of 6 whole-binary runs here on 2026-12-21: 6168 deadline misses in 13 939
-/// steps, IMU at 460–810 Hz, a 6.5 s stick recording 401 µs short of its
-/// rest). Held from [`Sim::start`] until the sim is dropped.
-static REAL_TIME_SIM: std::sync::Mutex<()> = std::sync::Mutex::new(());
+/// One simulator at a time in this binary (the other test threads run the
+/// tests without one meanwhile): a real-time sim steps 1 kHz physics on the
+/// wall clock, and beside another sim with its pipeline, or a lockstep
+/// flight that takes a whole core, it fell behind on 2 cores (a CI run, and
+/// 5 of 7 whole-binary runs here on 2026-12-21: 6168 deadline misses in
+/// 13 939 steps, IMU at 400–810 Hz, a stick recording 401 µs short of its
+/// rest). Held by [`Sim`] until it is dropped, and by the lockstep flights.
+static ONE_SIM: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_sim() -> std::sync::MutexGuard<'static, ()> {
+    ONE_SIM.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 /// The simulated Pixhawk alone, real time, behind a stable device symlink.
 struct Sim {
@@ -99,7 +104,7 @@ struct Sim {
 
 impl Sim {
     fn start(dir: &Path, name: &str, sets: &[&str]) -> Sim {
-        let one = REAL_TIME_SIM.lock().unwrap_or_else(|e| e.into_inner());
+        let one = one_sim();
         let device = dir.join("ttyPX4");
         let link_file = dir.join("sim.url");
         let _ = std::fs::remove_file(&link_file);
@@ -656,6 +661,7 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
 
 /// Flies `--lockstep` for `duration_s` with `sets`; returns the run folder.
 fn fly(dir: &Path, duration_s: &str, sets: &[&str]) -> PathBuf {
+    let _one = one_sim();
     let mut args = vec![
         "fly",
         "--lockstep",
@@ -796,6 +802,7 @@ fn ardupilot_takes_rc_override_only_from_sysid_mygcs() {
 #[test]
 fn readback_warns_then_fails_safe_when_the_outputs_differ_from_the_commands() {
     let dir = scratch("dep-readback");
+    let _one = one_sim();
     let mut child = Group::spawn(
         Command::new(quadctl())
             // The actuator's hold and ramp run on the wall clock, which a
@@ -1209,7 +1216,9 @@ fn launch_standard_flight_once(
     // The IMU rate through the flight; sampled every 0.5 s.
     let mut rates = vec![];
     let mut reconnects = 0.0f64;
-    eventually(Duration::from_secs(60), "the end of the script", || {
+    // Sim time paces the script; the timeout only guards against a hang (a
+    // sim at 50 % pace, seen here, needs ~80 s).
+    eventually(Duration::from_secs(150), "the end of the script", || {
         let i = ingest();
         rates.push(num(&i, &["imu_rate_hz"]));
         reconnects = reconnects.max(num(&i, &["reconnects"]));
