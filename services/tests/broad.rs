@@ -68,18 +68,18 @@ const ALL: [&str; 10] = [
 #[test]
 fn robustness_extensions_fix_fast_translation_and_an_attached_magnet() {
     // The two trials where the thesis observer fails most, cut (README in
-    // tests/data/broad): measured on the cuts, robust 3.33° and 2.57°
+    // tests/data/broad): measured on the cuts, robust 2.72° and 2.53°
     // total RMSE, never saturated; the thesis observer 21.0° on trial 15
     // with b̂ in sat_Δ for 16.3 % of the scored samples (full trials:
-    // robust 4.3° and 1.7°, thesis 35.9° and 40 %).
+    // robust 2.97° and 1.57°, thesis 35.9° and 40 %).
     let robust = settings(Some("observer-broad.toml"));
     let (t15, t32) = (
         "15_undisturbed_fast_translation_A",
         "32_disturbed_attached_magnet_1cm",
     );
     let (r15, r32) = (score(t15, &robust), score(t32, &robust));
-    assert!(r15.total_deg < 4.5, "{t15}: {r15:?}");
-    assert!(r32.total_deg < 3.2, "{t32}: {r32:?}");
+    assert!(r15.total_deg < 3.0, "{t15}: {r15:?}");
+    assert!(r32.total_deg < 2.9, "{t32}: {r32:?}");
     assert_eq!(r15.bias_saturated + r32.bias_saturated, 0);
     let p15 = score(t15, &thesis());
     assert!(p15.total_deg > 15.0, "{t15} thesis: {p15:?}");
@@ -87,25 +87,61 @@ fn robustness_extensions_fix_fast_translation_and_an_attached_magnet() {
 }
 
 #[test]
+fn bias_learning_gated_by_acceleration_keeps_the_heading_in_fast_translation() {
+    // bias_accel_reject_m_s2: without it b̂ integrates the translation's
+    // gravity error and the heading drifts (cut trial 15: 3.33° total RMSE,
+    // heading 3.31°; with it 2.72° / 2.70°). The magnet trial is unaffected.
+    let on = settings(Some("observer-broad.toml"));
+    assert!(on.robust.bias_accel_reject_m_s2 > 0.0);
+    let mut off = on;
+    off.robust.bias_accel_reject_m_s2 = 0.0;
+    let t15 = "15_undisturbed_fast_translation_A";
+    let (a, b) = (score(t15, &on), score(t15, &off));
+    assert!(
+        a.heading_deg + 0.4 < b.heading_deg,
+        "{t15}: gated {a:?}, not gated {b:?}"
+    );
+    let t32 = "32_disturbed_attached_magnet_1cm";
+    let (a, b) = (score(t32, &on), score(t32, &off));
+    assert!(
+        (a.total_deg - b.total_deg).abs() < 0.2,
+        "{t32}: gated {a:?}, not gated {b:?}"
+    );
+}
+
+/// VQF's total RMSE per trial on these ten (the dataset's README in
+/// `$BROAD_DIR`: VQF 2.1.2 online, default parameters), in `ALL`'s order.
+const VQF_DEG: [f64; 10] = [1.99, 1.07, 4.03, 3.34, 1.80, 2.31, 1.55, 1.75, 4.04, 7.67];
+
+#[test]
 #[ignore = "all ten full trials (≈ 4 s in the dev profile): BROAD_DIR=<folder> cargo test -p services --test broad -- --ignored"]
-fn all_ten_trials_beat_madgwick() {
+fn all_ten_trials_beat_vqf_on_the_mean_and_none_is_1_deg_worse() {
     let robust = settings(Some("observer-broad.toml"));
     let thesis = thesis();
     let (mut sr, mut sp) = (0.0, 0.0);
-    for name in ALL {
+    let mut worse = Vec::new();
+    for (name, vqf) in ALL.iter().zip(VQF_DEG) {
         let rec = broad::load(&full(name), None).unwrap();
         let r = broad::run(&rec, &robust).unwrap();
         let p = broad::run(&rec, &thesis).unwrap();
         println!(
-            "{name:<44} thesis {:6.2}  robust {:6.2}",
+            "{name:<44} thesis {:6.2}  robust {:6.2}  VQF {vqf:5.2}",
             p.total_deg, r.total_deg
         );
+        if r.total_deg > vqf + 1.0 {
+            worse.push(format!("{name}: {:.2}° (VQF {vqf:.2}°)", r.total_deg));
+        }
         sr += r.total_deg;
         sp += p.total_deg;
     }
     let (mr, mp) = (sr / 10.0, sp / 10.0);
-    // measured 9.30 (thesis) and 2.71 (extended); Madgwick 5.47 here, 4.96
-    // on the full dataset; VQF 2.96
+    let vqf_mean = VQF_DEG.iter().sum::<f64>() / 10.0;
+    // measured 9.30 (thesis) and 2.40 (extended, one set for all ten);
+    // Madgwick 5.47 here, 4.96 on the full dataset; VQF 2.96
     assert!((8.5..10.5).contains(&mp), "thesis mean {mp}");
-    assert!(mr < 3.0, "extended mean {mr}");
+    assert!(
+        mr < vqf_mean,
+        "extended mean {mr:.2}° ≥ VQF's {vqf_mean:.2}°"
+    );
+    assert!(worse.is_empty(), "more than 1° worse than VQF: {worse:?}");
 }

@@ -63,6 +63,7 @@ pub struct ObserverConfig {
     /// Robustness extensions beyond the thesis, each off at 0
     /// (`estimation::estimator::Robustness` documents them).
     pub accel_reject_m_s2: f64,
+    pub bias_accel_reject_m_s2: f64,
     pub mag_norm_reject: f64,
     pub mag_dip_reject_rad: f64,
     pub rest_bias_gain: f64,

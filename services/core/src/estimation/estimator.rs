@@ -21,7 +21,10 @@ use crate::math::{Quat, Vec3};
 /// Evaluated on the ten BROAD trials (`bench --bin broad_eval`, mean total
 /// RMSE with the gains (4.18) throughout): thesis 9.30°; gyro-frame
 /// prefilters at 40/10 Hz 9.00°, at 0.05/1 Hz 4.71°; + magnetometer norm
-/// test 3.08°; + dip test 2.75°; + rest bias 2.71° (`config/observer-broad.toml`).
+/// test 3.08°; + dip test 2.75°; + rest bias 2.71°; + the bias learning
+/// gated by ‖a‖ (1 m/s²) 2.40°, no trial more than 0.7° worse than VQF's
+/// (`config/observer-broad.toml`; without the gate fast translation was
+/// 2.0° worse).
 /// The accelerometer norm gate made it worse alone (13.1–13.8°: it lets
 /// through the instants of a shaking motion where ‖a‖ crosses g tilted,
 /// while the linear u_B = −a_B/g of (4.1) averages translation out) and
@@ -32,6 +35,14 @@ pub struct Robustness {
     /// (prefiltered) grows to this, m/s²: the accelerometer measures more
     /// than gravity under translation. 0: off.
     pub accel_reject_m_s2: f64,
+    /// The bias terms of (4.6) (σ_b: k3 and k4) fade linearly to zero as
+    /// `|‖a_B‖ − g|` of the raw sample grows to this, m/s². Under
+    /// translation the gravity innovation is wrong in a direction that
+    /// persists for seconds, and b̂ integrates it: the BROAD fast
+    /// translation trial drove ‖b̂‖ 0.005 rad/s off the bias it had at rest
+    /// before and after, and the heading drifted 5°. The attitude
+    /// corrections (k1, k2) are untouched. 0: off.
+    pub bias_accel_reject_m_s2: f64,
     /// The magnetic terms (k2, k4) keep their weight while
     /// `|‖m_B‖/‖m_I‖ − 1|` (prefiltered m_B) is below this and fade linearly
     /// to zero at twice this (needs m_I in the magnetometer's unit). 0: off.
@@ -97,6 +108,7 @@ impl Robustness {
     fn check(&self) -> Result<(), ObserverError> {
         for (name, v) in [
             ("accel_reject_m_s2", self.accel_reject_m_s2),
+            ("bias_accel_reject_m_s2", self.bias_accel_reject_m_s2),
             ("mag_norm_reject", self.mag_norm_reject),
             ("mag_dip_reject_rad", self.mag_dip_reject_rad),
             ("rest_bias_gain", self.rest_bias_gain),
@@ -163,6 +175,7 @@ impl ObserverSettings {
             gravity_m_s2,
             robust: Robustness {
                 accel_reject_m_s2: c.accel_reject_m_s2,
+                bias_accel_reject_m_s2: c.bias_accel_reject_m_s2,
                 mag_norm_reject: c.mag_norm_reject,
                 mag_dip_reject_rad: c.mag_dip_reject_rad,
                 rest_bias_gain: c.rest_bias_gain,
@@ -481,13 +494,16 @@ impl AttitudeEstimator {
         };
         let s = &self.settings;
 
-        let c = self.observer.corrections_with(
+        let mut c = self.observer.corrections_with(
             u_b.as_ref(),
             m_f.as_ref(),
             w_u,
             w_v,
             s.robust.mag_yaw_only,
         );
+        if let Some(a) = accel {
+            c.sigma_b *= ramp((a.norm() - g).abs(), s.robust.bias_accel_reject_m_s2);
+        }
         let before = self.observer;
         self.rate = self.observer.step(&omega, &c, dt);
         if let Some(a) = accel {

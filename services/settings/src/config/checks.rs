@@ -115,6 +115,12 @@ fn check_observer(c: &Config, v: &mut Checks) {
         0.0,
         100.0,
     );
+    v.range(
+        "observer.bias_accel_reject_m_s2",
+        o.bias_accel_reject_m_s2,
+        0.0,
+        100.0,
+    );
     v.range("observer.mag_norm_reject", o.mag_norm_reject, 0.0, 10.0);
     v.range(
         "observer.mag_dip_reject_rad",
