@@ -229,3 +229,37 @@ fn a_soak_of_a_bad_length_or_pyulog_without_a_soak_is_a_usage_error() {
         assert!(err.contains(says), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn replay_of_a_missing_or_foreign_log_is_a_usage_error_naming_it() {
+    let dir = scratch("replay-bad");
+    std::fs::write(dir.join("not.ulg"), b"garbage, not a flight log").unwrap();
+    std::fs::write(dir.join("config.toml"), b"base = \"default\"\n").unwrap();
+    let empty_dir = dir.join("empty");
+    std::fs::create_dir_all(&empty_dir).unwrap();
+    let default = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/default.toml");
+    for (args, says) in [
+        (
+            &["replay", "missing.ulg"][..],
+            "missing.ulg: no such flight log",
+        ),
+        (&["replay", "empty"][..], "empty: no flight.ulg in it"),
+        (&["replay", "not.ulg"][..], "not.ulg: not a ULog file"),
+        (
+            &[
+                "replay",
+                "not.ulg",
+                "--config",
+                default,
+                "--set",
+                "observer.k1=-1",
+            ][..],
+            "observer.k1",
+        ),
+    ] {
+        let out = run_quadctl(args, &dir, Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}

@@ -70,14 +70,15 @@ fn f(v: &Value) -> f64 {
 /// `target/release/quadctl fly --lockstep --json --quiet --no-plots
 /// --controller <kind> > tests/data/lockstep/<kind>.json` and say why in the
 /// commit.
-fn check_controller(kind: &str, bounds_deg: [f64; 3]) {
-    let s = check_flight(
+fn check_controller(kind: &str, bounds_deg: [f64; 3]) -> std::path::PathBuf {
+    let (s, run) = check_flight(
         &format!("fly-{kind}"),
         kind,
         bounds_deg,
         &["--controller", kind],
     );
     assert_matches_recording(kind, s);
+    run
 }
 
 /// `s` equals `tests/data/lockstep/<kind>.json` in every field that is not
@@ -136,7 +137,12 @@ fn summary_differences(a: &Value, b: &Value) -> Vec<String> {
     out
 }
 
-fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) -> Value {
+fn check_flight(
+    name: &str,
+    kind: &str,
+    bounds_deg: [f64; 3],
+    args: &[&str],
+) -> (Value, std::path::PathBuf) {
     let (s, run) = fly(name, args);
     assert_eq!(s["controller"], kind);
     assert!(
@@ -235,7 +241,7 @@ fn check_flight(name: &str, kind: &str, bounds_deg: [f64; 3], args: &[&str]) -> 
             run.display()
         );
     }
-    s
+    (s, run)
 }
 
 #[test]
@@ -245,7 +251,7 @@ fn every_wait_strategy_flies_the_recorded_flight() {
     // spinner never holds off its producer on the shared core) fly the
     // recorded PD flight exactly. A spinner that starved its producer
     // would stall the lockstep flight instead.
-    let s = check_flight(
+    let (s, _) = check_flight(
         "fly-spin-then-block",
         "pd",
         [3.0, 5.0, 2.0],
@@ -270,7 +276,57 @@ fn every_wait_strategy_flies_the_recorded_flight() {
 #[test]
 fn pd_like_flies_the_scenario_within_the_thesis_bounds() {
     // Fig. 6.2: roll ±3°, pitch ±5°, yaw ±2°.
-    check_controller("pd", [3.0, 5.0, 2.0]);
+    let run = check_controller("pd", [3.0, 5.0, 2.0]);
+    check_replay(&run);
+}
+
+/// `quadctl replay` (issue 12): the flight's own configuration reproduces
+/// every recorded estimate and command bit for bit; another gain changes
+/// the estimate, and the replay's log and plot are written.
+fn check_replay(run: &std::path::Path) {
+    let replay = |extra: &[&str]| -> String {
+        let mut args = vec!["replay", run.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let out = run_quadctl(&args, run, Duration::from_secs(120));
+        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(
+            out.status.success(),
+            "quadctl replay failed\n{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        stdout
+    };
+    // "estimator: N of M attitude samples bit-identical …"
+    let counts = |text: &str, what: &str| -> (u64, u64) {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(what))
+            .unwrap_or_else(|| panic!("no {what} line in\n{text}"));
+        let n: Vec<u64> = line
+            .split_whitespace()
+            .filter_map(|w| w.parse().ok())
+            .take(2)
+            .collect();
+        (n[0], n[1])
+    };
+    let same = replay(&["--no-plots"]);
+    let (n, m) = counts(&same, "estimator:");
+    assert!(m > 49_000 && n == m, "{same}");
+    // The controller polls RC before each cycle; the frame ingest parsed
+    // right after the first IMU sample (a cold first publish) can miss the
+    // first cycle in flight, which the log cannot show: that one command
+    // may differ, no other.
+    let (n, m) = counts(&same, "controller");
+    let first_only = n + 1 == m && same.contains("first difference at sample 0\n");
+    assert!(m > 49_000 && (n == m || first_only), "{same}");
+    let other = replay(&["--set", "observer.k1=1.6", "--out", "k1"]);
+    let (n, m) = counts(&other, "estimator:");
+    assert!(n < m / 100, "k1 = 1.6 changes the estimate: {other}");
+    for f in ["replay.ulg", "replay.png"] {
+        assert!(run.join("k1").join(f).is_file(), "{f} missing: {other}");
+    }
+    let log = services::report::ulog::read(&run.join("k1/replay.ulg")).unwrap();
+    assert_eq!(log.topic("attitude").unwrap().len() as u64, m);
 }
 
 #[test]

@@ -29,6 +29,10 @@ pub mod attitude_status {
     /// The IMU samples come without a vehicle calibration (Section 4.2):
     /// no arming.
     pub const UNCALIBRATED: u32 = 1 << 9;
+    /// The estimator held the vehicle airborne this cycle (the controller's
+    /// flag it last read: the rotor-drag model may run, the rest bias may
+    /// not). Logged so `quadctl replay` takes the flag at the same cycle.
+    pub const AIRBORNE: u32 = 1 << 10;
 }
 
 /// Flag bits of `ipc_types::ActuatorSample::flags`.

@@ -18,6 +18,7 @@ mod identify;
 pub mod launch;
 pub mod link_session;
 pub mod plot;
+mod replay;
 pub mod sweep;
 
 /// `quadctl --version`: the crate version, the git commit it was built
@@ -99,6 +100,12 @@ pub enum Command {
     /// PNGs like Figs. 4.2, 6.2, 6.3, 6.9–6.13 and a latency histogram from a flight log.
     #[command(after_help = "Example:\n  quadctl plot runs/20261212-111518/flight.ulg")]
     Plot(plot::PlotArgs),
+    /// Re-run a flight log's IMU and RC samples through the estimator and
+    /// controller with the configuration flown or another one (PX4 replay).
+    #[command(
+        after_help = "Examples:\n  quadctl replay runs/20261212-111518           # the flight's own config.toml: bit for bit\n  quadctl replay runs/20261212-111518 --set observer.k1=1.6 --out k1-1.6/"
+    )]
+    Replay(replay::ReplayArgs),
     /// Shell completions on stdout: `quadctl completions bash > /etc/bash_completion.d/quadctl`.
     #[command(after_help = "Example:\n  quadctl completions zsh > ~/.zfunc/_quadctl")]
     Completions(CompletionsArgs),
@@ -274,6 +281,7 @@ pub fn main() -> ExitCode {
         Command::Inertia(a) => identify::inertia(a),
         Command::IdentifyProp(a) => identify::identify_prop(a),
         Command::Plot(a) => plot::plot(a),
+        Command::Replay(a) => replay::run(a),
         Command::Export(a) => plot::export(a),
         Command::GcsKey(c) => gcs_key::run(c),
         Command::Completions(a) => {

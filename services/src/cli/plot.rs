@@ -46,7 +46,7 @@ fn usage(e: impl std::fmt::Display) -> CliError {
 }
 
 /// The ULog file a log argument names.
-fn ulog_path(log: &Path) -> Option<PathBuf> {
+pub(crate) fn ulog_path(log: &Path) -> Option<PathBuf> {
     if log.is_dir() {
         let p = log.join("flight.ulg");
         p.is_file().then_some(p)

@@ -154,42 +154,115 @@ pub fn estimation_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
     if rows.is_empty() {
         return Err("no samples to plot".into());
     }
+    let step = (rows.len() / 4000).max(1);
+    let pts = |f: &dyn Fn(&Row) -> f64| -> Vec<(f64, f64)> {
+        rows.iter()
+            .step_by(step)
+            .map(|r| (r.t_s, f(r)))
+            .filter(|p| p.1.is_finite())
+            .collect()
+    };
+    let grey = RGBColor(90, 90, 90);
+    let mut panels = Vec::with_capacity(4);
+    for (i, name) in ["roll (deg)", "pitch (deg)", "yaw (deg)"]
+        .iter()
+        .enumerate()
+    {
+        panels.push(Panel {
+            y_desc: name,
+            series: vec![
+                ("estimated", BLUE, pts(&|r| r.estimate_deg[i])),
+                ("true", grey, pts(&|r| r.truth_deg[i])),
+            ],
+        });
+    }
+    panels.push(Panel {
+        y_desc: "|estimate − true| (deg)",
+        series: vec![("error", RED, pts(&|r| r.estimator_angle_deg))],
+    });
+    let t = (rows[0].t_s, rows[rows.len() - 1].t_s);
+    stacked_figure(&panels, t, title, path)
+}
+
+/// One recorded attitude of a replay (`quadctl replay`), in degrees.
+#[derive(Debug, Clone, Copy)]
+pub struct ReplayPoint {
+    pub t_s: f64,
+    pub recorded_deg: [f64; 3],
+    pub replayed_deg: [f64; 3],
+    /// NaN without a simulator.
+    pub truth_deg: [f64; 3],
+    /// Angle between the recorded and the replayed estimate.
+    pub difference_deg: f64,
+    /// Angle of each estimate to the truth (NaN without a simulator).
+    pub recorded_error_deg: f64,
+    pub replayed_error_deg: f64,
+}
+
+/// The recorded against the replayed estimate (and the truth), roll,
+/// pitch, yaw, and the angles between the estimates and to the truth.
+pub fn replay_figure(points: &[ReplayPoint], title: &str, path: &Path) -> PlotResult {
+    if points.is_empty() {
+        return Err("no samples to plot".into());
+    }
+    let step = (points.len() / 4000).max(1);
+    let pts = |f: &dyn Fn(&ReplayPoint) -> f64| -> Vec<(f64, f64)> {
+        points
+            .iter()
+            .step_by(step)
+            .map(|p| (p.t_s, f(p)))
+            .filter(|p| p.1.is_finite())
+            .collect()
+    };
+    let mut panels = Vec::with_capacity(4);
+    for (i, name) in ["roll (deg)", "pitch (deg)", "yaw (deg)"]
+        .iter()
+        .enumerate()
+    {
+        panels.push(Panel {
+            y_desc: name,
+            series: vec![
+                ("recorded", BLUE, pts(&|p| p.recorded_deg[i])),
+                ("replayed", RED, pts(&|p| p.replayed_deg[i])),
+                ("true", RGBColor(90, 90, 90), pts(&|p| p.truth_deg[i])),
+            ],
+        });
+    }
+    panels.push(Panel {
+        y_desc: "angle (deg)",
+        series: vec![
+            ("recorded − true", BLUE, pts(&|p| p.recorded_error_deg)),
+            ("replayed − true", RED, pts(&|p| p.replayed_error_deg)),
+            ("replayed − recorded", BLACK, pts(&|p| p.difference_deg)),
+        ],
+    });
+    let t = (points[0].t_s, points[points.len() - 1].t_s);
+    stacked_figure(&panels, t, title, path)
+}
+
+/// A labelled line of (t, value) points.
+type Series<'a> = (&'a str, RGBColor, Vec<(f64, f64)>);
+
+/// One panel of a [`stacked_figure`].
+struct Panel<'a> {
+    y_desc: &'a str,
+    series: Vec<Series<'a>>,
+}
+
+/// Panels one above the other over the time span `t`, s.
+fn stacked_figure(panels: &[Panel], t: (f64, f64), title: &str, path: &Path) -> PlotResult {
     register_fonts();
     let root = BitMapBackend::new(path, (1400, 1300)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let (top, rest) = root.split_vertically(40);
     top.titled(title, ("sans-serif", 26)).map_err(err)?;
-    let panels = rest.split_evenly((4, 1));
-    let t0 = rows.first().map_or(0.0, |r| r.t_s);
-    let t1 = rows.last().map_or(1.0, |r| r.t_s).max(t0 + 1e-3);
-    let step = (rows.len() / 4000).max(1);
-    let names = [
-        "roll (deg)",
-        "pitch (deg)",
-        "yaw (deg)",
-        "|estimate − true| (deg)",
-    ];
-    for (i, area) in panels.iter().enumerate() {
-        type Pick = fn(&Row, usize) -> f64;
-        let series: Vec<(&str, RGBColor, Pick)> = if i < 3 {
-            vec![
-                ("estimated", BLUE, |r: &Row, i: usize| r.estimate_deg[i]),
-                ("true", RGBColor(90, 90, 90), |r: &Row, i: usize| {
-                    r.truth_deg[i]
-                }),
-            ]
-        } else {
-            vec![("error", RED, |r: &Row, _| r.estimator_angle_deg)]
-        };
+    let areas = rest.split_evenly((panels.len(), 1));
+    let (t0, t1) = (t.0, t.1.max(t.0 + 1e-3));
+    for (k, (area, panel)) in areas.iter().zip(panels).enumerate() {
         let (mut lo, mut hi) = (f64::MAX, f64::MIN);
-        for r in rows.iter().step_by(step) {
-            for (_, _, pick) in &series {
-                let v = pick(r, i);
-                if v.is_finite() {
-                    lo = lo.min(v);
-                    hi = hi.max(v);
-                }
-            }
+        for (_, v) in panel.series.iter().flat_map(|s| s.2.iter()) {
+            lo = lo.min(*v);
+            hi = hi.max(*v);
         }
         if lo > hi {
             (lo, hi) = (0.0, 1.0);
@@ -202,25 +275,20 @@ pub fn estimation_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
             .build_cartesian_2d(t0..t1, (lo - pad)..(hi + pad))
             .map_err(err)?;
         let mut mesh = chart.configure_mesh();
-        mesh.y_desc(names[i]);
-        if i == 3 {
+        mesh.y_desc(panel.y_desc);
+        if k + 1 == panels.len() {
             mesh.x_desc("time (s)");
         }
         mesh.draw().map_err(err)?;
-        for (label, c, pick) in series {
-            if !rows.iter().any(|r| pick(r, i).is_finite()) {
+        for (label, c, points) in &panel.series {
+            if points.is_empty() {
                 continue;
             }
+            let c = *c;
             chart
-                .draw_series(LineSeries::new(
-                    rows.iter()
-                        .step_by(step)
-                        .filter(|r| pick(r, i).is_finite())
-                        .map(|r| (r.t_s, pick(r, i))),
-                    c.stroke_width(2),
-                ))
+                .draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2)))
                 .map_err(err)?
-                .label(label)
+                .label(*label)
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                 });

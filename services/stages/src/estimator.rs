@@ -160,8 +160,13 @@ impl EstimatorStage {
     /// `controller.airborne_thrust_ratio`, valid input) switches the
     /// observer's rotor-drag model ([`AttitudeEstimator::set_airborne`]).
     pub fn on_control(&mut self, c: &ControlSample) {
-        self.est
-            .set_airborne(c.flags & ipc_types::control_flags::INTEGRATING != 0);
+        self.set_airborne(c.flags & ipc_types::control_flags::INTEGRATING != 0);
+    }
+
+    /// The airborne flag alone (what [`on_control`](Self::on_control)
+    /// takes from a command; offline replay sets it from the log).
+    pub fn set_airborne(&mut self, airborne: bool) {
+        self.est.set_airborne(airborne);
     }
 
     /// Applies live observer gains and prefilter cutoffs (from the
@@ -320,6 +325,9 @@ impl EstimatorStage {
         }
         if self.uncalibrated {
             status |= attitude_status::UNCALIBRATED;
+        }
+        if self.est.airborne() {
+            status |= attitude_status::AIRBORNE;
         }
         if finite && self.missed_in_row < self.max_missed_in_row && !self.rate.starved() {
             status |= attitude_status::VALID;

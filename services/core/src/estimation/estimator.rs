@@ -606,6 +606,12 @@ impl AttitudeEstimator {
         self.airborne = airborne;
     }
 
+    /// The airborne flag last set ([`set_airborne`](Self::set_airborne);
+    /// true offline, where nobody sets it).
+    pub fn airborne(&self) -> bool {
+        self.airborne
+    }
+
     /// v̂_B of the drag model, m/s (zero when it is off).
     pub fn drag_velocity(&self) -> Vec3 {
         self.drag_v_b
