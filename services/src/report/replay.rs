@@ -434,15 +434,11 @@ pub fn replay(rec: &Recording, config: &Config, recorded_params: bool) -> Result
         last_seq = Some(seq);
         out.estimate
             .add(a.as_ref().is_some_and(|a| same_estimate(a, recorded)));
-        let Some(mut a) = a else {
+        let Some(a) = a else {
             out.attitude.push(None);
             continue;
         };
-        // the IMU sample's reception: what the RC frames are ordered by
-        a.trace.rx_ns = rec
-            .imu
-            .get(next_imu.saturating_sub(1))
-            .map_or(0, |s| s.trace.rx_ns);
+        // a.trace is the IMU sample's (its reception orders the RC frames)
         while next_rc < rec.rc.len() && rec.rc[next_rc].rx_ns <= a.trace.rx_ns {
             ctl.on_rc(&rec.rc[next_rc]);
             next_rc += 1;
