@@ -154,25 +154,14 @@ pub fn estimation_figure(rows: &[Row], title: &str, path: &Path) -> PlotResult {
     if rows.is_empty() {
         return Err("no samples to plot".into());
     }
-    let step = (rows.len() / 4000).max(1);
-    let pts = |f: &dyn Fn(&Row) -> f64| -> Vec<(f64, f64)> {
-        rows.iter()
-            .step_by(step)
-            .map(|r| (r.t_s, f(r)))
-            .filter(|p| p.1.is_finite())
-            .collect()
-    };
-    let grey = RGBColor(90, 90, 90);
+    let pts = |f: &dyn Fn(&Row) -> f64| decimated(rows, |r| r.t_s, f);
     let mut panels = Vec::with_capacity(4);
-    for (i, name) in ["roll (deg)", "pitch (deg)", "yaw (deg)"]
-        .iter()
-        .enumerate()
-    {
+    for (i, name) in AXES.iter().enumerate() {
         panels.push(Panel {
             y_desc: name,
             series: vec![
                 ("estimated", BLUE, pts(&|r| r.estimate_deg[i])),
-                ("true", grey, pts(&|r| r.truth_deg[i])),
+                ("true", GREY, pts(&|r| r.truth_deg[i])),
             ],
         });
     }
@@ -205,26 +194,15 @@ pub fn replay_figure(points: &[ReplayPoint], title: &str, path: &Path) -> PlotRe
     if points.is_empty() {
         return Err("no samples to plot".into());
     }
-    let step = (points.len() / 4000).max(1);
-    let pts = |f: &dyn Fn(&ReplayPoint) -> f64| -> Vec<(f64, f64)> {
-        points
-            .iter()
-            .step_by(step)
-            .map(|p| (p.t_s, f(p)))
-            .filter(|p| p.1.is_finite())
-            .collect()
-    };
+    let pts = |f: &dyn Fn(&ReplayPoint) -> f64| decimated(points, |p| p.t_s, f);
     let mut panels = Vec::with_capacity(4);
-    for (i, name) in ["roll (deg)", "pitch (deg)", "yaw (deg)"]
-        .iter()
-        .enumerate()
-    {
+    for (i, name) in AXES.iter().enumerate() {
         panels.push(Panel {
             y_desc: name,
             series: vec![
                 ("recorded", BLUE, pts(&|p| p.recorded_deg[i])),
                 ("replayed", RED, pts(&|p| p.replayed_deg[i])),
-                ("true", RGBColor(90, 90, 90), pts(&|p| p.truth_deg[i])),
+                ("true", GREY, pts(&|p| p.truth_deg[i])),
             ],
         });
     }
@@ -238,6 +216,21 @@ pub fn replay_figure(points: &[ReplayPoint], title: &str, path: &Path) -> PlotRe
     });
     let t = (points[0].t_s, points[points.len() - 1].t_s);
     stacked_figure(&panels, t, title, path)
+}
+
+const AXES: [&str; 3] = ["roll (deg)", "pitch (deg)", "yaw (deg)"];
+const GREY: RGBColor = RGBColor(90, 90, 90);
+
+/// (t, value) of every n-th item, about 4000 points at most; non-finite
+/// values are left out.
+fn decimated<T>(items: &[T], t: fn(&T) -> f64, v: &dyn Fn(&T) -> f64) -> Vec<(f64, f64)> {
+    let step = (items.len() / 4000).max(1);
+    items
+        .iter()
+        .step_by(step)
+        .map(|x| (t(x), v(x)))
+        .filter(|p| p.1.is_finite())
+        .collect()
 }
 
 /// A labelled line of (t, value) points.
