@@ -14,7 +14,7 @@ use ipc_types::{AttitudeSample, TruthSample};
 use super::CliError;
 use crate::config::Config;
 use crate::math::Quat;
-use crate::process::logger::RowEncoder;
+use crate::process::logger::{max_thrust_n, RowEncoder};
 use crate::report::plots::{self, ReplayPoint};
 use crate::report::replay::{self, Agreement, Recording, Replay};
 use crate::report::ulog;
@@ -181,8 +181,7 @@ fn points(rec: &Recording, r: &Replay, start_us: u64) -> Vec<ReplayPoint> {
 /// The replay as a ULog of the logger's own formats: the recorded IMU, RC
 /// and truth, the replayed attitude and commands, the replay's parameters.
 fn encode(rec: &Recording, r: &Replay, config: &Config, start_us: u64) -> Vec<u8> {
-    let max_thrust_n = 4.0 * config.vehicle.thrust_coeff * config.vehicle.motor_max_rad_s.powi(2);
-    let mut e = RowEncoder::new(false, max_thrust_n, 1 << 20);
+    let mut e = RowEncoder::new(false, max_thrust_n(config), 1 << 20);
     e.definitions(start_us, config, "replay");
     for s in &rec.imu {
         e.imu(s);

@@ -22,26 +22,22 @@ use ipc_types::{
 };
 
 use crate::config::Config;
+use crate::report::rows;
 use crate::report::ulog::{TopicData, UlogFile};
 use crate::stages::controller::ControllerStage;
 use crate::stages::estimator::EstimatorStage;
 
-/// A topic's columns by name, with errors that name the topic and field.
+/// A topic's columns by name ([`rows::col`], [`rows::cols`]: errors name
+/// the topic and field).
 struct Cols<'a>(&'a TopicData);
 
 impl<'a> Cols<'a> {
     fn get(&self, name: &str) -> Result<&'a [f64], String> {
-        self.0
-            .column(name)
-            .ok_or_else(|| format!("topic {} has no field {name}", self.0.name))
+        rows::col(self.0, name)
     }
 
     fn arr<const N: usize>(&self, name: &str) -> Result<[&'a [f64]; N], String> {
-        let mut out: [&[f64]; N] = [&[]; N];
-        for (i, o) in out.iter_mut().enumerate() {
-            *o = self.get(&format!("{name}[{i}]"))?;
-        }
-        Ok(out)
+        rows::cols(self.0, name)
     }
 }
 

@@ -8,12 +8,17 @@ use crate::math::Quat;
 use crate::report::summary::Row;
 use crate::report::ulog::{TopicData, UlogFile};
 
-fn col<'a>(t: &'a TopicData, name: &str) -> Result<&'a [f64], String> {
+/// Column `name` of `t`, or an error naming both.
+pub(crate) fn col<'a>(t: &'a TopicData, name: &str) -> Result<&'a [f64], String> {
     t.column(name)
         .ok_or_else(|| format!("topic {} has no field {name}", t.name))
 }
 
-fn cols<'a, const N: usize>(t: &'a TopicData, name: &str) -> Result<[&'a [f64]; N], String> {
+/// Columns `name[0]` … `name[N-1]` of `t`.
+pub(crate) fn cols<'a, const N: usize>(
+    t: &'a TopicData,
+    name: &str,
+) -> Result<[&'a [f64]; N], String> {
     let mut out: [&[f64]; N] = [&[]; N];
     for (i, o) in out.iter_mut().enumerate() {
         *o = col(t, &format!("{name}[{i}]"))?;

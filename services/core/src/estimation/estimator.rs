@@ -501,8 +501,9 @@ impl AttitudeEstimator {
             w_v,
             s.robust.mag_yaw_only,
         );
-        if let Some(a) = accel {
-            c.sigma_b *= ramp((a.norm() - g).abs(), s.robust.bias_accel_reject_m_s2);
+        let gate = s.robust.bias_accel_reject_m_s2;
+        if let Some(a) = accel.filter(|_| gate > 0.0) {
+            c.sigma_b *= ramp((a.norm() - g).abs(), gate);
         }
         let before = self.observer;
         self.rate = self.observer.step(&omega, &c, dt);

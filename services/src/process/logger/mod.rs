@@ -15,7 +15,7 @@
 mod schema;
 mod writer;
 
-pub use schema::{formats, ids, RowEncoder};
+pub use schema::{formats, ids, max_thrust_n, RowEncoder};
 
 use std::path::{Path, PathBuf};
 
@@ -250,10 +250,7 @@ impl Logger {
         let lc = &config.logger;
         let chunk_bytes = lc.chunk_kib as usize * 1024;
         let outlet = Outlet::spawn(file, lc.queue_chunks as usize);
-        // 4 b ϖ_max²: the collective at full throttle, (3.4) with every motor at ϖ_max.
-        let max_thrust_n =
-            4.0 * config.vehicle.thrust_coeff * config.vehicle.motor_max_rad_s.powi(2);
-        let rows = RowEncoder::new(lc.px4_topics, max_thrust_n, chunk_bytes + 4096);
+        let rows = RowEncoder::new(lc.px4_topics, max_thrust_n(&config), chunk_bytes + 4096);
         // The thesis's vehicle flies a Pixhawk 4 (PX4's board name FMU v5).
         let ver_hw = if config.link.url == "sim" {
             "SITL"

@@ -240,6 +240,12 @@ fn f32s<const N: usize>(v: &[f64; N]) -> [f32; N] {
     v.map(|x| x as f32)
 }
 
+/// 4 b ϖ_max²: the collective at full throttle, (3.4) with every motor at
+/// ϖ_max (PX4's setpoint thrust is a fraction of it).
+pub fn max_thrust_n(c: &Config) -> f64 {
+    4.0 * c.vehicle.thrust_coeff * c.vehicle.motor_max_rad_s.powi(2)
+}
+
 /// Encodes samples as rows of [`formats`].
 pub struct RowEncoder {
     pub enc: Encoder,
