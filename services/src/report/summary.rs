@@ -181,6 +181,10 @@ impl Percentiles {
 pub struct LatencyHistograms {
     pub end_to_end: Histogram<u64>,
     pub hops: [Histogram<u64>; hop::COUNT],
+    /// The IMU sequence recorded last: a command after it with the same
+    /// sequence descends from an estimator prediction (a missed deadline,
+    /// counted in `missed_deadlines`), whose age is not a latency.
+    last_imu_seq: Option<u64>,
 }
 
 impl Default for LatencyHistograms {
@@ -189,6 +193,7 @@ impl Default for LatencyHistograms {
         Self {
             end_to_end: h(),
             hops: [h(), h(), h(), h()],
+            last_imu_seq: None,
         }
     }
 }
@@ -196,11 +201,14 @@ impl Default for LatencyHistograms {
 impl LatencyHistograms {
     /// Adds one actuator sample's trace: rx → ingest publish, ingest →
     /// estimator, estimator → controller, controller → actuator, and rx → actuator.
+    /// Predictions (the estimator's outputs at a missed deadline, carrying
+    /// the last sample's trace) are skipped.
     pub fn record(&mut self, a: &ActuatorSample) {
         let t = &a.trace;
-        if t.rx_ns == 0 || t.hop_ns.contains(&0) {
+        if t.rx_ns == 0 || t.hop_ns.contains(&0) || self.last_imu_seq == Some(t.imu_seq) {
             return;
         }
+        self.last_imu_seq = Some(t.imu_seq);
         let mut prev = t.rx_ns;
         for (i, &h) in t.hop_ns.iter().enumerate() {
             let _ = self.hops[i].record(h.saturating_sub(prev).max(1));
@@ -495,6 +503,26 @@ mod tests {
             armed: true,
             latency_ns: None,
         }
+    }
+
+    #[test]
+    fn a_prediction_is_not_a_latency() {
+        let command = |seq: u64, rx_ns: u64| {
+            let mut a = ActuatorSample::default();
+            a.trace.imu_seq = seq;
+            a.trace.rx_ns = rx_ns;
+            a.trace.hop_ns = [rx_ns + 10, rx_ns + 20, rx_ns + 30, rx_ns + 40];
+            a
+        };
+        let mut h = LatencyHistograms::default();
+        h.record(&command(7, 1_000));
+        // the estimator's prediction 2 ms later carries sample 7's trace
+        let mut p = command(7, 1_000);
+        p.trace.hop_ns = p.trace.hop_ns.map(|t| t + 2_000_000);
+        h.record(&p);
+        h.record(&command(8, 3_000_000));
+        assert_eq!(h.end_to_end.len(), 2);
+        assert_eq!(h.end_to_end.max(), 40);
     }
 
     #[test]

@@ -48,6 +48,9 @@ struct Args {
     /// 10 minutes (600 k cycles) of the default configuration first
     #[arg(long)]
     long: bool,
+    /// Length of the `--long` run, s
+    #[arg(long, default_value_t = 600.0, value_parser = positive_seconds)]
+    long_s: f64,
     /// Seconds measured per configuration [default: 3, quick: 2]
     #[arg(long)]
     seconds: Option<f64>,
@@ -93,8 +96,8 @@ fn harness(args: &Args) {
     let floor = machine_floor(args.quick);
     let variants = variant::matrix(args.quick);
     let long = args.long.then(|| {
-        eprintln!("long run: 600 s of (a), pinned + FIFO, idle…");
-        run_variant(&base, Variant::long_run(), 600.0, &dir)
+        eprintln!("long run: {} s of (a), pinned + FIFO, idle…", args.long_s);
+        run_variant(&base, Variant::long_run(), args.long_s, &dir)
     });
     let results = run_matrix(&base, variants, seconds, &dir);
     if let Some(l) = &long {
@@ -108,6 +111,14 @@ fn harness(args: &Args) {
     let _ = std::fs::remove_dir_all(dir.join("work"));
     println!("{text}");
     println!("report: {}", dir.join("report.md").display());
+}
+
+/// `--long-s`: a finite number of seconds > 0.
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{s:?} is not a positive number of seconds")),
+    }
 }
 
 /// cyclictest where it is installed, else the harness's own stall detector.

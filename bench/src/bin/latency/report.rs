@@ -72,6 +72,7 @@ pub fn report(
     without_link_write(&mut s, &runs);
     per_hop(&mut s, &runs);
     per_hop_vs_relay(&mut s, &runs);
+    missed_deadlines(&mut s, &runs);
     targets(&mut s, &runs, &floor.latency);
     wait_strategies(&mut s, results);
     the_link(&mut s);
@@ -247,6 +248,37 @@ fn per_hop_vs_relay(s: &mut String, runs: &Runs) {
     }
 }
 
+/// Where the IMU sample was when each estimator deadline passed.
+fn missed_deadlines(s: &mut String, runs: &Runs) {
+    let _ = writeln!(
+        s,
+        "\n## Estimator deadlines passed without an IMU sample\n\nAt each, the estimator publishes a prediction carrying the last sample's trace; those outputs are not in the latency tables above. Each is put where the next IMU sample was at the deadline: not yet written by the stand-in autopilot (its tick late: a stall of its core, core 0, where the stall detector runs), written but not yet read by ingest (the pty's transit or ingest's wake-up), or read by ingest already (the pipeline's own delay).\n"
+    );
+    let _ = writeln!(
+        s,
+        "| configuration | estimator's count | predictions seen | source late (in a measured stall) | link late | pipeline | no later sample |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for r in runs
+        .rows()
+        .filter(|r| r.gaps.total() > 0 || r.estimator_missed.unwrap_or(0) > 0)
+    {
+        let g = &r.gaps;
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} ({}) | {} | {} | {} |",
+            r.variant.label(),
+            r.estimator_missed.map_or("—".into(), |m| m.to_string()),
+            g.total(),
+            g.source_late,
+            g.source_late_in_stall,
+            g.link_late,
+            g.pipeline,
+            g.unknown
+        );
+    }
+}
+
 fn pass(b: bool) -> &'static str {
     if b {
         "met"
@@ -296,12 +328,22 @@ fn floor_targets(s: &mut String, a: &RunResult, fl: &Histogram<u64>) {
         pass(p99 <= 1.2 * f99),
         pass(p999 <= 1.2 * f999)
     );
-    let unexplained = a.over_deadline - a.over_deadline_in_stall;
+    // A deadline passed because the IMU sample was late upstream is
+    // explained by where it was (source: its own late tick; link: written,
+    // not yet read), measured from the sample's timestamps.
+    let g = &a.gaps;
+    let unexplained = a.over_deadline - a.over_deadline_in_stall + g.pipeline + g.unknown;
     let _ = writeln!(
         s,
-        "- no missed 1 kHz deadline not explained by a machine stall: {} over 1 ms, {} of them during a measured stall — {}",
+        "- no missed 1 kHz deadline not explained by a machine stall: {} commands over 1 ms, {} of them during a measured stall; {} estimator deadlines passed without an IMU sample: the stand-in autopilot wrote it late {} ({} in a stall the detector measured), the pty delivered it late {}, the pipeline had it {}, unknown {} — {}",
         a.over_deadline,
         a.over_deadline_in_stall,
+        g.total(),
+        g.source_late,
+        g.source_late_in_stall,
+        g.link_late,
+        g.pipeline,
+        g.unknown,
         pass(unexplained == 0)
     );
     let _ = writeln!(

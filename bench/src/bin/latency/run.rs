@@ -21,6 +21,7 @@ use ipc_types::{hop, ActuatorSample, TopicSubscriber};
 use services::config::Config;
 use services::link::pty::Pty;
 use services::runtime::{self, monotonic_ns};
+use services::stages::estimator::Watchdog;
 
 use crate::variant::{Transport, Variant};
 
@@ -39,6 +40,9 @@ pub struct RunResult {
     pub over_deadline: u64,
     pub over_deadline_in_stall: u64,
     pub estimator_missed: Option<u64>,
+    /// The estimator's deadlines that passed without an IMU sample, by where
+    /// the late sample was ([`Gaps`]).
+    pub gaps: Gaps,
     pub cpu_pct: f64,
     pub switches_per_s: f64,
     pub floor: Floor,
@@ -129,7 +133,8 @@ pub fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunRe
     let window = measure(&v, &setup, &pipeline, &collector, seconds);
     let source = load.stop();
     pipeline.stop(&setup);
-    collect(v, window, source)
+    let watchdog = Watchdog::new(&setup.cfg);
+    collect(v, window, source, watchdog)
 }
 
 /// A configuration's work folder, its pseudo-terminal and the pipeline
@@ -409,6 +414,33 @@ fn cpu_and_switches(before: &[Option<ProcSample>], after: &[Option<ProcSample>])
     (cpu, switches)
 }
 
+/// The estimator's missed deadlines of a window, each put where its IMU
+/// sample was when the deadline passed. A missed deadline makes the
+/// estimator publish a prediction that carries the last sample's trace
+/// (the data it descends from), so its age is not a pipeline latency: such
+/// outputs are counted here, not in the latency histograms.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Gaps {
+    /// The stand-in autopilot had not written the next IMU frame yet (its
+    /// own tick was late: a stall of its core).
+    pub source_late: u64,
+    /// Of those, during a stall the detector on that core measured.
+    pub source_late_in_stall: u64,
+    /// Written in time, not yet read by ingest: the pseudo-terminal's
+    /// transit or ingest's wake-up.
+    pub link_late: u64,
+    /// Ingest had it before the deadline: the pipeline's own delay.
+    pub pipeline: u64,
+    /// No later sample in the window to tell.
+    pub unknown: u64,
+}
+
+impl Gaps {
+    pub fn total(&self) -> u64 {
+        self.source_late + self.link_late + self.pipeline + self.unknown
+    }
+}
+
 /// The latency histograms and deadline counts of one window's samples.
 struct Latencies {
     e2e: Histogram<u64>,
@@ -418,11 +450,20 @@ struct Latencies {
     jitter: Histogram<u64>,
     over: u64,
     over_stall: u64,
+    gaps: Gaps,
 }
 
 impl Latencies {
-    /// Sorts `samples` by IMU sequence and records those received from `t0` on.
-    fn of(samples: &mut [ActuatorSample], t0: u64, floor: &Floor) -> Latencies {
+    /// Sorts `samples` by IMU sequence and records those received from `t0`
+    /// on: per IMU sample the first command (by the estimator's stamp);
+    /// later ones of the same sequence are the estimator's predictions,
+    /// attributed by `watchdog`'s deadline rule.
+    fn of(
+        samples: &mut [ActuatorSample],
+        t0: u64,
+        floor: &Floor,
+        watchdog: &Watchdog,
+    ) -> Latencies {
         let mut l = Latencies {
             e2e: histogram(),
             ready: histogram(),
@@ -431,15 +472,24 @@ impl Latencies {
             jitter: histogram(),
             over: 0,
             over_stall: 0,
+            gaps: Gaps::default(),
         };
         let period = 1_000_000u64;
-        let mut prev: Option<&ActuatorSample> = None;
-        samples.sort_by_key(|a| a.trace.imu_seq);
-        for a in samples.iter() {
-            let t = &a.trace;
-            if t.rx_ns < t0 || t.hop_ns.contains(&0) {
-                continue;
+        samples.sort_by_key(|a| (a.trace.imu_seq, a.trace.hop_ns[hop::ESTIMATOR]));
+        let counted: Vec<&ActuatorSample> = samples
+            .iter()
+            .filter(|a| a.trace.rx_ns >= t0 && !a.trace.hop_ns.contains(&0))
+            .collect();
+        // (the IMU sample's first command, the predictions after it)
+        let mut firsts: Vec<(&ActuatorSample, u64)> = Vec::with_capacity(counted.len());
+        for a in counted {
+            match firsts.last_mut() {
+                Some((f, n)) if f.trace.imu_seq == a.trace.imu_seq => *n += 1,
+                _ => firsts.push((a, 0)),
             }
+        }
+        for (k, &(a, predictions)) in firsts.iter().enumerate() {
+            let t = &a.trace;
             let mut p = t.rx_ns;
             for (i, &h) in t.hop_ns.iter().enumerate() {
                 let _ = l.hops[i].record(h.saturating_sub(p).max(1));
@@ -455,21 +505,56 @@ impl Latencies {
                     l.over_stall += 1;
                 }
             }
-            if let Some(q) = prev {
-                if a.trace.imu_seq == q.trace.imu_seq + 1 {
-                    let d = t.hop_ns[hop::ESTIMATOR] as i64 - q.trace.hop_ns[hop::ESTIMATOR] as i64;
+            let next = firsts.get(k + 1).map(|&(n, _)| n);
+            if let Some(n) = next {
+                if n.trace.imu_seq == t.imu_seq + 1 {
+                    let d = n.trace.hop_ns[hop::ESTIMATOR] as i64 - t.hop_ns[hop::ESTIMATOR] as i64;
                     let _ = l.jitter.record((d - period as i64).unsigned_abs().max(1));
                 }
             }
-            prev = Some(a);
+            if predictions > 0 {
+                l.gaps.add(a, next, predictions, floor, watchdog);
+            }
         }
         l
     }
 }
 
-fn collect(v: Variant, mut w: Window, src_res: SourceResult) -> RunResult {
+impl Gaps {
+    /// `n` predictions after sample `a`, `next` the sample after it: where
+    /// was `next` when the first deadline passed (the estimator's grid
+    /// restarts at its arrival, [`Watchdog::arrived`])?
+    fn add(
+        &mut self,
+        a: &ActuatorSample,
+        next: Option<&ActuatorSample>,
+        n: u64,
+        floor: &Floor,
+        watchdog: &Watchdog,
+    ) {
+        let mut w = *watchdog;
+        w.arrived(a.trace.hop_ns[hop::ESTIMATOR]);
+        let Some((deadline, next)) = w.deadline_ns().zip(next) else {
+            self.unknown += n;
+            return;
+        };
+        let written_ns = next.trace.sensor_time_us * 1000;
+        if written_ns >= deadline {
+            self.source_late += n;
+            if floor.stalled_during(a.trace.sensor_time_us * 1000, written_ns, 0) {
+                self.source_late_in_stall += n;
+            }
+        } else if next.trace.rx_ns >= deadline {
+            self.link_late += n;
+        } else {
+            self.pipeline += n;
+        }
+    }
+}
+
+fn collect(v: Variant, mut w: Window, src_res: SourceResult, watchdog: Watchdog) -> RunResult {
     let (cpu, switches) = cpu_and_switches(&w.before, &w.after);
-    let l = Latencies::of(&mut w.samples, w.t0, &w.floor);
+    let l = Latencies::of(&mut w.samples, w.t0, &w.floor, &watchdog);
     RunResult {
         variant: v,
         e2e: l.e2e,
@@ -483,8 +568,95 @@ fn collect(v: Variant, mut w: Window, src_res: SourceResult) -> RunResult {
         over_deadline: l.over,
         over_deadline_in_stall: l.over_stall,
         estimator_missed: w.estimator_missed,
+        gaps: l.gaps,
         cpu_pct: 100.0 * cpu / w.wall,
         switches_per_s: switches / w.wall,
         floor: w.floor,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// IMU sample `seq` written at `written` ms, read by ingest `link` ms
+    /// later, each stage 10 µs after the last.
+    fn command(seq: u64, written_ms: f64, link_ms: f64) -> ActuatorSample {
+        let w = (written_ms * MS as f64) as u64;
+        let rx = w + (link_ms * MS as f64) as u64;
+        let mut a = ActuatorSample::default();
+        a.trace.imu_seq = seq;
+        a.trace.sensor_time_us = w / 1000;
+        a.trace.rx_ns = rx;
+        a.trace.hop_ns = [rx + 10_000, rx + 20_000, rx + 30_000, rx + 40_000];
+        a
+    }
+
+    /// The estimator's prediction after `a`: `a`'s trace, newer stamps.
+    fn prediction(a: &ActuatorSample, after_ms: f64) -> ActuatorSample {
+        let mut p = *a;
+        let d = (after_ms * MS as f64) as u64;
+        for h in &mut p.trace.hop_ns {
+            *h += d;
+        }
+        p
+    }
+
+    fn floor() -> Floor {
+        Floor {
+            latency: histogram(),
+            stalls: vec![],
+            source: "test",
+            cycles: 0,
+            lost_cycles: 0,
+        }
+    }
+
+    #[test]
+    fn predictions_are_not_latencies_and_each_is_put_where_its_sample_was() {
+        let watchdog = Watchdog::new(&Config::default_config());
+        // 100 → 101 on time; 102 written 3 ms late (source); 103 on time but
+        // read 2.5 ms late (link); 104 read on time, the estimator's step
+        // late (pipeline).
+        let s100 = command(100, 100.0, 0.02);
+        let s101 = command(101, 101.0, 0.02);
+        let s102 = command(102, 105.0, 0.02);
+        let s103 = command(103, 106.0, 2.5);
+        let mut s104 = command(104, 109.0, 0.02);
+        for h in &mut s104.trace.hop_ns[hop::ESTIMATOR..] {
+            *h += 3 * MS;
+        }
+        let s105 = command(105, 110.0, 0.02);
+        let mut samples = vec![
+            s100,
+            s101,
+            prediction(&s101, 2.0),
+            prediction(&s101, 3.0),
+            s102,
+            prediction(&s102, 2.0),
+            s103,
+            // 104 reached ingest in time; its estimator step came 3 ms late
+            prediction(&s103, 2.0),
+            s104,
+            s105,
+        ];
+        samples.reverse();
+        let l = Latencies::of(&mut samples, 0, &floor(), &watchdog);
+        assert_eq!(l.e2e.len(), 6, "one latency per IMU sample");
+        assert_eq!(
+            l.gaps,
+            Gaps {
+                source_late: 2,
+                source_late_in_stall: 0,
+                link_late: 1,
+                pipeline: 1,
+                unknown: 0,
+            }
+        );
+        // 104 (3 ms in the estimator) is a command over 1 ms; 103's 2.5 ms
+        // were before ingest read it, and no prediction is counted
+        assert_eq!(l.over, 1);
     }
 }

@@ -124,14 +124,14 @@ impl Variant {
         )
     }
 
-    /// The `--long` run: 600 s of (a), pinned + FIFO, idle.
+    /// The `--long` run: (a), pinned + FIFO, idle, for `--long-s` seconds.
     pub fn long_run() -> Variant {
         Variant {
             transport: Transport::IoxEvent,
             realtime: true,
             hog: false,
             tweak: &[],
-            name: "600 s",
+            name: "long",
         }
     }
 }
