@@ -256,7 +256,7 @@ fn missed_deadlines(s: &mut String, runs: &Runs) {
     );
     let _ = writeln!(
         s,
-        "| configuration | estimator's count | predictions seen | source late (in a measured stall) | link late | pipeline | no later sample |"
+        "| configuration | estimator's count | predictions seen | source late (in a measured stall) | link late | pipeline | next sample missing |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|");
     for r in runs

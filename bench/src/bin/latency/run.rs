@@ -431,7 +431,7 @@ pub struct Gaps {
     pub link_late: u64,
     /// Ingest had it before the deadline: the pipeline's own delay.
     pub pipeline: u64,
-    /// No later sample in the window to tell.
+    /// The next sample is not in the window (lost, or the window ended).
     pub unknown: u64,
 }
 
@@ -534,6 +534,8 @@ impl Gaps {
     ) {
         let mut w = *watchdog;
         w.arrived(a.trace.hop_ns[hop::ESTIMATOR]);
+        // Only the very next sample tells (one lost on the way is unknown).
+        let next = next.filter(|x| x.trace.imu_seq == a.trace.imu_seq + 1);
         let Some((deadline, next)) = w.deadline_ns().zip(next) else {
             self.unknown += n;
             return;
@@ -629,6 +631,9 @@ mod tests {
             *h += 3 * MS;
         }
         let s105 = command(105, 110.0, 0.02);
+        // 107 never came: the prediction after 106 cannot be placed
+        let s106 = command(106, 111.0, 0.02);
+        let s108 = command(108, 113.0, 0.02);
         let mut samples = vec![
             s100,
             s101,
@@ -641,10 +646,13 @@ mod tests {
             prediction(&s103, 2.0),
             s104,
             s105,
+            s106,
+            prediction(&s106, 2.0),
+            s108,
         ];
         samples.reverse();
         let l = Latencies::of(&mut samples, 0, &floor(), &watchdog);
-        assert_eq!(l.e2e.len(), 6, "one latency per IMU sample");
+        assert_eq!(l.e2e.len(), 8, "one latency per IMU sample");
         assert_eq!(
             l.gaps,
             Gaps {
@@ -652,7 +660,7 @@ mod tests {
                 source_late_in_stall: 0,
                 link_late: 1,
                 pipeline: 1,
-                unknown: 0,
+                unknown: 1,
             }
         );
         // 104 (3 ms in the estimator) is a command over 1 ms; 103's 2.5 ms
