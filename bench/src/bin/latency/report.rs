@@ -335,7 +335,7 @@ fn floor_targets(s: &mut String, a: &RunResult, fl: &Histogram<u64>) {
     let unexplained = a.over_deadline - a.over_deadline_in_stall + g.pipeline + g.unknown;
     let _ = writeln!(
         s,
-        "- no missed 1 kHz deadline not explained by a machine stall: {} commands over 1 ms, {} of them during a measured stall; {} estimator deadlines passed without an IMU sample: the stand-in autopilot wrote it late {} ({} in a stall the detector measured), the pty delivered it late {}, the pipeline had it {}, unknown {} — {}",
+        "- no missed 1 kHz deadline not explained by a machine stall: {} commands over 1 ms, {} of them during a measured stall; {} estimator deadlines passed without an IMU sample: the stand-in autopilot wrote it late {} ({} in a stall the detector measured), the pty delivered it late {}, the pipeline had it {}, next sample missing {} — {}",
         a.over_deadline,
         a.over_deadline_in_stall,
         g.total(),

@@ -435,12 +435,6 @@ pub struct Gaps {
     pub unknown: u64,
 }
 
-impl Gaps {
-    pub fn total(&self) -> u64 {
-        self.source_late + self.link_late + self.pipeline + self.unknown
-    }
-}
-
 /// The latency histograms and deadline counts of one window's samples.
 struct Latencies {
     e2e: Histogram<u64>,
@@ -476,12 +470,11 @@ impl Latencies {
         };
         let period = 1_000_000u64;
         samples.sort_by_key(|a| (a.trace.imu_seq, a.trace.hop_ns[hop::ESTIMATOR]));
-        let counted: Vec<&ActuatorSample> = samples
-            .iter()
-            .filter(|a| a.trace.rx_ns >= t0 && !a.trace.hop_ns.contains(&0))
-            .collect();
         // (the IMU sample's first command, the predictions after it)
-        let mut firsts: Vec<(&ActuatorSample, u64)> = Vec::with_capacity(counted.len());
+        let mut firsts: Vec<(&ActuatorSample, u64)> = Vec::with_capacity(samples.len());
+        let counted = samples
+            .iter()
+            .filter(|a| a.trace.rx_ns >= t0 && !a.trace.hop_ns.contains(&0));
         for a in counted {
             match firsts.last_mut() {
                 Some((f, n)) if f.trace.imu_seq == a.trace.imu_seq => *n += 1,
@@ -521,6 +514,10 @@ impl Latencies {
 }
 
 impl Gaps {
+    pub fn total(&self) -> u64 {
+        self.source_late + self.link_late + self.pipeline + self.unknown
+    }
+
     /// `n` predictions after sample `a`, `next` the sample after it: where
     /// was `next` when the first deadline passed (the estimator's grid
     /// restarts at its arrival, [`Watchdog::arrived`])?
