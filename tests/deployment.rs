@@ -440,11 +440,12 @@ fn preflight_fails_when_real_time_is_not_permitted() {
         .arg(quadctl())
         .args(["launch", "--preflight-only", "--config"])
         .arg(&cfg)
-        .args(["--set", "processes.controller.priority=80"])
+        .args(["--set", "processes.controller.priority=90"])
         .current_dir(&dir)
         .output()
         .expect("prlimit/setpriv (util-linux) run quadctl");
-    assert_fails(&o, "real time", "SCHED_FIFO 80 refused");
+    // the highest configured priority is the one probed
+    assert_fails(&o, "real time", "SCHED_FIFO 90 refused");
     assert!(text(&o).contains("LimitRTPRIO"), "{}", text(&o));
 }
 

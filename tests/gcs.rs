@@ -177,8 +177,8 @@ fn pymavlink_tunes_the_running_controller_and_estimator() {
     );
 
     let n = node("params");
-    let ctl_sub = TopicSubscriber::<ControlSample>::open(&n, &inst).unwrap();
-    let par_sub = TopicSubscriber::<ParamSample>::open(&n, &inst).unwrap();
+    let ctl_sub = TopicSubscriber::<ControlSample>::open_polled(&n, &inst, QUEUE_DEEPEST).unwrap();
+    let par_sub = TopicSubscriber::<ParamSample>::open_polled(&n, &inst, QUEUE_DEEPEST).unwrap();
     wait_until("the processes to connect", Duration::from_secs(20), || {
         connections::<ImuSample>(&n, &inst).is_ok_and(|(_, s)| s >= 2)
             && connections::<AttitudeSample>(&n, &inst).is_ok_and(|(p, s)| p >= 1 && s >= 2)

@@ -12,7 +12,7 @@ pub mod topics;
 pub use samples::*;
 pub use topics::{
     connections, service_name, validate_instance, Topic, TopicError, TopicPublisher, TopicSample,
-    TopicSettings, TopicSubscriber, Wake, WakeMode,
+    TopicSettings, TopicSubscriber, Wake, WakeMode, QUEUE_DEEPEST,
 };
 
 /// Nanoseconds of `CLOCK_MONOTONIC`: the clock every trace field uses. All

@@ -37,6 +37,10 @@ pub enum WakeMode {
 /// The estimator's IMU queue: 32 samples, a 32 ms stall at 1 kHz.
 pub const ESTIMATOR_IMU_QUEUE: usize = 32;
 
+/// A queue length asking for the topic's deepest (lengths are clamped to
+/// [`TopicSettings::max_subscriber_buffer`]).
+pub const QUEUE_DEEPEST: usize = usize::MAX;
+
 /// Event id a publisher sends after each sample.
 pub const EVENT_SAMPLE: EventId = EventId::new(0);
 /// Event id iceoryx2 emits when it finds a notifier (publisher) of the topic dead.
@@ -568,22 +572,31 @@ pub struct Wake {
     pub publisher_dead: bool,
 }
 
-/// Receives `T` from its topic; sleeps on the topic's event until data arrives.
+/// Receives `T` from its topic: either woken by the topic's event (a stage's
+/// wake-up input: [`open`](Self::open), [`open_with`](Self::open_with)) or
+/// polled ([`open_polled`](Self::open_polled)).
+///
+/// A polled subscriber has no listener: iceoryx2's `notify` sends one UNIX
+/// datagram to every listener of the event service, so a listener that
+/// nobody waits on (a logger's, a side input's) would cost the publishing
+/// stage a `sendto` per sample on the 1 kHz path.
 pub struct TopicSubscriber<T: TopicSample> {
     service: String,
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    /// `None` for a polled subscriber.
+    listener: Option<Listener<ipc::Service>>,
     /// Set in [`WakeMode::Futex`].
     bell: Option<Doorbell>,
 }
 
 impl<T: TopicSample> TopicSubscriber<T> {
-    /// Opens with the topic's default queue length.
+    /// Opens a woken subscriber with the topic's default queue length.
     pub fn open(node: &Node<ipc::Service>, instance: &str) -> Result<Self, TopicError> {
         Self::open_with_buffer(node, instance, T::TOPIC.settings().max_subscriber_buffer)
     }
 
-    /// Opens with a queue of `buffer` samples (at most the topic's maximum).
+    /// Opens a woken subscriber with a queue of `buffer` samples (at most the
+    /// topic's maximum).
     pub fn open_with_buffer(
         node: &Node<ipc::Service>,
         instance: &str,
@@ -592,12 +605,34 @@ impl<T: TopicSample> TopicSubscriber<T> {
         Self::open_with(node, instance, buffer, WakeMode::Event)
     }
 
-    /// Opens with a queue of `buffer` samples and the given wake-up mechanism.
+    /// Opens a woken subscriber with a queue of `buffer` samples and the
+    /// given wake-up mechanism.
     pub fn open_with(
         node: &Node<ipc::Service>,
         instance: &str,
         buffer: usize,
         mode: WakeMode,
+    ) -> Result<Self, TopicError> {
+        Self::open_inner(node, instance, buffer, Some(mode))
+    }
+
+    /// Opens a polled subscriber with a queue of `buffer` samples: read with
+    /// [`receive`](Self::receive) on the reader's own schedule, never waited
+    /// on ([`wait`](Self::wait) is an error). Its publishers send it no
+    /// notification.
+    pub fn open_polled(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        buffer: usize,
+    ) -> Result<Self, TopicError> {
+        Self::open_inner(node, instance, buffer, None)
+    }
+
+    fn open_inner(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        buffer: usize,
+        wake: Option<WakeMode>,
     ) -> Result<Self, TopicError> {
         let (service, pubsub, event) = open_services::<T>(node, instance)?;
         let buffer = buffer.clamp(1, T::TOPIC.settings().max_subscriber_buffer);
@@ -606,13 +641,20 @@ impl<T: TopicSample> TopicSubscriber<T> {
             .buffer_size(buffer)
             .create()
             .map_err(|e| ipc_err(&service, "cannot create the subscriber", e))?;
-        let listener = event
-            .listener_builder()
-            .create()
-            .map_err(|e| ipc_err(&service, "cannot create the listener", e))?;
-        let bell = match mode {
-            WakeMode::Event => None,
-            WakeMode::Futex => Some(
+        // The iceoryx2 listener only where it is waited on (in futex mode
+        // publishers never notify, so there it costs them nothing).
+        let listener = match wake {
+            None => None,
+            Some(_) => Some(
+                event
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| ipc_err(&service, "cannot create the listener", e))?,
+            ),
+        };
+        let bell = match wake {
+            None | Some(WakeMode::Event) => None,
+            Some(WakeMode::Futex) => Some(
                 Doorbell::open(&service)
                     .map_err(|e| ipc_err(&service, "cannot open the doorbell", e))?,
             ),
@@ -659,10 +701,17 @@ impl<T: TopicSample> TopicSubscriber<T> {
         // "wait forever" (a deadline already due blocked until the next
         // sample). ppoll on the listener's descriptor has a high-resolution
         // timer.
+        let Some(listener) = &self.listener else {
+            return Err(TopicError::Ipc {
+                service: self.service.clone(),
+                what: "wait on a polled subscriber",
+                detail: "it was opened with open_polled, which has no listener".into(),
+            });
+        };
         if timeout >= Duration::from_micros(1) {
             use iceoryx2::prelude::FileDescriptorBased;
             // SAFETY: the descriptor stays open as long as the listener.
-            let fd = unsafe { self.listener.file_descriptor().native_handle() };
+            let fd = unsafe { listener.file_descriptor().native_handle() };
             let mut p = libc::pollfd {
                 fd,
                 events: libc::POLLIN,
@@ -682,10 +731,13 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// Consumes pending notifications without sleeping.
     pub fn drain_events(&self) -> Result<Wake, TopicError> {
         let mut wake = Wake::default();
+        let Some(listener) = &self.listener else {
+            return Ok(wake);
+        };
         if self.bell.is_some() {
             return Ok(wake);
         }
-        self.listener
+        listener
             .try_wait(|e| Self::note(&mut wake, e.id))
             .map_err(|e| ipc_err(&self.service, "wait failed", e))?;
         Ok(wake)
@@ -743,9 +795,10 @@ impl<T: TopicSample> TopicSubscriber<T> {
             .map_err(|e| ipc_err(&self.service, "has_samples failed", e))
     }
 
-    /// The listener, to attach to a WaitSet together with other sources.
-    pub fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    /// The listener, to attach to a WaitSet together with other sources
+    /// (`None` for a polled subscriber).
+    pub fn listener(&self) -> Option<&Listener<ipc::Service>> {
+        self.listener.as_ref()
     }
 
     pub fn service(&self) -> &str {

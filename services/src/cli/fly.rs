@@ -12,7 +12,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::Args;
-use ipc_types::{ActuatorSample, AttitudeSample, ControlSample, TopicSubscriber, TruthSample};
+use ipc_types::{
+    ActuatorSample, AttitudeSample, ControlSample, TopicSubscriber, TruthSample, QUEUE_DEEPEST,
+};
 
 use super::CliError;
 use crate::config::{Config, ControllerKind, SimTransport};
@@ -292,10 +294,14 @@ impl LiveFlight {
         let instance = &config.pipeline.instance;
         let (node, _) = runtime::node::create(&format!("fly-{}", std::process::id()))
             .map_err(CliError::runtime)?;
-        let truth_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
-        let att_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
-        let ctl_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
-        let act_sub = TopicSubscriber::open(&node, instance).map_err(CliError::runtime)?;
+        let truth_sub = TopicSubscriber::open_polled(&node, instance, QUEUE_DEEPEST)
+            .map_err(CliError::runtime)?;
+        let att_sub = TopicSubscriber::open_polled(&node, instance, QUEUE_DEEPEST)
+            .map_err(CliError::runtime)?;
+        let ctl_sub = TopicSubscriber::open_polled(&node, instance, QUEUE_DEEPEST)
+            .map_err(CliError::runtime)?;
+        let act_sub = TopicSubscriber::open_polled(&node, instance, QUEUE_DEEPEST)
+            .map_err(CliError::runtime)?;
         start
             .start_pipeline(&mut sup, order, &url, &command_url)
             .map_err(launch_err)?;
@@ -353,8 +359,12 @@ impl LiveFlight {
         let mut next_status = monotonic_ns();
         let tty = std::io::stderr().is_terminal();
         let started = monotonic_ns();
+        // Polled on a 5 ms tick, not woken per sample: a woken collector
+        // would cost the actuator a notification and the shared cores a
+        // wake-up every cycle (the queues hold 4 s of real-time flight).
+        let mut ticker = runtime::ticker::Ticker::new(COLLECT_PERIOD_NS);
         loop {
-            let _ = self.act_sub.wait(Duration::from_millis(20));
+            ticker.wait();
             self.drain();
             let before = self.rec.actuator.len();
             drain(&self.act_sub, &mut self.rec.actuator);
@@ -452,8 +462,10 @@ fn unique_dir(base: &Path) -> Result<PathBuf, CliError> {
     )))
 }
 
+/// How often the collector reads the topics.
+const COLLECT_PERIOD_NS: u64 = 5_000_000;
+
 fn drain<T: ipc_types::TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) {
-    let _ = sub.drain_events();
     while let Ok(Some(s)) = sub.receive() {
         out.push(s);
     }

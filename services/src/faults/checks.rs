@@ -12,7 +12,7 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 use ipc_types::{
     imu_valid, AttitudeSample, ImuSample, Topic, TopicPublisher, TopicSample, TopicSubscriber,
-    LAYOUT_VERSION,
+    LAYOUT_VERSION, QUEUE_DEEPEST,
 };
 
 use super::analysis::{Report, Trial};
@@ -237,7 +237,8 @@ fn version_check(o: &Options, dir: &std::path::Path) -> Result<Trial, FlightErro
         .map_err(|e| FlightError::Start(e.to_string()))?;
     let ts = |e: ipc_types::TopicError| FlightError::Start(e.to_string());
     let publ = TopicPublisher::<ImuSample>::open(&node, &inst).map_err(ts)?;
-    let att = TopicSubscriber::<AttitudeSample>::open(&node, &inst).map_err(ts)?;
+    let att =
+        TopicSubscriber::<AttitudeSample>::open_polled(&node, &inst, QUEUE_DEEPEST).map_err(ts)?;
     let status = dir.join("estimator.status.json");
     let mut args = vec![
         "process".to_string(),

@@ -8,7 +8,7 @@
 
 use std::time::Duration;
 
-use ipc_types::{connections, AttitudeSample, ImuSample, TopicSubscriber};
+use ipc_types::{connections, AttitudeSample, ImuSample, TopicSubscriber, QUEUE_DEEPEST};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
@@ -335,8 +335,10 @@ pub fn run(o: &Options) -> Result<CraftedOutcome, FlightError> {
     let (node, _) = runtime::node::create(&format!("faults-crafted-{}", std::process::id()))
         .map_err(|e| FlightError::Start(e.to_string()))?;
     let rt = |e: ipc_types::TopicError| FlightError::Start(e.to_string());
-    let imu_sub = TopicSubscriber::<ImuSample>::open(&node, &inst).map_err(rt)?;
-    let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &inst).map_err(rt)?;
+    let imu_sub =
+        TopicSubscriber::<ImuSample>::open_polled(&node, &inst, QUEUE_DEEPEST).map_err(rt)?;
+    let att_sub =
+        TopicSubscriber::<AttitudeSample>::open_polled(&node, &inst, QUEUE_DEEPEST).map_err(rt)?;
     let until = monotonic_ns() + 20_000_000_000;
     loop {
         let wired = connections::<ImuSample>(&node, &inst).is_ok_and(|(p, s)| p >= 1 && s >= 2)

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use ipc_types::{
     safe_state, ActuatorSample, AttitudeSample, ControlSample, ImuSample, TopicSample,
-    TopicSubscriber, TruthSample,
+    TopicSubscriber, TruthSample, QUEUE_DEEPEST,
 };
 
 use crate::config::Config;
@@ -167,15 +167,26 @@ impl Flight {
         let (node, _) = runtime::node::create(&format!("faults-{}-{k}", std::process::id()))
             .map_err(|e| FlightError::Start(e.to_string()))?;
         let rt = |e: ipc_types::TopicError| FlightError::Start(e.to_string());
-        let truth_sub = TopicSubscriber::<TruthSample>::open(&node, &instance).map_err(rt)?;
+        let truth_sub =
+            TopicSubscriber::<TruthSample>::open_polled(&node, &instance, QUEUE_DEEPEST)
+                .map_err(rt)?;
         let imu_sub = if spec.record_imu {
-            Some(TopicSubscriber::<ImuSample>::open(&node, &instance).map_err(rt)?)
+            Some(
+                TopicSubscriber::<ImuSample>::open_polled(&node, &instance, QUEUE_DEEPEST)
+                    .map_err(rt)?,
+            )
         } else {
             None
         };
-        let att_sub = TopicSubscriber::<AttitudeSample>::open(&node, &instance).map_err(rt)?;
-        let ctl_sub = TopicSubscriber::<ControlSample>::open(&node, &instance).map_err(rt)?;
-        let act_sub = TopicSubscriber::<ActuatorSample>::open(&node, &instance).map_err(rt)?;
+        let att_sub =
+            TopicSubscriber::<AttitudeSample>::open_polled(&node, &instance, QUEUE_DEEPEST)
+                .map_err(rt)?;
+        let ctl_sub =
+            TopicSubscriber::<ControlSample>::open_polled(&node, &instance, QUEUE_DEEPEST)
+                .map_err(rt)?;
+        let act_sub =
+            TopicSubscriber::<ActuatorSample>::open_polled(&node, &instance, QUEUE_DEEPEST)
+                .map_err(rt)?;
 
         start
             .start_pipeline(&mut sup, &Role::PIPELINE, &url, &command_url)
@@ -261,9 +272,9 @@ impl Flight {
             if now >= until {
                 break;
             }
-            let _ = self
-                .act_sub
-                .wait(Duration::from_nanos((until - now).min(5_000_000)));
+            // Polled (a woken reader would cost the actuator a notification
+            // per sample); the queues hold seconds of flight.
+            std::thread::sleep(Duration::from_nanos((until - now).min(5_000_000)));
             self.drain_all();
             self.sup.poll();
         }
@@ -433,7 +444,6 @@ impl Flight {
 }
 
 fn drain<T: TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) {
-    let _ = sub.drain_events();
     while let Ok(Some(s)) = sub.receive() {
         out.push(s);
     }

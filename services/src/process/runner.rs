@@ -70,7 +70,7 @@ pub fn open_polled<T: TopicSample>(
     node: &Node<ipc::Service>,
     depth: usize,
 ) -> Result<TopicSubscriber<T>, CliError> {
-    TopicSubscriber::open_with_buffer(node, &config.instance(), depth).map_err(CliError::runtime)
+    TopicSubscriber::open_polled(node, &config.instance(), depth).map_err(CliError::runtime)
 }
 
 /// Hands every queued sample of a polled topic to `f`, counting failed reads.

@@ -107,7 +107,7 @@ fn harness(args: &Args) {
     if let Err(e) = plot(&results, &floor, &dir.join("latency.png")) {
         eprintln!("latency.png: {e}");
     }
-    let text = report(&results, &floor, &dir, seconds, long.as_ref());
+    let text = report(&results, &floor, &dir, seconds, long.as_ref(), &base);
     let _ = std::fs::remove_dir_all(dir.join("work"));
     println!("{text}");
     println!("report: {}", dir.join("report.md").display());

@@ -8,6 +8,7 @@ use std::path::Path;
 use bench::floor::Floor;
 use hdrhistogram::Histogram;
 use ipc_types::hop;
+use services::config::Config;
 use services::runtime;
 
 use crate::run::RunResult;
@@ -63,10 +64,11 @@ pub fn report(
     dir: &Path,
     seconds: f64,
     long: Option<&RunResult>,
+    base: &Config,
 ) -> String {
     let runs = Runs { results, long };
     let mut s = String::new();
-    header(&mut s, seconds);
+    header(&mut s, seconds, base);
     machine_floor(&mut s, floor, &runs);
     end_to_end(&mut s, &runs);
     without_link_write(&mut s, &runs);
@@ -80,7 +82,22 @@ pub fn report(
     s
 }
 
-fn header(s: &mut String, seconds: f64) {
+/// What (a) runs: the configuration's wake-up, wait and placement.
+pub fn describe(c: &Config) -> String {
+    let p = &c.processes;
+    let stages = [&p.ingest, &p.estimator, &p.controller, &p.actuator];
+    let cores: Vec<String> = stages.iter().map(|s| s.core.to_string()).collect();
+    let prios: Vec<String> = stages.iter().map(|s| s.priority.to_string()).collect();
+    format!(
+        "wake = {}, wait = {}; ingest / estimator / controller / actuator on cores {} at SCHED_FIFO {}",
+        format!("{:?}", c.pipeline.wake).to_lowercase(),
+        format!("{:?}", c.pipeline.wait).to_lowercase(),
+        cores.join(" / "),
+        prios.join(" / "),
+    )
+}
+
+fn header(s: &mut String, seconds: f64, base: &Config) {
     let _ = writeln!(s, "# Pipeline latency report\n");
     let _ = writeln!(
         s,
@@ -89,6 +106,7 @@ fn header(s: &mut String, seconds: f64) {
         runtime::rt::num_cpus_online(),
         seconds
     );
+    let _ = writeln!(s, "(a), the configuration measured: {}.\n", describe(base));
 }
 
 /// The timer wake-up floor, then the bare relays: the machine's IPC floor.
@@ -291,7 +309,7 @@ fn pass(b: bool) -> &'static str {
 /// and idle; `fl` is the machine's floor.
 fn targets(s: &mut String, runs: &Runs, fl: &Histogram<u64>) {
     let a = runs.results.iter().find(|r| {
-        r.variant.transport == Transport::IoxEvent
+        r.variant.transport == Transport::Iox
             && r.variant.realtime
             && !r.variant.hog
             && r.variant.name.is_empty()
@@ -396,12 +414,13 @@ fn wait_strategies(s: &mut String, results: &[RunResult]) {
         s,
         "\n## Wait strategies (`pipeline.wait`), pinned, idle\n\n| strategy | e2e p50 µs | p99 | per hop p50 (→ estimator / → controller / → actuator sent) | ready p50 | pipeline CPU % of a core |\n|---|---|---|---|---|---|"
     );
-    for r in results.iter().filter(|r| {
-        r.variant.transport == Transport::IoxEvent && r.variant.realtime && !r.variant.hog
-    }) {
+    for r in results
+        .iter()
+        .filter(|r| r.variant.transport == Transport::Iox && r.variant.realtime && !r.variant.hog)
+    {
         let strategy = match r.variant.name {
-            "" => "block (default: equal priorities)",
-            "chain-block" => "block, priorities falling along the chain",
+            "" => "block (the configuration's priorities)",
+            "equal-priorities" => "block, equal priorities",
             "chain-spin_then_block" => "spin_then_block, priorities falling along the chain",
             "spin-own-cores" => "spin, a core per stage",
             other => other,
@@ -435,6 +454,6 @@ fn the_link(s: &mut String) {
     );
     let _ = writeln!(
         s,
-        "Files: `<configuration>.hgrm` (HdrHistogram percentile distributions, µs), `latency.png`. Configurations: (a) the real processes with iceoryx2 and event wake-ups, (b) the same with a futex doorbell in shared memory instead of iceoryx2's event (`pipeline.wake = \"futex\"`), (c) the same stages as four processes over UNIX datagram sockets, (d) the same stages as function calls in one process, (f) the bare relay: four processes with the pipeline's pinning and priorities passing samples of the pipeline's types (their traces only) through one shared-memory slot and a futex per hop, the machine's IPC floor."
+        "Files: `<configuration>.hgrm` (HdrHistogram percentile distributions, µs), `latency.png`. Configurations: (a) the real processes with iceoryx2 and the configuration as given (the header says which), (b) the same with iceoryx2's event service for the wake-ups (`pipeline.wake = \"event\"`, a UNIX datagram per listener) instead of the futex doorbell, (c) the same stages as four processes over UNIX datagram sockets, (d) the same stages as function calls in one process, (f) the bare relay: four processes with the pipeline's pinning and priorities passing samples of the pipeline's types (their traces only) through one shared-memory slot and a futex per hop, the machine's IPC floor."
     );
 }

@@ -70,8 +70,8 @@ fn config_for(base: &Config, v: &Variant, pty: &Path, instance: &str) -> Config 
     let mut c = base
         .with_overrides(&v.tweak.iter().map(|s| s.to_string()).collect::<Vec<_>>())
         .expect("variant overrides");
-    if v.transport == Transport::IoxFutex {
-        c.pipeline.wake = services::config::WakeConfig::Futex;
+    if v.transport == Transport::IoxEvent {
+        c.pipeline.wake = services::config::WakeConfig::Event;
     }
     c.link.url = format!("serial:{}:921600", pty.display());
     c.link.command_url = String::new();
@@ -183,7 +183,6 @@ struct Collector {
 impl Collector {
     fn drain(&self, res: &mut Vec<ActuatorSample>) {
         if let Some(sub) = &self.iox {
-            let _ = sub.drain_events();
             while let Ok(Some(a)) = sub.receive() {
                 res.push(a);
             }
@@ -214,15 +213,16 @@ impl Pipeline {
         let mut collector = Collector { socket, iox: None };
         let mut node: Option<Box<dyn Any>> = None;
         match v.transport {
-            Transport::IoxEvent | Transport::IoxFutex | Transport::IoxKeepAlive => {
+            Transport::Iox | Transport::IoxEvent | Transport::IoxKeepAlive => {
                 let (n, _) = runtime::node::create(&format!("latency-{}", std::process::id()))
                     .expect("node");
                 collector.iox = Some(
-                    TopicSubscriber::<ActuatorSample>::open_with(
+                    // Polled (every 10 ms): a woken collector would cost
+                    // the actuator a notification per sample.
+                    TopicSubscriber::<ActuatorSample>::open_polled(
                         &n,
                         &setup.cfg.pipeline.instance,
                         512,
-                        setup.cfg.pipeline.wake.into(),
                     )
                     .expect("sub"),
                 );

@@ -5,12 +5,13 @@ use services::runtime;
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 pub enum Transport {
-    /// (a) iceoryx2, event wake-ups: the real processes, default config.
+    /// (a) the real processes with the configuration as given (the
+    /// default: futex doorbell wake-ups, priorities falling along the chain).
+    Iox,
+    /// (b) the same with iceoryx2's event service for the wake-ups
+    /// (`pipeline.wake = "event"`).
     IoxEvent,
-    /// (b) the real processes with `pipeline.wake = "futex"`.
-    IoxFutex,
-    /// (b) the real processes, event wake-ups, the pipeline core kept busy
-    /// by a SCHED_IDLE spinner.
+    /// (a) with the pipeline core kept busy by a SCHED_IDLE spinner.
     IoxKeepAlive,
     /// (c) UNIX domain sockets.
     Uds,
@@ -24,9 +25,9 @@ pub enum Transport {
 impl Transport {
     fn label(self) -> &'static str {
         match self {
-            Transport::IoxEvent => "(a) iceoryx2, event wake-ups",
-            Transport::IoxFutex => "(b) iceoryx2, futex doorbell wake-ups",
-            Transport::IoxKeepAlive => "(b) iceoryx2, events, core kept busy (SCHED_IDLE spinner)",
+            Transport::Iox => "(a) iceoryx2, the configuration",
+            Transport::IoxEvent => "(b) iceoryx2, event wake-ups",
+            Transport::IoxKeepAlive => "(a) iceoryx2, core kept busy (SCHED_IDLE spinner)",
             Transport::Uds => "(c) UNIX domain sockets",
             Transport::InProcess => "(d) function calls, one process",
             Transport::BareRelay => "(f) bare relay: shared-memory slot + futex",
@@ -34,8 +35,8 @@ impl Transport {
     }
     fn key(self) -> &'static str {
         match self {
+            Transport::Iox => "iox",
             Transport::IoxEvent => "iox-event",
-            Transport::IoxFutex => "iox-futex",
             Transport::IoxKeepAlive => "iox-keepalive",
             Transport::Uds => "uds",
             Transport::InProcess => "inproc",
@@ -44,15 +45,18 @@ impl Transport {
     }
 }
 
-/// Priorities falling along the chain on the pipeline's core: a woken
-/// consumer runs when its producer blocks, and a spinning consumer never
-/// holds off its producer.
-const CHAIN_BLOCK: &[&str] = &[
-    "processes.ingest.priority=84",
-    "processes.estimator.priority=83",
-    "processes.controller.priority=82",
-    "processes.actuator.priority=81",
+/// Equal priorities on the pipeline's core (the default before
+/// 2026-12-22): a woken consumer waits until its producer blocks anyway, but
+/// the order among the woken is the kernel's.
+const EQUAL_PRIORITIES: &[&str] = &[
+    "processes.ingest.priority=80",
+    "processes.estimator.priority=80",
+    "processes.controller.priority=80",
+    "processes.actuator.priority=80",
 ];
+/// Priorities falling along the chain (the default's; given again so the
+/// variant holds under a `--config` without them): a spinning consumer
+/// never holds off its producer.
 const CHAIN_SPIN_THEN_BLOCK: &[&str] = &[
     "processes.ingest.priority=84",
     "processes.estimator.priority=83",
@@ -127,7 +131,7 @@ impl Variant {
     /// The `--long` run: (a), pinned + FIFO, idle, for `--long-s` seconds.
     pub fn long_run() -> Variant {
         Variant {
-            transport: Transport::IoxEvent,
+            transport: Transport::Iox,
             realtime: true,
             hog: false,
             tweak: &[],
@@ -144,15 +148,15 @@ pub fn matrix(quick: bool) -> Vec<Variant> {
     for realtime in [true, false] {
         for hog in [false, true] {
             for transport in [
+                Transport::Iox,
                 Transport::IoxEvent,
-                Transport::IoxFutex,
                 Transport::IoxKeepAlive,
                 Transport::Uds,
                 Transport::InProcess,
                 Transport::BareRelay,
             ] {
                 // The quick run keeps the baselines to the headline cases.
-                if quick && transport != Transport::IoxEvent && (hog || !realtime) {
+                if quick && transport != Transport::Iox && (hog || !realtime) {
                     continue;
                 }
                 variants.push(Variant {
@@ -167,19 +171,19 @@ pub fn matrix(quick: bool) -> Vec<Variant> {
     }
     // pipeline.wait: the strategies need priorities that fall along the
     // chain on the shared core (the config refuses spin_then_block without);
-    // "block" under the same priorities separates their effect from the
-    // strategy's. "spin" needs a core per stage (five here with the
-    // stand-in autopilot): it runs only where the machine has them.
+    // "block" under equal priorities shows what the chain's order is worth.
+    // "spin" needs a core per stage (five here with the stand-in
+    // autopilot): it runs only where the machine has them.
     let spin_cores = runtime::rt::num_cpus_online() >= 5;
     for (tweak, name) in [
-        (CHAIN_BLOCK, "chain-block"),
+        (EQUAL_PRIORITIES, "equal-priorities"),
         (CHAIN_SPIN_THEN_BLOCK, "chain-spin_then_block"),
     ]
     .into_iter()
     .chain(spin_cores.then_some((SPIN_OWN_CORES, "spin-own-cores")))
     {
         variants.push(Variant {
-            transport: Transport::IoxEvent,
+            transport: Transport::Iox,
             realtime: true,
             hog: false,
             tweak,

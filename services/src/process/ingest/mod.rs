@@ -50,7 +50,7 @@ impl Source for IngestProcess {
             encoder: FrameEncoder::new(config.link.system_id, config.link.component_id),
             parser: FrameParser::new(),
             out,
-            commands: TopicSubscriber::open_with_buffer(node, &config.instance(), 128)
+            commands: TopicSubscriber::open_polled(node, &config.instance(), 128)
                 .map_err(CliError::runtime)?,
         })
     }
@@ -76,7 +76,6 @@ impl Source for IngestProcess {
     fn on_bytes(&mut self, link: &mut Link, bytes: &[u8], rx_ns: u64) {
         self.session.bytes(rx_ns);
         // The commands sent so far, before the outputs that answer them.
-        let _ = self.commands.drain_events();
         while let Ok(Some(a)) = self.commands.receive() {
             self.session.actuator(&a, rx_ns);
         }

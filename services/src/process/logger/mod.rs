@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use ipc_types::{
     ActuatorSample, AttitudeSample, ControlSample, ImuSample, ParamSample, RcSample,
-    TopicSubscriber, TruthSample,
+    TopicSubscriber, TruthSample, QUEUE_DEEPEST,
 };
 use serde::Serialize;
 
@@ -154,14 +154,14 @@ impl Inputs {
         node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
         instance: &str,
     ) -> Result<Self, ipc_types::TopicError> {
-        let rc_sub = TopicSubscriber::open(node, instance)?;
-        let att_sub = TopicSubscriber::open(node, instance)?;
-        let ctl_sub = TopicSubscriber::open(node, instance)?;
-        let act_sub = TopicSubscriber::open(node, instance)?;
-        let truth_sub = TopicSubscriber::open(node, instance)?;
-        let params_sub = TopicSubscriber::open(node, instance)?;
+        let rc_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
+        let att_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
+        let ctl_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
+        let act_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
+        let truth_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
+        let params_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
         // Last: the launcher takes a second IMU subscriber as "the logger is wired".
-        let imu_sub = TopicSubscriber::open(node, instance)?;
+        let imu_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
         Ok(Self {
             imu_sub,
             rc_sub,

@@ -49,14 +49,13 @@ impl Topics {
         let (node, _) = runtime::node::create(&format!("telemetry-{}", std::process::id()))
             .map_err(CliError::runtime)?;
         let rt = |e: ipc_types::TopicError| CliError::runtime(e);
-        let att_sub = TopicSubscriber::<AttitudeSample>::open_with_buffer(&node, &instance, 256)
-            .map_err(rt)?;
-        let ctl_sub = TopicSubscriber::<ControlSample>::open_with_buffer(&node, &instance, 256)
-            .map_err(rt)?;
-        let act_sub = TopicSubscriber::<ActuatorSample>::open_with_buffer(&node, &instance, 256)
-            .map_err(rt)?;
-        let imu_sub =
-            TopicSubscriber::<ImuSample>::open_with_buffer(&node, &instance, 4).map_err(rt)?;
+        let att_sub =
+            TopicSubscriber::<AttitudeSample>::open_polled(&node, &instance, 256).map_err(rt)?;
+        let ctl_sub =
+            TopicSubscriber::<ControlSample>::open_polled(&node, &instance, 256).map_err(rt)?;
+        let act_sub =
+            TopicSubscriber::<ActuatorSample>::open_polled(&node, &instance, 256).map_err(rt)?;
+        let imu_sub = TopicSubscriber::<ImuSample>::open_polled(&node, &instance, 4).map_err(rt)?;
         let params_pub = TopicPublisher::<ParamSample>::open(&node, &instance).map_err(rt)?;
         Ok(Self {
             params_pub,
