@@ -112,10 +112,15 @@ fn a_wait_strategy_that_would_starve_a_stage_is_refused() {
         Config::default_config()
             .with_overrides(&sets.iter().map(|s| s.to_string()).collect::<Vec<_>>())
     };
-    // The default placement: the four stages at one priority on core 1.
-    let err = with(&["pipeline.wait=\"spin_then_block\""])
-        .unwrap_err()
-        .to_string();
+    // The four stages at one priority on core 1.
+    let equal = [
+        "pipeline.wait=\"spin_then_block\"",
+        "processes.ingest.priority=80",
+        "processes.estimator.priority=80",
+        "processes.controller.priority=80",
+        "processes.actuator.priority=80",
+    ];
+    let err = with(&equal).unwrap_err().to_string();
     assert!(
         err.contains("pipeline.wait")
             && err.contains("processes.estimator.priority below processes.ingest.priority"),
@@ -130,6 +135,14 @@ fn a_wait_strategy_that_would_starve_a_stage_is_refused() {
     ];
     assert_eq!(
         with(&chain).unwrap().pipeline.wait,
+        WaitConfig::SpinThenBlock
+    );
+    // The default placement falls along the chain already.
+    assert_eq!(
+        with(&["pipeline.wait=\"spin_then_block\""])
+            .unwrap()
+            .pipeline
+            .wait,
         WaitConfig::SpinThenBlock
     );
     let err = with(&["pipeline.wait=\"spin\""]).unwrap_err().to_string();
