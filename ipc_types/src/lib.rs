@@ -7,6 +7,7 @@
 pub mod doorbell;
 pub mod graph;
 pub mod samples;
+pub mod subscriber;
 pub mod topics;
 
 pub use samples::*;

@@ -68,6 +68,26 @@ pub fn apply(placement: &ProcessPlacement) -> Applied {
     a
 }
 
+/// Returns the calling thread to normal scheduling on every online core: a
+/// helper thread of a real-time process (it inherits SCHED_FIFO and the
+/// pinning) that does blocking work off the pipeline. Best effort.
+pub fn leave_real_time() {
+    use thread_priority::*;
+    let _ = set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(ThreadPriorityValue::try_from(0u8).unwrap_or_default()),
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    );
+    // SAFETY: a zeroed cpu_set_t filled by CPU_SET, passed with its size.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        for cpu in 0..num_cpus_online().min(libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(cpu, &mut set);
+        }
+        libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set);
+    }
+}
+
 pub fn num_cpus_online() -> usize {
     // SAFETY: sysconf takes no pointers.
     let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };

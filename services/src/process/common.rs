@@ -39,43 +39,120 @@ impl ProcessArgs {
 
 /// Writes a process's counters as JSON via a temporary file and rename, so a
 /// reader never sees half a file.
+///
+/// The file is written by a thread of its own at normal priority, on any
+/// core: creating, writing and renaming a file can block in the file system
+/// for milliseconds (a journal commit), and a stage at SCHED_FIFO on the
+/// pipeline's core that did it inline read the IMU frame after its deadline
+/// once a second or so (the latency report's "link late"). The stage thread
+/// only serialises and hands the text over; a periodic write still pending
+/// is skipped, the final one ([`write`](Self::write)) waits for its turn, and
+/// dropping the `StatusFile` waits until the last text is on disk.
 pub struct StatusFile {
     path: Option<PathBuf>,
     last_write_ns: u64,
+    writer: Option<StatusWriter>,
+}
+
+struct StatusWriter {
+    tx: Option<std::sync::mpsc::SyncSender<String>>,
+    thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl StatusFile {
     pub fn new(path: Option<&Path>) -> Self {
+        let path = path.map(Path::to_path_buf);
+        let writer = path.clone().and_then(|p| {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<String>(1);
+            std::thread::Builder::new()
+                .name("status-writer".into())
+                .spawn(move || {
+                    crate::runtime::rt::leave_real_time();
+                    for text in rx {
+                        write_atomically(&p, &text);
+                    }
+                })
+                .ok()
+                .map(|thread| StatusWriter {
+                    tx: Some(tx),
+                    thread: Some(thread),
+                })
+        });
         Self {
-            path: path.map(Path::to_path_buf),
+            path,
             last_write_ns: 0,
+            writer,
         }
     }
 
-    /// Writes if a second has passed since the last write.
+    /// Writes if a second has passed since the last write (skipped while the
+    /// previous one is still being written).
     pub fn maybe_write<T: Serialize>(&mut self, now_ns: u64, status: &T) {
         if now_ns.saturating_sub(self.last_write_ns) >= 1_000_000_000 {
-            self.write(now_ns, status);
+            self.last_write_ns = now_ns;
+            let Some(text) = self.text(status) else {
+                return;
+            };
+            match self.writer.as_ref().and_then(|w| w.tx.as_ref()) {
+                Some(tx) => {
+                    let _ = tx.try_send(text);
+                }
+                None => self.write_here(&text),
+            }
         }
     }
 
+    /// Writes now (after any write still pending).
     pub fn write<T: Serialize>(&mut self, now_ns: u64, status: &T) {
         self.last_write_ns = now_ns;
-        let Some(path) = &self.path else { return };
-        let Ok(text) = serde_json::to_string_pretty(status) else {
+        let Some(text) = self.text(status) else {
             return;
         };
-        let tmp = path.with_extension("json.tmp");
-        // A full disk must not stop a flight process: the status is best
-        // effort. Owner-only (0600): it names the link, the peers and the
-        // counters of a flying vehicle.
-        let written = owner_only_file(&tmp).and_then(|mut f| {
-            use std::io::Write;
-            f.write_all(text.as_bytes())
-        });
-        if written.is_ok() {
-            let _ = std::fs::rename(&tmp, path);
+        match self.writer.as_ref().and_then(|w| w.tx.as_ref()) {
+            Some(tx) => {
+                if let Err(e) = tx.send(text) {
+                    // the writer thread is gone: write here
+                    self.write_here(&e.0);
+                }
+            }
+            None => self.write_here(&text),
         }
+    }
+
+    fn text<T: Serialize>(&self, status: &T) -> Option<String> {
+        self.path.as_ref()?;
+        serde_json::to_string_pretty(status).ok()
+    }
+
+    fn write_here(&self, text: &str) {
+        if let Some(p) = &self.path {
+            write_atomically(p, text);
+        }
+    }
+}
+
+impl Drop for StatusFile {
+    fn drop(&mut self) {
+        if let Some(w) = &mut self.writer {
+            drop(w.tx.take());
+            if let Some(t) = w.thread.take() {
+                let _ = t.join();
+            }
+        }
+    }
+}
+
+/// `text` into `path` via a temporary file and rename. A full disk must not
+/// stop a flight process: the status is best effort. Owner-only (0600): it
+/// names the link, the peers and the counters of a flying vehicle.
+fn write_atomically(path: &Path, text: &str) {
+    let tmp = path.with_extension("json.tmp");
+    let written = owner_only_file(&tmp).and_then(|mut f| {
+        use std::io::Write;
+        f.write_all(text.as_bytes())
+    });
+    if written.is_ok() {
+        let _ = std::fs::rename(&tmp, path);
     }
 }
 
