@@ -45,17 +45,22 @@ impl ProcessArgs {
 /// for milliseconds (a journal commit), and a stage at SCHED_FIFO on the
 /// pipeline's core that did it inline read the IMU frame after its deadline
 /// once a second or so (the latency report's "link late"). The stage thread
-/// only serialises and hands the text over; a periodic write still pending
-/// is skipped, the final one ([`write`](Self::write)) waits for its turn, and
-/// dropping the `StatusFile` waits until the last text is on disk.
+/// only serialises and hands the text over ([`maybe_write`](Self::maybe_write),
+/// [`write_later`](Self::write_later): skipped while the previous one is
+/// still being written); [`write`](Self::write) returns once the text is on
+/// disk (start-up, exit).
 pub struct StatusFile {
     path: Option<PathBuf>,
     last_write_ns: u64,
     writer: Option<StatusWriter>,
 }
 
+/// A text to write, and whether the writer says when it is done.
+type StatusText = (String, bool);
+
 struct StatusWriter {
-    tx: Option<std::sync::mpsc::SyncSender<String>>,
+    tx: Option<std::sync::mpsc::SyncSender<StatusText>>,
+    done: std::sync::mpsc::Receiver<()>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -63,18 +68,23 @@ impl StatusFile {
     pub fn new(path: Option<&Path>) -> Self {
         let path = path.map(Path::to_path_buf);
         let writer = path.clone().and_then(|p| {
-            let (tx, rx) = std::sync::mpsc::sync_channel::<String>(1);
+            let (tx, rx) = std::sync::mpsc::sync_channel::<StatusText>(1);
+            let (done_tx, done) = std::sync::mpsc::channel();
             std::thread::Builder::new()
                 .name("status-writer".into())
                 .spawn(move || {
                     crate::runtime::rt::leave_real_time();
-                    for text in rx {
+                    for (text, ack) in rx {
                         write_atomically(&p, &text);
+                        if ack {
+                            let _ = done_tx.send(());
+                        }
                     }
                 })
                 .ok()
                 .map(|thread| StatusWriter {
                     tx: Some(tx),
+                    done,
                     thread: Some(thread),
                 })
         });
@@ -85,37 +95,44 @@ impl StatusFile {
         }
     }
 
-    /// Writes if a second has passed since the last write (skipped while the
-    /// previous one is still being written).
+    /// [`write_later`](Self::write_later) if a second has passed since the
+    /// last write.
     pub fn maybe_write<T: Serialize>(&mut self, now_ns: u64, status: &T) {
         if now_ns.saturating_sub(self.last_write_ns) >= 1_000_000_000 {
-            self.last_write_ns = now_ns;
-            let Some(text) = self.text(status) else {
-                return;
-            };
-            match self.writer.as_ref().and_then(|w| w.tx.as_ref()) {
-                Some(tx) => {
-                    let _ = tx.try_send(text);
-                }
-                None => self.write_here(&text),
-            }
+            self.write_later(now_ns, status);
         }
     }
 
-    /// Writes now (after any write still pending).
-    pub fn write<T: Serialize>(&mut self, now_ns: u64, status: &T) {
+    /// Hands the status to the writer thread without waiting (skipped while
+    /// the previous one is still being written).
+    pub fn write_later<T: Serialize>(&mut self, now_ns: u64, status: &T) {
         self.last_write_ns = now_ns;
         let Some(text) = self.text(status) else {
             return;
         };
         match self.writer.as_ref().and_then(|w| w.tx.as_ref()) {
             Some(tx) => {
-                if let Err(e) = tx.send(text) {
-                    // the writer thread is gone: write here
-                    self.write_here(&e.0);
-                }
+                let _ = tx.try_send((text, false));
             }
             None => self.write_here(&text),
+        }
+    }
+
+    /// Writes now: returns once the text is on disk.
+    pub fn write<T: Serialize>(&mut self, now_ns: u64, status: &T) {
+        self.last_write_ns = now_ns;
+        let Some(text) = self.text(status) else {
+            return;
+        };
+        match &self.writer {
+            Some(StatusWriter {
+                tx: Some(tx), done, ..
+            }) => {
+                if tx.send((text, true)).is_ok() {
+                    let _ = done.recv();
+                }
+            }
+            _ => self.write_here(&text),
         }
     }
 
@@ -194,6 +211,24 @@ mod tests {
         let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode, 0o600, "{mode:o}");
         assert_eq!(read_status(&path).unwrap()["n"], 3);
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn a_status_handed_to_the_writer_is_on_disk_after_a_write_or_the_drop() {
+        let dir = std::env::temp_dir().join(format!("quad-status-bg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("y.status.json");
+        let mut f = StatusFile::new(Some(&path));
+        for n in 0..50 {
+            f.write_later(n, &serde_json::json!({ "n": n }));
+        }
+        // the final write comes after every pending one
+        f.write(50, &serde_json::json!({ "n": 50 }));
+        assert_eq!(read_status(&path).unwrap()["n"], 50);
+        f.write_later(51, &serde_json::json!({ "n": 51 }));
+        drop(f);
+        assert_eq!(read_status(&path).unwrap()["n"], 51);
         let _ = std::fs::remove_dir_all(dir);
     }
 }

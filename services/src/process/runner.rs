@@ -436,7 +436,7 @@ pub fn run_source<S: Source>(args: &ProcessArgs) -> Result<(), CliError> {
             let now = monotonic_ns();
             let due = stage.before_read(&mut link, now);
             if due.write_status {
-                status_file.write(now, stage.status());
+                status_file.write_later(now, stage.status());
             }
             if due.reconnect.is_some() {
                 break due.reconnect;
