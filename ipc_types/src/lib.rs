@@ -13,7 +13,7 @@ pub mod topics;
 pub use samples::*;
 pub use topics::{
     connections, service_name, validate_instance, Topic, TopicError, TopicPublisher, TopicSample,
-    TopicSettings, TopicSubscriber, Wake, WakeMode, QUEUE_DEEPEST,
+    TopicSettings, TopicSubscriber, Wake, WakeMode, QUEUE_DEEPEST, QUIET_POLLS,
 };
 
 /// Nanoseconds of `CLOCK_MONOTONIC`: the clock every trace field uses. All

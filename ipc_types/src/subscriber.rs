@@ -1,6 +1,7 @@
 //! The receiving end of a topic: a subscriber woken by the topic's event or
 //! doorbell (a stage's wake-up input) or polled (every other reader).
 
+use core::cell::Cell;
 use core::time::Duration;
 
 use iceoryx2::port::listener::Listener;
@@ -30,14 +31,39 @@ pub struct Wake {
 /// datagram to every listener of the event service, so a listener that
 /// nobody waits on (a logger's, a side input's) would cost the publishing
 /// stage a `sendto` per sample on the 1 kHz path.
+///
+/// A polled subscriber reads the topic's doorbell sequence (rung by every
+/// publish) before it asks iceoryx2: a side input that has not changed since
+/// its queue was last found empty costs one shared cache line instead of
+/// iceoryx2's receive (its connection and queue structures, cold after the
+/// 1 ms between cycles: ~6 µs a hop of the pipeline's latency here, measured
+/// by the latency harness with the side-input polls removed).
 pub struct TopicSubscriber<T: TopicSample> {
     service: String,
     subscriber: Subscriber<ipc::Service, T, ()>,
     /// `None` for a polled subscriber.
     listener: Option<Listener<ipc::Service>>,
-    /// Set in [`WakeMode::Futex`].
+    /// Set in [`WakeMode::Futex`], and for a polled subscriber where the
+    /// doorbell opens.
     bell: Option<Doorbell>,
+    /// Polled subscribers only: what [`receive`](Self::receive) may skip.
+    quiet: Option<QuietGate>,
 }
+
+/// When a polled receive can answer "nothing new" without iceoryx2: the
+/// queue was found empty after the doorbell read `seq`, and the doorbell
+/// still reads `seq`. A publisher sends before it rings, so a sample sent
+/// after that read has changed the sequence. Every [`QUIET_POLLS`]-th poll
+/// asks iceoryx2 anyway (history handed over by a publisher's connection
+/// update rings no bell; a bell file replaced under a reader).
+#[derive(Default)]
+struct QuietGate {
+    empty_at_seq: Cell<Option<u32>>,
+    skipped: Cell<u32>,
+}
+
+/// Polls a [`QuietGate`] may answer before iceoryx2 is asked again.
+pub const QUIET_POLLS: u32 = 100;
 
 impl<T: TopicSample> TopicSubscriber<T> {
     /// Opens a woken subscriber with the topic's default queue length.
@@ -103,17 +129,21 @@ impl<T: TopicSample> TopicSubscriber<T> {
             ),
         };
         let bell = match wake {
-            None | Some(WakeMode::Event) => None,
+            // best effort: without it every poll asks iceoryx2
+            None => Doorbell::open(&service).ok(),
+            Some(WakeMode::Event) => None,
             Some(WakeMode::Futex) => Some(
                 Doorbell::open(&service)
                     .map_err(|e| ipc_err(&service, "cannot open the doorbell", e))?,
             ),
         };
+        let quiet = (wake.is_none() && bell.is_some()).then(QuietGate::default);
         Ok(Self {
             service,
             subscriber,
             listener,
             bell,
+            quiet,
         })
     }
 
@@ -138,6 +168,13 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// the next wait, since a notification drained late may belong to a
     /// sample still queued.
     pub fn wait_readable(&self, timeout: Duration) -> Result<(), TopicError> {
+        let Some(listener) = &self.listener else {
+            return Err(TopicError::Ipc {
+                service: self.service.clone(),
+                what: "wait on a polled subscriber",
+                detail: "it was opened with open_polled, which has no listener".into(),
+            });
+        };
         if let Some(bell) = &self.bell {
             let seen = bell.seq();
             if !self.has_samples()? {
@@ -151,13 +188,6 @@ impl<T: TopicSample> TopicSubscriber<T> {
         // "wait forever" (a deadline already due blocked until the next
         // sample). ppoll on the listener's descriptor has a high-resolution
         // timer.
-        let Some(listener) = &self.listener else {
-            return Err(TopicError::Ipc {
-                service: self.service.clone(),
-                what: "wait on a polled subscriber",
-                detail: "it was opened with open_polled, which has no listener".into(),
-            });
-        };
         if timeout >= Duration::from_micros(1) {
             use iceoryx2::prelude::FileDescriptorBased;
             // SAFETY: the descriptor stays open as long as the listener.
@@ -204,6 +234,22 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// The oldest queued sample, copied out; `Ok(None)` when the queue is empty.
     /// A sample with another layout version is an error (and is consumed).
     pub fn receive(&self) -> Result<Option<T>, TopicError> {
+        let (Some(gate), Some(bell)) = (&self.quiet, &self.bell) else {
+            return self.receive_now();
+        };
+        let seq = bell.seq();
+        if gate.empty_at_seq.get() == Some(seq) && gate.skipped.get() < QUIET_POLLS {
+            gate.skipped.set(gate.skipped.get() + 1);
+            return Ok(None);
+        }
+        let got = self.receive_now();
+        let empty = matches!(got, Ok(None));
+        gate.empty_at_seq.set(empty.then_some(seq));
+        gate.skipped.set(0);
+        got
+    }
+
+    fn receive_now(&self) -> Result<Option<T>, TopicError> {
         match self
             .subscriber
             .receive()

@@ -19,7 +19,7 @@ use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 
 use crate::doorbell::Doorbell;
 use crate::samples::*;
-pub use crate::subscriber::{TopicSubscriber, Wake};
+pub use crate::subscriber::{TopicSubscriber, Wake, QUIET_POLLS};
 
 /// How a subscriber is woken when a sample is published.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -534,16 +534,21 @@ impl<T: TopicSample> TopicPublisher<T> {
         Ok(delivered)
     }
 
-    /// Sends without waking anyone (for busy-polling readers).
+    /// Sends without the iceoryx2 event (for polled readers): only the
+    /// doorbell's sequence moves, which tells a polled reader to look.
     pub fn publish_silent(&self, value: &T) -> Result<usize, TopicError> {
         let sample = self
             .publisher
             .loan_uninit()
             .map_err(|e| ipc_err(&self.service, "loan failed", e))?;
-        sample
+        let delivered = sample
             .write_payload(*value)
             .send()
-            .map_err(|e| ipc_err(&self.service, "send failed", e))
+            .map_err(|e| ipc_err(&self.service, "send failed", e))?;
+        if let Some(b) = &self.bell {
+            b.ring();
+        }
+        Ok(delivered)
     }
 
     pub fn service(&self) -> &str {

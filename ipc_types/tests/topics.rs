@@ -128,3 +128,50 @@ fn instance_names_are_checked() {
         assert!(matches!(err, TopicError::BadInstance(_)), "{err}");
     }
 }
+
+#[test]
+fn a_polled_subscriber_sees_every_sample_and_skips_iceoryx2_only_while_nothing_changed() {
+    let node = node();
+    let inst = instance("polled");
+    let sub = TopicSubscriber::<ParamSample>::open_polled(&node, &inst, 8).unwrap();
+    let publ = TopicPublisher::<ParamSample>::open_with(&node, &inst, WakeMode::Futex).unwrap();
+    let param = |revision| ParamSample {
+        layout_version: LAYOUT_VERSION,
+        revision,
+        ..ParamSample::default()
+    };
+    assert!(
+        sub.wait(Duration::from_millis(1)).is_err(),
+        "never waited on"
+    );
+    assert_eq!(sub.receive().unwrap(), None);
+    // a burst: every sample of it, though the bell moved once per sample
+    for r in 1..=3 {
+        publ.publish(&param(r)).unwrap();
+    }
+    let got: Vec<u64> = std::iter::from_fn(|| sub.receive().unwrap())
+        .map(|p| p.revision)
+        .collect();
+    assert_eq!(got, [1, 2, 3]);
+    // nothing new: answered from the doorbell, for as long as it stays quiet
+    for _ in 0..3 * QUIET_POLLS {
+        assert_eq!(sub.receive().unwrap(), None);
+    }
+    // a sample sent without the iceoryx2 event still moves the bell
+    publ.publish_silent(&param(4)).unwrap();
+    assert_eq!(
+        sub.latest().unwrap().map(|(p, n)| (p.revision, n)),
+        Some((4, 0))
+    );
+    // a sample queued without a ring (history handed over on a connection
+    // update) is found within QUIET_POLLS polls
+    let late = TopicSubscriber::<ParamSample>::open_polled(&node, &inst, 8).unwrap();
+    assert_eq!(late.receive().unwrap(), None);
+    publ.update_connections().unwrap();
+    let polls = (0..=QUIET_POLLS).position(|_| late.receive().unwrap().is_some());
+    assert_eq!(
+        polls,
+        Some(QUIET_POLLS as usize),
+        "the history, at the first poll that asks iceoryx2"
+    );
+}

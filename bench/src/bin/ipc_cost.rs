@@ -69,9 +69,16 @@ fn main() {
         .expect("param publisher");
     let param_sub =
         TopicSubscriber::<ParamSample>::open_with_buffer(&node, &instance, 4).expect("param sub");
-    row("latest() on an empty polled topic", &mut || {
+    row("latest() on an empty topic, iceoryx2 asked", &mut || {
         std::hint::black_box(param_sub.latest().ok());
     });
+    let polled = TopicSubscriber::<ParamSample>::open_polled(&node, &instance, 4).expect("polled");
+    row(
+        "latest() on an unchanged polled topic (doorbell)",
+        &mut || {
+            std::hint::black_box(polled.latest().ok());
+        },
+    );
     row("has_samples() on an empty topic", &mut || {
         std::hint::black_box(param_sub.has_samples().ok());
     });
