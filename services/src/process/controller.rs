@@ -19,9 +19,9 @@ use crate::stages::controller::{
 
 pub struct ControllerProcess {
     stage: ControllerStage,
-    /// RC frames are not a wake-up source: ingest publishes them without a
-    /// notification, so reading them is a shared-memory read (no listener
-    /// drain: 1.3 µs warm, 2.3 µs cold per cycle, `ipc_cost`).
+    /// RC frames are not a wake-up source: ingest publishes them without
+    /// the iceoryx2 event, and a cycle without a new frame reads only the
+    /// topic's doorbell (0.6 µs cold instead of 1.9, `ipc_cost`).
     rc: TopicSubscriber<RcSample>,
     /// Live parameters: polled (a shared-memory read), never waited on.
     params: TopicSubscriber<ParamSample>,
