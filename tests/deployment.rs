@@ -807,7 +807,9 @@ fn readback_warns_then_fails_safe_when_the_outputs_differ_from_the_commands() {
     let mut child = Group::spawn(
         Command::new(quadctl())
             // The actuator's hold and ramp run on the wall clock, which a
-            // lockstep flight outruns: a short ramp reaches DISARMED in time.
+            // lockstep flight outruns (10× real time and more: the 4 s of
+            // flight after the failsafe took under 0.3 s once): a short hold
+            // and ramp reach DISARMED in time.
             .args([
                 "fly",
                 "--lockstep",
@@ -819,7 +821,8 @@ fn readback_warns_then_fails_safe_when_the_outputs_differ_from_the_commands() {
                 "--duration-s",
                 "7",
             ])
-            .args(["--set", "actuator.ramp_down_s=0.2"])
+            .args(["--set", "actuator.ramp_down_s=0.05"])
+            .args(["--set", "actuator.hold_ms=20"])
             .current_dir(&dir)
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
