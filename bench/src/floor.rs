@@ -47,6 +47,12 @@ pub struct StallDetector {
 impl StallDetector {
     /// `priority` > 0 asks for SCHED_FIFO (as cyclictest -p does).
     pub fn start(core: Option<usize>, priority: u8) -> StallDetector {
+        Self::start_at(core, priority, monotonic_ns() + 1_000_000)
+    }
+
+    /// As [`start`](Self::start), its first wake-up at `first_ns` (then one
+    /// per ms on that grid).
+    pub fn start_at(core: Option<usize>, priority: u8, first_ns: u64) -> StallDetector {
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
         let handle = std::thread::spawn(move || {
@@ -59,7 +65,7 @@ impl StallDetector {
             let mut cycles = 0u64;
             let mut lost = 0u64;
             let period = 1_000_000u64;
-            let mut next = monotonic_ns() + period;
+            let mut next = first_ns;
             while !s.load(Ordering::Relaxed) {
                 sleep_until(next);
                 let now = monotonic_ns();

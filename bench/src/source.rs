@@ -33,10 +33,11 @@ pub fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("bounds")
 }
 
-/// Runs until `stop`; returns the measurements.
-pub fn run(pty: &Pty, rate_hz: f64, stop: Arc<AtomicBool>) -> SourceResult {
+/// Runs until `stop`, its first frame due at `first_ns` (monotonic); returns
+/// the measurements.
+pub fn run(pty: &Pty, rate_hz: f64, first_ns: u64, stop: Arc<AtomicBool>) -> SourceResult {
     let period_ns = (1e9 / rate_hz) as u64;
-    let mut ticker = Ticker::new(period_ns);
+    let mut ticker = Ticker::starting_at(period_ns, first_ns);
     let mut enc = FrameEncoder::new(1, 1);
     let mut parser = FrameParser::new();
     let mut res = SourceResult {

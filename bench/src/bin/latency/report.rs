@@ -124,6 +124,25 @@ fn machine_floor(s: &mut String, floor: &Floor, runs: &Runs) {
         fl.max() as f64 / 1e3,
         fl.len()
     );
+    // The pipeline core's own detector, in the default configuration's windows.
+    for r in runs.results.iter().chain(runs.long).filter(|r| {
+        let v = &r.variant;
+        v.transport == Transport::Iox && v.tweak.is_empty() && !v.hog
+    }) {
+        if let Some(c) = &r.core_floor {
+            let l = &c.latency;
+            let _ = writeln!(
+                s,
+                "{}: the pipeline core's detector (FIFO 99, half a period off the IMU grid): wake-up latency p50 {:.1} µs, p99 {:.1}, max {:.1} µs over {} cycles, {} stalls over 1 ms.\n",
+                r.variant.label(),
+                us(l, 0.5),
+                us(l, 0.99),
+                l.max() as f64 / 1e3,
+                l.len(),
+                c.stalls.len()
+            );
+        }
+    }
     for f in runs
         .results
         .iter()
@@ -353,7 +372,7 @@ fn floor_targets(s: &mut String, a: &RunResult, fl: &Histogram<u64>) {
     let unexplained = a.over_deadline - a.over_deadline_in_stall + g.pipeline + g.unknown;
     let _ = writeln!(
         s,
-        "- no missed 1 kHz deadline not explained by a machine stall: {} commands over 1 ms, {} of them during a measured stall; {} estimator deadlines passed without an IMU sample: the stand-in autopilot wrote it late {} ({} in a stall the detector measured), the pty delivered it late {}, the pipeline had it {}, next sample missing {} — {}",
+        "- no missed 1 kHz deadline not explained by a machine stall: {} commands over 1 ms, {} of them during a stall measured on core 0 or the pipeline's core; {} estimator deadlines passed without an IMU sample: the stand-in autopilot wrote it late {} ({} in a stall the detector measured), the pty delivered it late {}, the pipeline had it {}, next sample missing {} — {}",
         a.over_deadline,
         a.over_deadline_in_stall,
         g.total(),

@@ -46,6 +46,8 @@ pub struct RunResult {
     pub cpu_pct: f64,
     pub switches_per_s: f64,
     pub floor: Floor,
+    /// The stall detector on the pipeline's core (pinned real-time runs).
+    pub core_floor: Option<Floor>,
 }
 
 fn exe_dir() -> PathBuf {
@@ -130,7 +132,7 @@ pub fn run_variant(base: &Config, v: Variant, seconds: f64, dir: &Path) -> RunRe
     // Let the processes come up and wire themselves.
     std::thread::sleep(Duration::from_millis(700));
     let load = Load::start(base, &v, &setup);
-    let window = measure(&v, &setup, &pipeline, &collector, seconds);
+    let window = measure(&v, &setup, &pipeline, &collector, seconds, load.grid_ns);
     let source = load.stop();
     pipeline.stop(&setup);
     let watchdog = Watchdog::new(&setup.cfg);
@@ -299,6 +301,8 @@ fn spawn_inproc(setup: &Setup, children: &mut Children) {
 /// What runs next to the pipeline while it is measured: the 1 kHz source,
 /// the CPU hog and the keep-alive spinner.
 struct Load {
+    /// When the source's first frame was due: its frames follow on a 1 ms grid.
+    grid_ns: u64,
     stop: Arc<AtomicBool>,
     source: JoinHandle<SourceResult>,
     hog: Option<Hog>,
@@ -322,11 +326,13 @@ impl Load {
             .then(|| KeepAlive::start(setup.cfg.processes.estimator.core.max(0) as usize));
         let s2 = stop.clone();
         let p2 = setup.pty.clone();
+        let grid_ns = monotonic_ns() + 5_000_000;
         let source = std::thread::spawn(move || {
             let _ = runtime::rt::apply(&src_placement);
-            source::run(&p2, 1000.0, s2)
+            source::run(&p2, 1000.0, grid_ns, s2)
         });
         Load {
+            grid_ns,
             stop,
             source,
             hog,
@@ -353,6 +359,7 @@ struct Window {
     before: Vec<Option<ProcSample>>,
     after: Vec<Option<ProcSample>>,
     floor: Floor,
+    core_floor: Option<Floor>,
     estimator_missed: Option<u64>,
 }
 
@@ -365,6 +372,7 @@ fn measure(
     pipeline: &Pipeline,
     collector: &Collector,
     seconds: f64,
+    grid_ns: u64,
 ) -> Window {
     // Warm-up: the first second (initialisation, page faults) is not measured.
     std::thread::sleep(Duration::from_millis(1000));
@@ -375,6 +383,17 @@ fn measure(
     let pids = pipeline.pids();
     let before: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
     let detector = StallDetector::start(Some(0), if v.realtime { 90 } else { 0 });
+    // A stall of the pipeline's own core (its vCPU not running) is invisible
+    // from core 0: a detector there too, above the stages (FIFO 99) and half
+    // a period off the IMU grid, where the pipeline is idle, so it neither
+    // delays a cycle nor is delayed by one.
+    let core = setup.cfg.processes.estimator.core;
+    let core_detector = (v.realtime && core >= 0).then(|| {
+        let now = monotonic_ns();
+        let period = 1_000_000;
+        let k = now.saturating_sub(grid_ns) / period + 2;
+        StallDetector::start_at(Some(core as usize), 99, grid_ns + k * period + period / 2)
+    });
     let t0 = monotonic_ns();
     let until = t0 + (seconds * 1e9) as u64;
     while monotonic_ns() < until {
@@ -384,6 +403,7 @@ fn measure(
     let wall = (monotonic_ns() - t0) as f64 / 1e9;
     let after: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
     let floor = detector.stop();
+    let core_floor = core_detector.map(StallDetector::stop);
     std::thread::sleep(Duration::from_millis(50));
     collector.drain(&mut samples);
     let missed1 = read_estimator_missed(&setup.estimator_status());
@@ -394,6 +414,7 @@ fn measure(
         before,
         after,
         floor,
+        core_floor,
         estimator_missed: match (missed0, missed1) {
             (Some(a), Some(b)) => Some(b.saturating_sub(a)),
             _ => None,
@@ -456,6 +477,7 @@ impl Latencies {
         samples: &mut [ActuatorSample],
         t0: u64,
         floor: &Floor,
+        core_floor: Option<&Floor>,
         watchdog: &Watchdog,
     ) -> Latencies {
         let mut l = Latencies {
@@ -494,7 +516,10 @@ impl Latencies {
             let _ = l.ready.record(e.saturating_sub(a.write_ns as u64).max(1));
             if e > period {
                 l.over += 1;
-                if floor.stalled_during(t.rx_ns, t.hop_ns[hop::ACTUATOR], period) {
+                let (from, to) = (t.rx_ns, t.hop_ns[hop::ACTUATOR]);
+                if floor.stalled_during(from, to, period)
+                    || core_floor.is_some_and(|c| c.stalled_during(from, to, period))
+                {
                     l.over_stall += 1;
                 }
             }
@@ -553,7 +578,13 @@ impl Gaps {
 
 fn collect(v: Variant, mut w: Window, src_res: SourceResult, watchdog: Watchdog) -> RunResult {
     let (cpu, switches) = cpu_and_switches(&w.before, &w.after);
-    let l = Latencies::of(&mut w.samples, w.t0, &w.floor, &watchdog);
+    let l = Latencies::of(
+        &mut w.samples,
+        w.t0,
+        &w.floor,
+        w.core_floor.as_ref(),
+        &watchdog,
+    );
     RunResult {
         variant: v,
         e2e: l.e2e,
@@ -571,6 +602,7 @@ fn collect(v: Variant, mut w: Window, src_res: SourceResult, watchdog: Watchdog)
         cpu_pct: 100.0 * cpu / w.wall,
         switches_per_s: switches / w.wall,
         floor: w.floor,
+        core_floor: w.core_floor,
     }
 }
 
@@ -601,6 +633,23 @@ mod tests {
             *h += d;
         }
         p
+    }
+
+    #[test]
+    fn a_late_command_in_a_stall_of_the_pipeline_core_is_explained() {
+        let watchdog = Watchdog::new(&Config::default_config());
+        // 2 ms from ingest to the link: over the 1 ms deadline
+        let mut late = command(100, 100.0, 0.01);
+        late.trace.hop_ns[hop::ACTUATOR] = late.trace.rx_ns + 2 * MS;
+        let mut samples = vec![late];
+        let core = Floor {
+            stalls: vec![(late.trace.rx_ns + MS / 2, late.trace.rx_ns + MS)],
+            ..floor()
+        };
+        let l = Latencies::of(&mut samples, 0, &floor(), None, &watchdog);
+        assert_eq!((l.over, l.over_stall), (1, 0), "core 0 saw nothing");
+        let l = Latencies::of(&mut samples, 0, &floor(), Some(&core), &watchdog);
+        assert_eq!((l.over, l.over_stall), (1, 1));
     }
 
     fn floor() -> Floor {
@@ -648,7 +697,7 @@ mod tests {
             s108,
         ];
         samples.reverse();
-        let l = Latencies::of(&mut samples, 0, &floor(), &watchdog);
+        let l = Latencies::of(&mut samples, 0, &floor(), None, &watchdog);
         assert_eq!(l.e2e.len(), 8, "one latency per IMU sample");
         assert_eq!(
             l.gaps,
