@@ -46,8 +46,9 @@ pub struct TopicSubscriber<T: TopicSample> {
     /// Set in [`WakeMode::Futex`], and for a polled subscriber where the
     /// doorbell opens.
     bell: Option<Doorbell>,
-    /// Polled subscribers only: what [`receive`](Self::receive) may skip.
-    quiet: Option<QuietGate>,
+    /// Used by polled subscribers with a doorbell: what
+    /// [`receive`](Self::receive) may skip.
+    quiet: QuietGate,
 }
 
 /// When a polled receive can answer "nothing new" without iceoryx2: the
@@ -137,13 +138,12 @@ impl<T: TopicSample> TopicSubscriber<T> {
                     .map_err(|e| ipc_err(&service, "cannot open the doorbell", e))?,
             ),
         };
-        let quiet = (wake.is_none() && bell.is_some()).then(QuietGate::default);
         Ok(Self {
             service,
             subscriber,
             listener,
             bell,
-            quiet,
+            quiet: QuietGate::default(),
         })
     }
 
@@ -234,9 +234,11 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// The oldest queued sample, copied out; `Ok(None)` when the queue is empty.
     /// A sample with another layout version is an error (and is consumed).
     pub fn receive(&self) -> Result<Option<T>, TopicError> {
-        let (Some(gate), Some(bell)) = (&self.quiet, &self.bell) else {
+        // a woken subscriber is asked directly
+        let (None, Some(bell)) = (&self.listener, &self.bell) else {
             return self.receive_now();
         };
+        let gate = &self.quiet;
         let seq = bell.seq();
         if gate.empty_at_seq.get() == Some(seq) && gate.skipped.get() < QUIET_POLLS {
             gate.skipped.set(gate.skipped.get() + 1);

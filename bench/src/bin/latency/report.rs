@@ -125,7 +125,7 @@ fn machine_floor(s: &mut String, floor: &Floor, runs: &Runs) {
         fl.len()
     );
     // The pipeline core's own detector, in the default configuration's windows.
-    for r in runs.results.iter().chain(runs.long).filter(|r| {
+    for r in runs.rows().filter(|r| {
         let v = &r.variant;
         v.transport == Transport::Iox && v.tweak.is_empty() && !v.hog
     }) {
