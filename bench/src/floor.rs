@@ -1,8 +1,8 @@
 //! The machine's own timing floor, measured in the same run as the
 //! pipeline: `cyclictest` (rt-tests) where installed, and always a
-//! built-in stall detector — a 1 kHz absolute-deadline timer thread that
-//! records its wake-up lateness and the time windows of machine stalls, so
-//! each missed deadline of the pipeline can be attributed to a stall of the
+//! built-in stall detector — an absolute-deadline timer thread that records
+//! its wake-up lateness and the time windows of machine stalls, so each
+//! missed deadline of the pipeline can be attributed to a stall of the
 //! machine (the host pausing this VM) or to the pipeline itself.
 
 use std::process::Command;
@@ -14,27 +14,53 @@ use hdrhistogram::Histogram;
 use services::runtime::monotonic_ns;
 use services::runtime::ticker::sleep_until;
 
-/// A wake-up later than this is a machine stall.
-pub const STALL_NS: u64 = 1_000_000;
+/// A wake-up later than this is a machine stall: a FIFO thread alone on
+/// its core is woken within 60 µs at p99 here, so 0.4 ms late is the core
+/// not running it.
+pub const STALL_NS: u64 = 400_000;
+
+/// The sampling period of the detectors that watch a measured window: a
+/// stall of `SAMPLE_NS + STALL_NS` = 0.9 ms or more delays at least one
+/// wake-up by `STALL_NS` whatever its phase, so every stall long enough to
+/// cost a 1 kHz deadline is recorded (at 1 ms sampling, a 1.2 ms stall could
+/// show as 0.2 ms late).
+pub const SAMPLE_NS: u64 = 500_000;
 
 #[derive(Debug, Clone)]
 pub struct Floor {
     /// Wake-up lateness of a 1 kHz timer, ns.
     pub latency: Histogram<u64>,
-    /// Stall windows (start, end), ns of CLOCK_MONOTONIC.
+    /// Stall windows (the late wake-up's deadline, its wake-up), ns of
+    /// CLOCK_MONOTONIC; the stall itself may have begun up to one
+    /// `period_ns` earlier (the detector's previous wake-up was on time).
     pub stalls: Vec<(u64, u64)>,
+    /// The detector's period (0: not a sampling detector, e.g. cyclictest's
+    /// histogram, which records no windows).
+    pub period_ns: u64,
     pub source: &'static str,
     pub cycles: u64,
-    /// Cycles lost inside stalls (each stall of d ms loses ~d cycles).
-    pub lost_cycles: u64,
 }
 
 impl Floor {
-    /// Whether [a, b] overlaps a recorded stall (with `margin_ns` around it).
-    pub fn stalled_during(&self, a: u64, b: u64, margin_ns: u64) -> bool {
+    /// The source and, for the built-in detector, its period.
+    pub fn describe(&self) -> String {
+        if self.period_ns == 0 {
+            self.source.to_string()
+        } else {
+            format!(
+                "{} (a wake-up every {} µs)",
+                self.source,
+                self.period_ns / 1000
+            )
+        }
+    }
+
+    /// Whether [a, b] overlaps a recorded stall, each widened by one
+    /// detector period before its late deadline (where it may have begun).
+    pub fn stalled_during(&self, a: u64, b: u64) -> bool {
         self.stalls
             .iter()
-            .any(|&(s, e)| a <= e + margin_ns && b + margin_ns >= s)
+            .any(|&(s, e)| a <= e && b + self.period_ns >= s)
     }
 }
 
@@ -45,14 +71,19 @@ pub struct StallDetector {
 }
 
 impl StallDetector {
-    /// `priority` > 0 asks for SCHED_FIFO (as cyclictest -p does).
+    /// A 1 kHz detector (cyclictest's `-i 1000`); `priority` > 0 asks for
+    /// SCHED_FIFO (as cyclictest -p does).
     pub fn start(core: Option<usize>, priority: u8) -> StallDetector {
-        Self::start_at(core, priority, monotonic_ns() + 1_000_000)
+        Self::start_at(core, priority, monotonic_ns() + 1_000_000, 1_000_000)
     }
 
-    /// As [`start`](Self::start), its first wake-up at `first_ns` (then one
-    /// per ms on that grid).
-    pub fn start_at(core: Option<usize>, priority: u8, first_ns: u64) -> StallDetector {
+    /// Its first wake-up at `first_ns`, then one per `period_ns` on that grid.
+    pub fn start_at(
+        core: Option<usize>,
+        priority: u8,
+        first_ns: u64,
+        period_ns: u64,
+    ) -> StallDetector {
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
         let handle = std::thread::spawn(move || {
@@ -63,8 +94,7 @@ impl StallDetector {
             let mut h = crate::source::histogram();
             let mut stalls = vec![];
             let mut cycles = 0u64;
-            let mut lost = 0u64;
-            let period = 1_000_000u64;
+            let period = period_ns.max(1);
             let mut next = first_ns;
             while !s.load(Ordering::Relaxed) {
                 sleep_until(next);
@@ -74,7 +104,6 @@ impl StallDetector {
                 cycles += 1;
                 if late > STALL_NS {
                     stalls.push((next, now));
-                    lost += late / period;
                 }
                 next += period;
                 if now >= next {
@@ -84,9 +113,9 @@ impl StallDetector {
             Floor {
                 latency: h,
                 stalls,
-                source: "built-in 1 kHz stall detector",
+                period_ns: period,
+                source: "built-in stall detector",
                 cycles,
-                lost_cycles: lost,
             }
         });
         StallDetector { stop, handle }
@@ -139,9 +168,9 @@ pub fn cyclictest(seconds: u64) -> Option<Floor> {
     Some(Floor {
         latency: h,
         stalls: vec![],
+        period_ns: 0,
         source: "cyclictest -S -m -p 80 -i 1000",
         cycles,
-        lost_cycles: 0,
     })
 }
 
@@ -214,5 +243,27 @@ impl Drop for KeepAlive {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stall_may_have_begun_one_period_before_its_late_deadline() {
+        let ms = 1_000_000;
+        let f = Floor {
+            latency: crate::source::histogram(),
+            // the wake-up due at 10 ms came at 10.5 ms
+            stalls: vec![(10 * ms, 10 * ms + ms / 2)],
+            period_ns: SAMPLE_NS,
+            source: "test",
+            cycles: 0,
+        };
+        assert!(f.stalled_during(9 * ms + 600_000, 9 * ms + 700_000));
+        assert!(f.stalled_during(10 * ms + 100_000, 12 * ms));
+        assert!(!f.stalled_during(9 * ms, 9 * ms + 400_000), "before");
+        assert!(!f.stalled_during(10 * ms + 600_000, 11 * ms), "after");
     }
 }

@@ -5,7 +5,7 @@
 use std::fmt::Write;
 use std::path::Path;
 
-use bench::floor::Floor;
+use bench::floor::{self, Floor};
 use hdrhistogram::Histogram;
 use ipc_types::hop;
 use services::config::Config;
@@ -116,7 +116,7 @@ fn machine_floor(s: &mut String, floor: &Floor, runs: &Runs) {
     let _ = writeln!(
         s,
         "{}: wake-up latency p50 {:.1} µs, p90 {:.1}, p99 {:.1}, p99.9 {:.1}, max {:.1} µs over {} cycles.\n",
-        floor.source,
+        floor.describe(),
         us(fl, 0.5),
         us(fl, 0.9),
         us(fl, 0.99),
@@ -133,13 +133,15 @@ fn machine_floor(s: &mut String, floor: &Floor, runs: &Runs) {
             let l = &c.latency;
             let _ = writeln!(
                 s,
-                "{}: the pipeline core's detector (FIFO 99, half a period off the IMU grid): wake-up latency p50 {:.1} µs, p99 {:.1}, max {:.1} µs over {} cycles, {} stalls over 1 ms.\n",
+                "{}: the pipeline core's detector (FIFO 99, every {} µs, a quarter of the IMU period off its grid): wake-up latency p50 {:.1} µs, p99 {:.1}, max {:.1} µs over {} cycles, {} stalls (a wake-up over {} µs late).\n",
                 r.variant.label(),
+                c.period_ns / 1000,
                 us(l, 0.5),
                 us(l, 0.99),
                 l.max() as f64 / 1e3,
                 l.len(),
-                c.stalls.len()
+                c.stalls.len(),
+                floor::STALL_NS / 1000
             );
         }
     }
@@ -289,7 +291,7 @@ fn per_hop_vs_relay(s: &mut String, runs: &Runs) {
 fn missed_deadlines(s: &mut String, runs: &Runs) {
     let _ = writeln!(
         s,
-        "\n## Estimator deadlines passed without an IMU sample\n\nAt each, the estimator publishes a prediction carrying the last sample's trace; those outputs are not in the latency tables above. Each is put where the next IMU sample was at the deadline: not yet written by the stand-in autopilot (its tick late: a stall of its core, core 0, where the stall detector runs), written but not yet read by ingest (the pty's transit or ingest's wake-up), or read by ingest already (the pipeline's own delay).\n"
+        "\n## Estimator deadlines passed without an IMU sample\n\nAt each, the estimator publishes a prediction carrying the last sample's trace; those outputs are not in the latency tables above. Each is put where the next IMU sample was at the deadline (its command's trace, or else, where the controller took a newer sample of a burst, the trace of the estimator's output for it on the attitude topic; \"next sample missing\": in neither): not yet written by the stand-in autopilot (its tick late: a stall of its core, core 0, where the stall detector runs), written but not yet read by ingest (the pty's transit or ingest's wake-up), or read by ingest already (the pipeline's own delay).\n"
     );
     let _ = writeln!(
         s,

@@ -11,13 +11,13 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use bench::floor::{Floor, Hog, KeepAlive, StallDetector};
+use bench::floor::{self, Floor, Hog, KeepAlive, StallDetector};
 use bench::procstat::ProcSample;
 use bench::relay;
 use bench::source::{self, histogram, SourceResult};
 use bench::variants::{from_bytes, Sockets};
 use hdrhistogram::Histogram;
-use ipc_types::{hop, ActuatorSample, TopicSubscriber};
+use ipc_types::{hop, ActuatorSample, AttitudeSample, TopicSubscriber, Trace};
 use services::config::Config;
 use services::link::pty::Pty;
 use services::runtime::{self, monotonic_ns};
@@ -176,17 +176,34 @@ impl Setup {
 }
 
 /// Where the actuator's samples arrive: the collector socket (the
-/// baselines) and the actuator topic (the real processes).
+/// baselines) and the actuator topic (the real processes); with the real
+/// processes also the attitude topic, where every IMU sample the estimator
+/// integrated shows up (the controller takes only the newest of a burst).
 struct Collector {
     socket: UnixDatagram,
     iox: Option<TopicSubscriber<ActuatorSample>>,
+    attitude: Option<TopicSubscriber<AttitudeSample>>,
+}
+
+/// What a window collected: the actuator's samples, and the traces of the
+/// estimator's outputs (real processes only).
+#[derive(Default)]
+struct Collected {
+    commands: Vec<ActuatorSample>,
+    attitudes: Vec<Trace>,
 }
 
 impl Collector {
-    fn drain(&self, res: &mut Vec<ActuatorSample>) {
+    fn drain(&self, into: &mut Collected) {
+        let res = &mut into.commands;
         if let Some(sub) = &self.iox {
             while let Ok(Some(a)) = sub.receive() {
                 res.push(a);
+            }
+        }
+        if let Some(sub) = &self.attitude {
+            while let Ok(Some(a)) = sub.receive() {
+                into.attitudes.push(a.trace);
             }
         }
         let mut buf = [0u8; 512];
@@ -212,7 +229,11 @@ impl Pipeline {
         let mut children = Children(vec![]);
         let socket = UnixDatagram::bind(setup.socks.path("collector")).expect("collector");
         socket.set_nonblocking(true).expect("nonblocking");
-        let mut collector = Collector { socket, iox: None };
+        let mut collector = Collector {
+            socket,
+            iox: None,
+            attitude: None,
+        };
         let mut node: Option<Box<dyn Any>> = None;
         match v.transport {
             Transport::Iox | Transport::IoxEvent | Transport::IoxKeepAlive => {
@@ -222,6 +243,14 @@ impl Pipeline {
                     // Polled (every 10 ms): a woken collector would cost
                     // the actuator a notification per sample.
                     TopicSubscriber::<ActuatorSample>::open_polled(
+                        &n,
+                        &setup.cfg.pipeline.instance,
+                        512,
+                    )
+                    .expect("sub"),
+                );
+                collector.attitude = Some(
+                    TopicSubscriber::<AttitudeSample>::open_polled(
                         &n,
                         &setup.cfg.pipeline.instance,
                         512,
@@ -352,7 +381,7 @@ impl Load {
 
 /// What the measured window saw.
 struct Window {
-    samples: Vec<ActuatorSample>,
+    samples: Collected,
     /// The window's start (monotonic ns): samples received before are not counted.
     t0: u64,
     wall: f64,
@@ -376,24 +405,37 @@ fn measure(
 ) -> Window {
     // Warm-up: the first second (initialisation, page faults) is not measured.
     std::thread::sleep(Duration::from_millis(1000));
-    let mut samples: Vec<ActuatorSample> = Vec::with_capacity((seconds * 1100.0) as usize);
+    let n = (seconds * 1100.0) as usize;
+    let mut samples = Collected {
+        commands: Vec::with_capacity(n),
+        attitudes: Vec::with_capacity(if collector.attitude.is_some() { n } else { 0 }),
+    };
     collector.drain(&mut samples);
-    samples.clear();
+    samples.commands.clear();
+    samples.attitudes.clear();
     let missed0 = read_estimator_missed(&setup.estimator_status());
     let pids = pipeline.pids();
     let before: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
-    let detector = StallDetector::start(Some(0), if v.realtime { 90 } else { 0 });
-    // A stall of the pipeline's own core (its vCPU not running) is invisible
-    // from core 0: a detector there too, above the stages (FIFO 99) and half
-    // a period off the IMU grid, where the pipeline is idle, so it neither
-    // delays a cycle nor is delayed by one.
-    let core = setup.cfg.processes.estimator.core;
-    let core_detector = (v.realtime && core >= 0).then(|| {
-        let now = monotonic_ns();
+    // Both detectors sample every 0.5 ms (every stall that can cost a 1 kHz
+    // deadline is seen, `floor::SAMPLE_NS`), a quarter of the IMU period off
+    // its grid, where the source and the pipeline are idle: they neither
+    // delay a cycle nor are delayed by one.
+    let first = {
         let period = 1_000_000;
-        let k = now.saturating_sub(grid_ns) / period + 2;
-        StallDetector::start_at(Some(core as usize), 99, grid_ns + k * period + period / 2)
-    });
+        let k = monotonic_ns().saturating_sub(grid_ns) / period + 2;
+        grid_ns + k * period + period / 4
+    };
+    let detector = StallDetector::start_at(
+        Some(0),
+        if v.realtime { 90 } else { 0 },
+        first,
+        floor::SAMPLE_NS,
+    );
+    // A stall of the pipeline's own core (its vCPU not running) is invisible
+    // from core 0: a detector there too, above the stages (FIFO 99).
+    let core = setup.cfg.processes.estimator.core;
+    let core_detector = (v.realtime && core >= 0)
+        .then(|| StallDetector::start_at(Some(core as usize), 99, first, floor::SAMPLE_NS));
     let t0 = monotonic_ns();
     let until = t0 + (seconds * 1e9) as u64;
     while monotonic_ns() < until {
@@ -472,14 +514,20 @@ impl Latencies {
     /// Sorts `samples` by IMU sequence and records those received from `t0`
     /// on: per IMU sample the first command (by the estimator's stamp);
     /// later ones of the same sequence are the estimator's predictions,
-    /// attributed by `watchdog`'s deadline rule.
+    /// attributed by `watchdog`'s deadline rule, the late sample found among
+    /// the commands or else among `attitudes` (the estimator's outputs:
+    /// every sample it integrated, where the controller took the newest).
     fn of(
         samples: &mut [ActuatorSample],
+        attitudes: &mut Vec<Trace>,
         t0: u64,
         floor: &Floor,
         core_floor: Option<&Floor>,
         watchdog: &Watchdog,
     ) -> Latencies {
+        // One trace per IMU sample: its first output (later ones are predictions).
+        attitudes.sort_by_key(|t| (t.imu_seq, t.hop_ns[hop::ESTIMATOR]));
+        attitudes.dedup_by_key(|t| t.imu_seq);
         let mut l = Latencies {
             e2e: histogram(),
             ready: histogram(),
@@ -517,8 +565,8 @@ impl Latencies {
             if e > period {
                 l.over += 1;
                 let (from, to) = (t.rx_ns, t.hop_ns[hop::ACTUATOR]);
-                if floor.stalled_during(from, to, period)
-                    || core_floor.is_some_and(|c| c.stalled_during(from, to, period))
+                if floor.stalled_during(from, to)
+                    || core_floor.is_some_and(|c| c.stalled_during(from, to))
                 {
                     l.over_stall += 1;
                 }
@@ -531,7 +579,16 @@ impl Latencies {
                 }
             }
             if predictions > 0 {
-                l.gaps.add(a, next, predictions, floor, watchdog);
+                // Only the very next sample tells (one lost on the way is unknown).
+                let seq = t.imu_seq + 1;
+                let next = next
+                    .map(|n| n.trace)
+                    .filter(|n| n.imu_seq == seq)
+                    .or_else(|| {
+                        let i = attitudes.binary_search_by_key(&seq, |x| x.imu_seq).ok()?;
+                        Some(attitudes[i])
+                    });
+                l.gaps.add(a, next.as_ref(), predictions, floor, watchdog);
             }
         }
         l
@@ -549,26 +606,24 @@ impl Gaps {
     fn add(
         &mut self,
         a: &ActuatorSample,
-        next: Option<&ActuatorSample>,
+        next: Option<&Trace>,
         n: u64,
         floor: &Floor,
         watchdog: &Watchdog,
     ) {
         let mut w = *watchdog;
         w.arrived(a.trace.hop_ns[hop::ESTIMATOR]);
-        // Only the very next sample tells (one lost on the way is unknown).
-        let next = next.filter(|x| x.trace.imu_seq == a.trace.imu_seq + 1);
         let Some((deadline, next)) = w.deadline_ns().zip(next) else {
             self.unknown += n;
             return;
         };
-        let written_ns = next.trace.sensor_time_us * 1000;
+        let written_ns = next.sensor_time_us * 1000;
         if written_ns >= deadline {
             self.source_late += n;
-            if floor.stalled_during(a.trace.sensor_time_us * 1000, written_ns, 0) {
+            if floor.stalled_during(a.trace.sensor_time_us * 1000, written_ns) {
                 self.source_late_in_stall += n;
             }
-        } else if next.trace.rx_ns >= deadline {
+        } else if next.rx_ns >= deadline {
             self.link_late += n;
         } else {
             self.pipeline += n;
@@ -579,7 +634,8 @@ impl Gaps {
 fn collect(v: Variant, mut w: Window, src_res: SourceResult, watchdog: Watchdog) -> RunResult {
     let (cpu, switches) = cpu_and_switches(&w.before, &w.after);
     let l = Latencies::of(
-        &mut w.samples,
+        &mut w.samples.commands,
+        &mut w.samples.attitudes,
         w.t0,
         &w.floor,
         w.core_floor.as_ref(),
@@ -593,7 +649,7 @@ fn collect(v: Variant, mut w: Window, src_res: SourceResult, watchdog: Watchdog)
         hops: l.hops,
         round_trip: src_res.round_trip,
         jitter: l.jitter,
-        samples: w.samples.len() as u64,
+        samples: w.samples.commands.len() as u64,
         sent: src_res.imu_sent,
         over_deadline: l.over,
         over_deadline_in_stall: l.over_stall,
@@ -646,9 +702,16 @@ mod tests {
             stalls: vec![(late.trace.rx_ns + MS / 2, late.trace.rx_ns + MS)],
             ..floor()
         };
-        let l = Latencies::of(&mut samples, 0, &floor(), None, &watchdog);
+        let l = Latencies::of(&mut samples, &mut vec![], 0, &floor(), None, &watchdog);
         assert_eq!((l.over, l.over_stall), (1, 0), "core 0 saw nothing");
-        let l = Latencies::of(&mut samples, 0, &floor(), Some(&core), &watchdog);
+        let l = Latencies::of(
+            &mut samples,
+            &mut vec![],
+            0,
+            &floor(),
+            Some(&core),
+            &watchdog,
+        );
         assert_eq!((l.over, l.over_stall), (1, 1));
     }
 
@@ -656,9 +719,9 @@ mod tests {
         Floor {
             latency: histogram(),
             stalls: vec![],
+            period_ns: floor::SAMPLE_NS,
             source: "test",
             cycles: 0,
-            lost_cycles: 0,
         }
     }
 
@@ -680,6 +743,12 @@ mod tests {
         // 107 never came: the prediction after 106 cannot be placed
         let s106 = command(106, 111.0, 0.02);
         let s108 = command(108, 113.0, 0.02);
+        // 109's prediction: 110 was read 2.5 ms late (link) and has no
+        // command (the controller took 111, the newer one): the estimator's
+        // output places it
+        let s109 = command(109, 114.0, 0.02);
+        let s110 = command(110, 115.0, 2.5);
+        let s111 = command(111, 116.0, 1.6);
         let mut samples = vec![
             s100,
             s101,
@@ -695,16 +764,26 @@ mod tests {
             s106,
             prediction(&s106, 2.0),
             s108,
+            s109,
+            prediction(&s109, 2.0),
+            s111,
         ];
         samples.reverse();
-        let l = Latencies::of(&mut samples, 0, &floor(), None, &watchdog);
-        assert_eq!(l.e2e.len(), 8, "one latency per IMU sample");
+        // the estimator's outputs: 110 and 111, each with a prediction copy
+        let mut attitudes = vec![
+            prediction(&s111, 1.0).trace,
+            s111.trace,
+            s110.trace,
+            prediction(&s110, 1.0).trace,
+        ];
+        let l = Latencies::of(&mut samples, &mut attitudes, 0, &floor(), None, &watchdog);
+        assert_eq!(l.e2e.len(), 10, "one latency per IMU sample");
         assert_eq!(
             l.gaps,
             Gaps {
                 source_late: 2,
                 source_late_in_stall: 0,
-                link_late: 1,
+                link_late: 2,
                 pipeline: 1,
                 unknown: 1,
             }
