@@ -44,14 +44,14 @@ pub const GRAPH: &[Node] = &[
     Node {
         role: "estimator",
         wakes_on: WakeSource::Topic(Topic::Imu),
-        polls: &[Topic::Params, Topic::Control],
+        polls: &[Topic::Params, Topic::Airborne],
         writes: &[Topic::Attitude],
     },
     Node {
         role: "controller",
         wakes_on: WakeSource::Topic(Topic::Attitude),
         polls: &[Topic::Rc, Topic::Params, Topic::Actuator],
-        writes: &[Topic::Control],
+        writes: &[Topic::Control, Topic::Airborne],
     },
     Node {
         role: "actuator",

@@ -354,6 +354,26 @@ pub struct TruthSample {
     pub gyro_bias_rad_s: [f64; 3],
 }
 
+/// The controller's airborne flag for the estimator's rotor-drag model
+/// (armed, thrust above `controller.airborne_thrust_ratio` · m g, valid
+/// input: `control_flags::INTEGRATING`). Published when it changes and every
+/// [`AIRBORNE_REPEAT`] commands (a restarted estimator gets it within 0.1 s),
+/// so the estimator's read in a cycle where nothing changed is the topic's
+/// doorbell, not the command topic changing every cycle.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("quad.AirborneSample.v1")]
+pub struct AirborneSample {
+    pub layout_version: u32,
+    /// 1: airborne, 0: on the ground or disarmed.
+    pub airborne: u32,
+    /// The trace of the command that set it.
+    pub trace: Trace,
+}
+
+/// Commands between two repeats of an unchanged [`AirborneSample`].
+pub const AIRBORNE_REPEAT: u64 = 100;
+
 /// The live-tunable parameters (gains, limits, prefilter cutoffs, the
 /// controller kind), published by the telemetry process whenever a ground
 /// station changes one; the controller and the estimator apply each new

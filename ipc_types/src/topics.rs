@@ -57,10 +57,11 @@ pub enum Topic {
     Truth,
     Readback,
     Params,
+    Airborne,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 8] = [
+    pub const ALL: [Topic; 9] = [
         Topic::Imu,
         Topic::Rc,
         Topic::Attitude,
@@ -69,6 +70,7 @@ impl Topic {
         Topic::Truth,
         Topic::Readback,
         Topic::Params,
+        Topic::Airborne,
     ];
 
     /// The last segment of the service name.
@@ -82,6 +84,7 @@ impl Topic {
             Topic::Truth => "truth",
             Topic::Readback => "readback",
             Topic::Params => "params",
+            Topic::Airborne => "airborne",
         }
     }
 
@@ -109,6 +112,8 @@ impl Topic {
             // Rare; history 1: a restarted controller or estimator gets the
             // current values at once.
             Topic::Params => TopicSettings::new(1, 16),
+            // A late estimator gets the current flag.
+            Topic::Airborne => TopicSettings::new(1, 4),
         }
     }
 }
@@ -303,6 +308,12 @@ topic_sample!(
         max_error_us,
         mismatched_motors
     ]
+);
+
+topic_sample!(
+    AirborneSample,
+    Topic::Airborne,
+    [layout_version, airborne, trace]
 );
 
 topic_sample!(

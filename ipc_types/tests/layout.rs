@@ -87,6 +87,11 @@ fn readback_sample_layout() {
 }
 
 #[test]
+fn airborne_sample_layout() {
+    pin!(AirborneSample, size 64, fp 0x10c61d7b75df073b, [layout_version @ 0, airborne @ 4, trace @ 8]);
+}
+
+#[test]
 fn param_sample_layout() {
     pin!(ParamSample, size 256, fp 0x372bd4d769a93e70, [
         layout_version @ 0, controller_kind @ 4, revision @ 8, publish_ns @ 16,

@@ -1,11 +1,13 @@
 //! The controller process: woken by each attitude sample, it takes the newest
 //! RC frame, runs the [`ControllerStage`] and publishes the command. Started
 //! while the actuator reports the vehicle armed (a restart in flight), it
-//! resumes armed ([`ResumeGate`]).
+//! resumes armed ([`ResumeGate`]). Its airborne flag goes back to the
+//! estimator on a topic of its own ([`AirborneOut`]).
 
 use iceoryx2::prelude::{ipc, Node};
 use ipc_types::{
-    hop, ActuatorSample, AttitudeSample, ControlSample, ParamSample, RcSample, TopicSubscriber,
+    control_flags, hop, ActuatorSample, AirborneSample, AttitudeSample, ControlSample, ParamSample,
+    RcSample, TopicPublisher, TopicSubscriber, AIRBORNE_REPEAT, LAYOUT_VERSION,
 };
 
 use super::common::{log, ProcessArgs};
@@ -30,6 +32,46 @@ pub struct ControllerProcess {
     resume: ResumeGate,
     notices: NoticeRepeat,
     status: ControllerStatus,
+    airborne: AirborneOut,
+}
+
+/// The airborne flag for the estimator: sent when it changes and every
+/// [`AIRBORNE_REPEAT`] commands, without the iceoryx2 event (the estimator
+/// polls it; only the doorbell moves).
+struct AirborneOut {
+    publisher: TopicPublisher<AirborneSample>,
+    sent: Option<bool>,
+    since_sent: u64,
+    failures: u64,
+}
+
+impl AirborneOut {
+    /// Before the command of `c` is published: in lockstep the estimator's
+    /// next sample then sees the flag this command set.
+    fn update(&mut self, c: &ControlSample) {
+        let airborne = c.flags & control_flags::INTEGRATING != 0;
+        self.since_sent += 1;
+        if self.sent == Some(airborne) && self.since_sent < AIRBORNE_REPEAT {
+            return;
+        }
+        let s = AirborneSample {
+            layout_version: LAYOUT_VERSION,
+            airborne: airborne as u32,
+            trace: c.trace,
+        };
+        match self.publisher.publish_silent(&s) {
+            Ok(_) => {
+                self.sent = Some(airborne);
+                self.since_sent = 0;
+            }
+            Err(e) => {
+                self.failures += 1;
+                if self.failures < 10 {
+                    log("controller", &e.to_string());
+                }
+            }
+        }
+    }
 }
 
 impl Stage for ControllerProcess {
@@ -50,6 +92,13 @@ impl Stage for ControllerProcess {
             stage: ControllerStage::new(config),
             notices: NoticeRepeat::default(),
             status: ControllerStatus::new(config),
+            airborne: AirborneOut {
+                publisher: TopicPublisher::open(node, &config.instance())
+                    .map_err(CliError::runtime)?,
+                sent: None,
+                since_sent: 0,
+                failures: 0,
+            },
         })
     }
 
@@ -74,6 +123,7 @@ impl Stage for ControllerProcess {
         }
         let mut out = self.stage.process(att, monotonic_ns());
         self.resume.apply(&mut out);
+        self.airborne.update(&out);
         let now = monotonic_ns();
         out.trace.hop_ns[hop::CONTROLLER] = now;
         // Rare: only when the notices change, or every 5 s while one stands.

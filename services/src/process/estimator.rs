@@ -7,7 +7,7 @@
 //! propagated on the last gyro, is published in its place.
 
 use iceoryx2::prelude::{ipc, Node};
-use ipc_types::{hop, AttitudeSample, ControlSample, ImuSample, ParamSample, TopicSubscriber};
+use ipc_types::{hop, AirborneSample, AttitudeSample, ImuSample, ParamSample, TopicSubscriber};
 use serde::Serialize;
 
 use super::common::ProcessArgs;
@@ -27,9 +27,10 @@ pub struct EstimatorProcess {
     /// Live observer gains: polled (a shared-memory read), never waited on.
     params: TopicSubscriber<ParamSample>,
     /// The controller's airborne flag (the rotor-drag model holds only in
-    /// flight): polled like the parameters. In lockstep the command of
+    /// flight): polled like the parameters; it changes rarely, so a cycle
+    /// reads only its doorbell. In lockstep the flag set by the command of
     /// sample k is out before sample k+1 exists.
-    control: TopicSubscriber<ControlSample>,
+    airborne: TopicSubscriber<AirborneSample>,
     watchdog: Watchdog,
     status: EstimatorStatus,
 }
@@ -47,7 +48,7 @@ impl Stage for EstimatorProcess {
         Ok(Self {
             stage: EstimatorStage::new(config).map_err(|e| CliError::Usage(e.to_string()))?,
             params: runner::open_polled(config, node, 4)?,
-            control: runner::open_polled(config, node, 4)?,
+            airborne: runner::open_polled(config, node, 4)?,
             watchdog: Watchdog::new(config),
             status: EstimatorStatus::default(),
         })
@@ -64,8 +65,10 @@ impl Stage for EstimatorProcess {
         runner::newest_params(&self.params, Self::ROLE, counters, |p| {
             stage.apply_params(p)
         });
-        if let Ok(Some((c, _))) = self.control.latest() {
-            self.stage.on_control(&c);
+        match self.airborne.latest() {
+            Ok(Some((a, _))) => self.stage.set_airborne(a.airborne != 0),
+            Ok(None) => {}
+            Err(e) => counters.receive_error(Self::ROLE, &e),
         }
     }
 

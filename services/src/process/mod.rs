@@ -90,7 +90,13 @@ mod tests {
             "{}",
             S::ROLE
         );
-        assert_eq!(n.writes, [<S::Output as TopicSample>::TOPIC], "{}", S::ROLE);
+        // the output first, side outputs after it
+        assert_eq!(
+            n.writes.first(),
+            Some(&<S::Output as TopicSample>::TOPIC),
+            "{}",
+            S::ROLE
+        );
     }
 
     #[test]
