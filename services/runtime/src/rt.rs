@@ -88,6 +88,32 @@ pub fn leave_real_time() {
     }
 }
 
+/// Holds a PM QoS CPU latency request of `us` µs for as long as this
+/// process lives: the kernel keeps every CPU out of idle states whose exit
+/// latency exceeds the smallest request held (`/dev/cpu_dma_latency`, the
+/// file cyclictest uses; the request ends when the descriptor closes, so a
+/// crashed process cannot leave it behind). Where there is no cpuidle
+/// driver (`/sys/devices/system/cpu/cpuidle/current_driver` = none, e.g. a
+/// VM that halts) it changes nothing.
+pub fn hold_cpu_wakeup_latency(us: u32) -> Result<(), String> {
+    use std::io::Write;
+    use std::sync::OnceLock;
+    static HELD: OnceLock<std::fs::File> = OnceLock::new();
+    const PATH: &str = "/dev/cpu_dma_latency";
+    let value = i32::try_from(us).map_err(|_| format!("{us} µs is out of range for {PATH}"))?;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(PATH)
+        .map_err(|e| {
+            format!("cannot open {PATH} ({e}): the CPUs may sleep deeply between cycles")
+        })?;
+    // The kernel takes the request as a binary s32 (or hex text).
+    f.write_all(&value.to_ne_bytes())
+        .map_err(|e| format!("cannot write {PATH} ({e})"))?;
+    HELD.set(f)
+        .map_err(|_| "a CPU wake-up latency request is already held".to_string())
+}
+
 pub fn num_cpus_online() -> usize {
     // SAFETY: sysconf takes no pointers.
     let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
@@ -107,5 +133,23 @@ pub fn realtime_permitted(priority: u8) -> bool {
         }
         let mut r: libc::rlimit = core::mem::zeroed();
         libc::getrlimit(libc::RLIMIT_RTPRIO, &mut r) == 0 && r.rlim_cur >= priority as libc::rlim_t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_cpu_wakeup_latency_request_is_held_or_refused_by_name() {
+        match super::hold_cpu_wakeup_latency(1000) {
+            // The device reads the smallest request held (binary s32).
+            Ok(()) => {
+                let b = std::fs::read("/dev/cpu_dma_latency").unwrap();
+                let v = i32::from_ne_bytes(b[..4].try_into().unwrap());
+                assert!((0..=1000).contains(&v), "request in force: {v} µs");
+                let again = super::hold_cpu_wakeup_latency(0).unwrap_err();
+                assert!(again.contains("already held"), "{again}");
+            }
+            Err(e) => assert!(e.contains("/dev/cpu_dma_latency"), "{e}"),
+        }
     }
 }

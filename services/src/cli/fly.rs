@@ -404,17 +404,28 @@ impl LiveFlight {
             }
         }
         // Every step publishes one truth sample and, once the pipeline answers,
-        // one attitude, control and actuator sample: fewer means the collector
-        // fell behind its queues and the summary lacks those samples.
+        // one attitude; the controller answers each attitude it takes (after
+        // a burst only the newest: its `skipped_samples`), the actuator each
+        // command. Fewer means the collector fell behind its queues and the
+        // summary lacks those samples.
         let truth_n = self.rec.truth.len();
-        for (what, n) in [
-            ("attitude", self.rec.attitude.len()),
-            ("control", self.rec.control.len()),
-            ("actuator", self.rec.actuator.len()),
+        let skipped = read_status(&start.status_path(Role::Controller))
+            .and_then(|st| st.get("skipped_samples")?.as_u64())
+            .unwrap_or(0) as usize;
+        if skipped > 0 {
+            notes.push(format!(
+                "controller skipped_samples: {skipped} (attitudes that came in a burst; it answered the newest)"
+            ));
+        }
+        let answered = truth_n.saturating_sub(skipped);
+        for (what, n, expected) in [
+            ("attitude", self.rec.attitude.len(), truth_n),
+            ("control", self.rec.control.len(), answered),
+            ("actuator", self.rec.actuator.len(), answered),
         ] {
-            if n + 2 < truth_n {
+            if n + 2 < expected {
                 notes.push(format!(
-                    "collector lost {what} samples: {n} of {truth_n} steps (summary incomplete)"
+                    "collector lost {what} samples: {n} of {expected} published (summary incomplete)"
                 ));
             }
         }

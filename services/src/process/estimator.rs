@@ -26,10 +26,8 @@ pub struct EstimatorProcess {
     stage: EstimatorStage,
     /// Live observer gains: polled (a shared-memory read), never waited on.
     params: TopicSubscriber<ParamSample>,
-    /// The controller's airborne flag (the rotor-drag model holds only in
-    /// flight): polled like the parameters; it changes rarely, so a cycle
-    /// reads only its doorbell. In lockstep the flag set by the command of
-    /// sample k is out before sample k+1 exists.
+    /// The controller's airborne flag (rotor drag holds only in flight): rare,
+    /// a cycle reads its doorbell. In lockstep command k's is out before sample k+1.
     airborne: TopicSubscriber<AirborneSample>,
     watchdog: Watchdog,
     status: EstimatorStatus,
@@ -65,11 +63,9 @@ impl Stage for EstimatorProcess {
         runner::newest_params(&self.params, Self::ROLE, counters, |p| {
             stage.apply_params(p)
         });
-        match self.airborne.latest() {
-            Ok(Some((a, _))) => self.stage.set_airborne(a.airborne != 0),
-            Ok(None) => {}
-            Err(e) => counters.receive_error(Self::ROLE, &e),
-        }
+        runner::newest(&self.airborne, Self::ROLE, counters, |a| {
+            stage.set_airborne(a.airborne != 0)
+        });
     }
 
     fn on_input(&mut self, imu: &ImuSample, _: usize) -> Option<AttitudeSample> {

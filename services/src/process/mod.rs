@@ -3,6 +3,7 @@
 //! `quadctl process <role>` (or its own binary) by the supervisor.
 
 pub mod actuator;
+pub mod airborne;
 pub mod common;
 pub mod controller;
 pub mod estimator;

@@ -89,6 +89,21 @@ pub fn each<T: TopicSample>(
     }
 }
 
+/// Hands the newest queued sample of a polled topic to `f`, if one came,
+/// counting failed reads.
+pub fn newest<T: TopicSample>(
+    sub: &TopicSubscriber<T>,
+    role: &str,
+    counters: &mut RunCounters,
+    f: impl FnOnce(&T),
+) {
+    match sub.latest() {
+        Ok(Some((s, _))) => f(&s),
+        Ok(None) => {}
+        Err(e) => counters.receive_error(role, &e),
+    }
+}
+
 /// Applies the newest live parameter set, if one is published: a new set
 /// applies from this cycle on ([`log_params`] says what became of it).
 pub fn newest_params<E: std::fmt::Display>(
@@ -271,6 +286,13 @@ pub fn start(
         .ok_or_else(|| CliError::Usage(format!("{role} has no [processes.{role}] section")))?;
     for w in runtime::rt::apply(placement).warnings {
         log(role, &w);
+    }
+    if let Ok(us) = u32::try_from(config.pipeline.cpu_wakeup_latency_us) {
+        if placement.priority > 0 {
+            if let Err(w) = runtime::rt::hold_cpu_wakeup_latency(us) {
+                log(role, &w);
+            }
+        }
     }
     let (node, removed) = runtime::node::create(&format!("{role}-{}", std::process::id()))
         .map_err(CliError::runtime)?;

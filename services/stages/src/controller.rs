@@ -403,6 +403,10 @@ pub struct ResumeGate {
 }
 
 impl ResumeGate {
+    /// What the controller logs when the gate resumed it armed.
+    pub const RESUMED: &'static str =
+        "resumed armed: the actuator reports the vehicle armed (restart in flight)";
+
     pub fn new(now_ns: u64) -> Self {
         Self {
             until_ns: now_ns + RESUME_WAIT_NS,

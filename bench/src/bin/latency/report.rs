@@ -444,6 +444,7 @@ fn wait_strategies(s: &mut String, results: &[RunResult]) {
             "equal-priorities" => "block, equal priorities",
             "chain-spin_then_block" => "spin_then_block, priorities falling along the chain",
             "spin-own-cores" => "spin, a core per stage",
+            "cpu-wakeup-latency-0" => "block, each stage holding a 0 µs CPU wake-up latency request (`pipeline.cpu_wakeup_latency_us = 0`, the companion's)",
             other => other,
         };
         let _ = writeln!(

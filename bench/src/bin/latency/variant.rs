@@ -64,6 +64,10 @@ const CHAIN_SPIN_THEN_BLOCK: &[&str] = &[
     "processes.actuator.priority=81",
     "pipeline.wait=\"spin_then_block\"",
 ];
+/// The default with a PM QoS request of 0 µs held by each stage: what the
+/// companion configuration asks for (on a machine without a cpuidle driver
+/// it should change nothing).
+const CPU_WAKEUP_0: &[&str] = &["pipeline.cpu_wakeup_latency_us=0"];
 const SPIN_OWN_CORES: &[&str] = &[
     "processes.ingest.core=1",
     "processes.estimator.core=2",
@@ -178,6 +182,7 @@ pub fn matrix(quick: bool) -> Vec<Variant> {
     for (tweak, name) in [
         (EQUAL_PRIORITIES, "equal-priorities"),
         (CHAIN_SPIN_THEN_BLOCK, "chain-spin_then_block"),
+        (CPU_WAKEUP_0, "cpu-wakeup-latency-0"),
     ]
     .into_iter()
     .chain(spin_cores.then_some((SPIN_OWN_CORES, "spin-own-cores")))

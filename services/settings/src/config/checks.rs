@@ -43,6 +43,12 @@ fn check_pipeline(c: &Config, v: &mut Checks) {
         1.0,
         0.25 * period_us,
     );
+    v.range(
+        "pipeline.cpu_wakeup_latency_us",
+        c.pipeline.cpu_wakeup_latency_us as f64,
+        -1.0,
+        2_000_000.0,
+    );
     for problem in wait_placement_problems(&c.pipeline, &c.processes) {
         v.fail("pipeline.wait", &problem);
     }

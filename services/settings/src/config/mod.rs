@@ -93,6 +93,9 @@ pub struct PipelineConfig {
     pub wait: WaitConfig,
     /// Half-width of the spin window of `spin_then_block`, µs.
     pub spin_window_us: f64,
+    /// The PM QoS CPU wake-up latency each real-time stage requests while
+    /// it runs (`/dev/cpu_dma_latency`), µs; -1: no request.
+    pub cpu_wakeup_latency_us: i32,
 }
 
 /// `pipeline.wait`.

@@ -159,6 +159,17 @@ fn a_wait_strategy_that_would_starve_a_stage_is_refused() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("pipeline.spin_window_us"), "{err}");
+    let err = with(&["pipeline.cpu_wakeup_latency_us=-2"])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("pipeline.cpu_wakeup_latency_us"), "{err}");
+    assert_eq!(
+        with(&["pipeline.cpu_wakeup_latency_us=0"])
+            .unwrap()
+            .pipeline
+            .cpu_wakeup_latency_us,
+        0
+    );
 }
 
 #[test]
