@@ -19,6 +19,7 @@
 //! and its `.hgrm` files and PNG in [`files`].
 
 mod files;
+mod paired;
 mod report;
 mod role;
 mod run;
@@ -100,6 +101,7 @@ fn harness(args: &Args) {
         run_variant(&base, Variant::long_run(), args.long_s, &dir)
     });
     let results = run_matrix(&base, variants, seconds, &dir);
+    let rounds = paired::run(&base, if args.quick { 3 } else { 8 }, seconds, &dir);
     if let Some(l) = &long {
         write_hgrm(&l.e2e, &dir.join(format!("{}.hgrm", l.variant.key())));
     }
@@ -107,7 +109,15 @@ fn harness(args: &Args) {
     if let Err(e) = plot(&results, &floor, &dir.join("latency.png")) {
         eprintln!("latency.png: {e}");
     }
-    let text = report(&results, &floor, &dir, seconds, long.as_ref(), &base);
+    let text = report(
+        &results,
+        &floor,
+        &dir,
+        seconds,
+        long.as_ref(),
+        &base,
+        &rounds,
+    );
     let _ = std::fs::remove_dir_all(dir.join("work"));
     println!("{text}");
     println!("report: {}", dir.join("report.md").display());

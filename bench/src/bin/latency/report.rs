@@ -11,6 +11,7 @@ use ipc_types::hop;
 use services::config::Config;
 use services::runtime;
 
+use crate::paired::{self, Round};
 use crate::run::RunResult;
 use crate::variant::Transport;
 
@@ -25,6 +26,8 @@ fn us(h: &Histogram<u64>, q: f64) -> f64 {
 struct Runs<'a> {
     results: &'a [RunResult],
     long: Option<&'a RunResult>,
+    /// (f), (a), (c) back to back: the verdict's ratios where present.
+    paired: &'a [Round],
 }
 
 impl<'a> Runs<'a> {
@@ -65,8 +68,13 @@ pub fn report(
     seconds: f64,
     long: Option<&RunResult>,
     base: &Config,
+    paired: &[Round],
 ) -> String {
-    let runs = Runs { results, long };
+    let runs = Runs {
+        results,
+        long,
+        paired,
+    };
     let mut s = String::new();
     header(&mut s, seconds, base);
     machine_floor(&mut s, floor, &runs);
@@ -75,6 +83,7 @@ pub fn report(
     per_hop(&mut s, &runs);
     per_hop_vs_relay(&mut s, &runs);
     missed_deadlines(&mut s, &runs);
+    paired::section(&mut s, paired);
     targets(&mut s, &runs, &floor.latency);
     wait_strategies(&mut s, results);
     the_link(&mut s);
@@ -343,9 +352,11 @@ fn targets(s: &mut String, runs: &Runs, fl: &Histogram<u64>) {
     let Some(a) = runs.long.or(a) else { return };
     floor_targets(s, a, fl);
     if let Some(c) = c {
-        socket_targets(s, a, c);
+        socket_targets(s, a, c, runs.relay_for(a), runs.paired.is_empty());
     }
-    if let Some(f) = runs.relay_for(a) {
+    if !runs.paired.is_empty() {
+        paired::targets(s, runs.paired);
+    } else if let Some(f) = runs.relay_for(a) {
         relay_targets(s, a, f);
     }
 }
@@ -394,13 +405,22 @@ fn floor_targets(s: &mut String, a: &RunResult, fl: &Histogram<u64>) {
 }
 
 /// Against (c), the socket baseline pinned and idle.
-fn socket_targets(s: &mut String, a: &RunResult, c: &RunResult) {
+fn socket_targets(
+    s: &mut String,
+    a: &RunResult,
+    c: &RunResult,
+    f: Option<&RunResult>,
+    ready_lines: bool,
+) {
     let r = us(&c.e2e, 0.99) / us(&a.e2e, 0.99);
     let _ = writeln!(
         s,
         "- end-to-end p99 ≥ 2× lower than the socket baseline: {r:.2}× — {}",
         pass(r >= 2.0)
     );
+    if !ready_lines {
+        return;
+    }
     let (r50, r99) = (
         us(&a.ready, 0.5) / us(&c.ready, 0.5),
         us(&a.ready, 0.99) / us(&c.ready, 0.99),
@@ -411,6 +431,15 @@ fn socket_targets(s: &mut String, a: &RunResult, c: &RunResult) {
         pass(r50 <= 0.6),
         pass(r99 <= 1.0)
     );
+    // What the target asks of the pipeline, measured against the floor.
+    if let Some(f) = f {
+        let _ = writeln!(
+            s,
+            "  (the bare relay's own ready, the machine's IPC floor, is {:.2}× the sockets' at p50 and {:.2}× at p99 in this run)",
+            us(&f.ready, 0.5) / us(&c.ready, 0.5),
+            us(&f.ready, 0.99) / us(&c.ready, 0.99)
+        );
+    }
 }
 
 /// Per hop against (f), the bare relay.

@@ -513,10 +513,11 @@ struct Latencies {
 impl Latencies {
     /// Sorts `samples` by IMU sequence and records those received from `t0`
     /// on: per IMU sample the first command (by the estimator's stamp);
-    /// later ones of the same sequence are the estimator's predictions,
-    /// attributed by `watchdog`'s deadline rule, the late sample found among
-    /// the commands or else among `attitudes` (the estimator's outputs:
-    /// every sample it integrated, where the controller took the newest).
+    /// later outputs of the same sequence are the estimator's predictions,
+    /// attributed by `watchdog`'s deadline rule. Where the harness read the
+    /// estimator's outputs (`attitudes`, the real processes) they are
+    /// counted there: the controller answers only the newest of a burst,
+    /// so a prediction or the late sample itself may have no command.
     fn of(
         samples: &mut [ActuatorSample],
         attitudes: &mut Vec<Trace>,
@@ -525,9 +526,6 @@ impl Latencies {
         core_floor: Option<&Floor>,
         watchdog: &Watchdog,
     ) -> Latencies {
-        // One trace per IMU sample: its first output (later ones are predictions).
-        attitudes.sort_by_key(|t| (t.imu_seq, t.hop_ns[hop::ESTIMATOR]));
-        attitudes.dedup_by_key(|t| t.imu_seq);
         let mut l = Latencies {
             e2e: histogram(),
             ready: histogram(),
@@ -578,17 +576,29 @@ impl Latencies {
                     let _ = l.jitter.record((d - period as i64).unsigned_abs().max(1));
                 }
             }
-            if predictions > 0 {
+        }
+        // (an IMU sample's first output, the predictions after it)
+        let outputs: Vec<(Trace, u64)> = if attitudes.is_empty() {
+            firsts.iter().map(|&(a, n)| (a.trace, n)).collect()
+        } else {
+            attitudes.sort_by_key(|t| (t.imu_seq, t.hop_ns[hop::ESTIMATOR]));
+            let mut g: Vec<(Trace, u64)> = Vec::with_capacity(attitudes.len());
+            for t in attitudes.iter().filter(|t| t.rx_ns >= t0) {
+                match g.last_mut() {
+                    Some((f, n)) if f.imu_seq == t.imu_seq => *n += 1,
+                    _ => g.push((*t, 0)),
+                }
+            }
+            g
+        };
+        for (k, (t, predictions)) in outputs.iter().enumerate() {
+            if *predictions > 0 {
                 // Only the very next sample tells (one lost on the way is unknown).
-                let seq = t.imu_seq + 1;
-                let next = next
-                    .map(|n| n.trace)
-                    .filter(|n| n.imu_seq == seq)
-                    .or_else(|| {
-                        let i = attitudes.binary_search_by_key(&seq, |x| x.imu_seq).ok()?;
-                        Some(attitudes[i])
-                    });
-                l.gaps.add(a, next.as_ref(), predictions, floor, watchdog);
+                let next = outputs
+                    .get(k + 1)
+                    .map(|(n, _)| n)
+                    .filter(|n| n.imu_seq == t.imu_seq + 1);
+                l.gaps.add(t, next, *predictions, floor, watchdog);
             }
         }
         l
@@ -603,16 +613,9 @@ impl Gaps {
     /// `n` predictions after sample `a`, `next` the sample after it: where
     /// was `next` when the first deadline passed (the estimator's grid
     /// restarts at its arrival, [`Watchdog::arrived`])?
-    fn add(
-        &mut self,
-        a: &ActuatorSample,
-        next: Option<&Trace>,
-        n: u64,
-        floor: &Floor,
-        watchdog: &Watchdog,
-    ) {
+    fn add(&mut self, a: &Trace, next: Option<&Trace>, n: u64, floor: &Floor, watchdog: &Watchdog) {
         let mut w = *watchdog;
-        w.arrived(a.trace.hop_ns[hop::ESTIMATOR]);
+        w.arrived(a.hop_ns[hop::ESTIMATOR]);
         let Some((deadline, next)) = w.deadline_ns().zip(next) else {
             self.unknown += n;
             return;
@@ -620,7 +623,7 @@ impl Gaps {
         let written_ns = next.sensor_time_us * 1000;
         if written_ns >= deadline {
             self.source_late += n;
-            if floor.stalled_during(a.trace.sensor_time_us * 1000, written_ns) {
+            if floor.stalled_during(a.sensor_time_us * 1000, written_ns) {
                 self.source_late_in_stall += n;
             }
         } else if next.rx_ns >= deadline {
@@ -749,6 +752,11 @@ mod tests {
         let s109 = command(109, 114.0, 0.02);
         let s110 = command(110, 115.0, 2.5);
         let s111 = command(111, 116.0, 1.6);
+        // 112's prediction has no command either (113, written 2 ms late by
+        // the source, came right after it): only the estimator's outputs
+        // count it
+        let s112 = command(112, 117.0, 0.02);
+        let s113 = command(113, 120.0, 0.02);
         let mut samples = vec![
             s100,
             s101,
@@ -767,25 +775,33 @@ mod tests {
             s109,
             prediction(&s109, 2.0),
             s111,
+            s112,
+            s113,
         ];
         samples.reverse();
-        // the estimator's outputs: 110 and 111, each with a prediction copy
-        let mut attitudes = vec![
-            prediction(&s111, 1.0).trace,
-            s111.trace,
-            s110.trace,
-            prediction(&s110, 1.0).trace,
-        ];
+        // the commands alone: 109's prediction cannot be placed, 112's is unseen
+        let l = Latencies::of(&mut samples, &mut vec![], 0, &floor(), None, &watchdog);
+        assert_eq!(l.e2e.len(), 12, "one latency per IMU sample");
+        let by_commands = Gaps {
+            source_late: 2,
+            source_late_in_stall: 0,
+            link_late: 1,
+            pipeline: 1,
+            unknown: 2,
+        };
+        assert_eq!(l.gaps, by_commands);
+        // the estimator's outputs: every command's, 110 and 112's prediction
+        let mut attitudes: Vec<Trace> = samples.iter().map(|a| a.trace).collect();
+        attitudes.extend([s110.trace, prediction(&s112, 2.0).trace]);
         let l = Latencies::of(&mut samples, &mut attitudes, 0, &floor(), None, &watchdog);
-        assert_eq!(l.e2e.len(), 10, "one latency per IMU sample");
+        assert_eq!(l.e2e.len(), 12);
         assert_eq!(
             l.gaps,
             Gaps {
-                source_late: 2,
-                source_late_in_stall: 0,
+                source_late: 3,
                 link_late: 2,
-                pipeline: 1,
                 unknown: 1,
+                ..by_commands
             }
         );
         // 104 (3 ms in the estimator) is a command over 1 ms; 103's 2.5 ms

@@ -1,0 +1,186 @@
+//! The verdict's comparisons in alternating rounds: (f) the bare relay, (a)
+//! the configuration and (c) the sockets, pinned and idle, one after the
+//! other, several times. On this shared VM the machine drifts over tens of
+//! seconds (the same relay measured twice, a minute apart: 11.3 then 7.6 µs
+//! per hop; (a) first and last in one run: 17.8 then 10.9 µs), so a ratio
+//! of two configurations measured minutes apart says more about when they
+//! ran than about them. Each round's ratio compares neighbours; the verdict
+//! takes the median over the rounds.
+
+use std::fmt::Write;
+use std::path::Path;
+
+use ipc_types::hop;
+use services::config::Config;
+
+use crate::run::{run_variant, RunResult};
+use crate::variant::{Transport, Variant};
+
+/// One round: (f), (a), (c), measured back to back.
+pub struct Round {
+    pub relay: RunResult,
+    pub pipeline: RunResult,
+    pub sockets: RunResult,
+}
+
+/// Round names (a variant's name is static; each round needs its own key:
+/// its services, slots and work folder).
+const NAMES: [&str; 8] = [
+    "paired-1", "paired-2", "paired-3", "paired-4", "paired-5", "paired-6", "paired-7", "paired-8",
+];
+
+/// `rounds` (at most 8) rounds of `seconds` per configuration.
+pub fn run(base: &Config, rounds: usize, seconds: f64, dir: &Path) -> Vec<Round> {
+    let variant = |transport, name| Variant {
+        transport,
+        realtime: true,
+        hog: false,
+        tweak: &[],
+        name,
+    };
+    NAMES
+        .iter()
+        .take(rounds)
+        .enumerate()
+        .map(|(k, &name)| {
+            eprintln!("paired round {} of {rounds}: (f), (a), (c)…", k + 1);
+            Round {
+                relay: run_variant(base, variant(Transport::BareRelay, name), seconds, dir),
+                pipeline: run_variant(base, variant(Transport::Iox, name), seconds, dir),
+                sockets: run_variant(base, variant(Transport::Uds, name), seconds, dir),
+            }
+        })
+        .collect()
+}
+
+fn p50_us(r: &RunResult, k: usize) -> f64 {
+    r.hops[k].value_at_quantile(0.5) as f64 / 1e3
+}
+
+fn ready_us(r: &RunResult, q: f64) -> f64 {
+    r.ready.value_at_quantile(q) as f64 / 1e3
+}
+
+/// The median of `v` (NaN when empty).
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+const HOPS: [(&str, usize); 3] = [
+    ("→ estimator", hop::ESTIMATOR),
+    ("→ controller", hop::CONTROLLER),
+    ("→ actuator sent", hop::ACTUATOR),
+];
+
+/// Per round: (a) ÷ (f) per hop, (a) ÷ (c) ready p50 and p99.
+fn ratios(r: &Round) -> ([f64; 3], f64, f64) {
+    let hops = HOPS.map(|(_, k)| p50_us(&r.pipeline, k) / p50_us(&r.relay, k));
+    (
+        hops,
+        ready_us(&r.pipeline, 0.5) / ready_us(&r.sockets, 0.5),
+        ready_us(&r.pipeline, 0.99) / ready_us(&r.sockets, 0.99),
+    )
+}
+
+/// The rounds' table.
+pub fn section(s: &mut String, rounds: &[Round]) {
+    if rounds.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## Paired rounds: (f), (a), (c) back to back, pinned, idle\n\nThe machine drifts over tens of seconds, so the verdict's ratios come from neighbours: each round measures the bare relay, the configuration and the sockets one after the other; the verdict takes each ratio's median over the rounds.\n\n| round | (f) per hop p50 µs | (a) per hop p50 µs | (a) ÷ (f) | ready p50 (f) / (a) / (c) µs | (a) ÷ (c) ready p50 / p99 | (f) ÷ (c) ready p50 |\n|---|---|---|---|---|---|---|"
+    );
+    for (k, r) in rounds.iter().enumerate() {
+        let (h, r50, r99) = ratios(r);
+        let per_hop = |x: &RunResult| {
+            HOPS.map(|(_, i)| format!("{:.1}", p50_us(x, i)))
+                .join(" / ")
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.2} / {:.2} / {:.2} | {:.1} / {:.1} / {:.1} | {:.2} / {:.2} | {:.2} |",
+            k + 1,
+            per_hop(&r.relay),
+            per_hop(&r.pipeline),
+            h[0],
+            h[1],
+            h[2],
+            ready_us(&r.relay, 0.5),
+            ready_us(&r.pipeline, 0.5),
+            ready_us(&r.sockets, 0.5),
+            r50,
+            r99,
+            ready_us(&r.relay, 0.5) / ready_us(&r.sockets, 0.5),
+        );
+    }
+}
+
+/// The verdict's per-hop and ready lines from the rounds' medians.
+pub fn targets(s: &mut String, rounds: &[Round]) {
+    let all: Vec<_> = rounds.iter().map(ratios).collect();
+    let range = |v: &[f64]| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        format!("{lo:.2}–{hi:.2}")
+    };
+    let r50: Vec<f64> = all.iter().map(|x| x.1).collect();
+    let r99: Vec<f64> = all.iter().map(|x| x.2).collect();
+    let floor: Vec<f64> = rounds
+        .iter()
+        .map(|r| ready_us(&r.relay, 0.5) / ready_us(&r.sockets, 0.5))
+        .collect();
+    let (m50, m99) = (median(r50.clone()), median(r99.clone()));
+    let _ = writeln!(
+        s,
+        "- ready p50 ≤ 0.6× the socket variant's (median of {} paired rounds): {m50:.2}× (rounds {}) — {}; ready p99 ≤ the socket variant's: {m99:.2}× (rounds {}) — {}\n  (the bare relay's own ready p50, the machine's IPC floor, is {:.2}× the sockets' in the same rounds)",
+        rounds.len(),
+        range(&r50),
+        pass(m50 <= 0.6),
+        range(&r99),
+        pass(m99 <= 1.0),
+        median(floor),
+    );
+    for (i, (name, _)) in HOPS.iter().enumerate() {
+        let v: Vec<f64> = all.iter().map(|x| x.0[i]).collect();
+        let m = median(v.clone());
+        let _ = writeln!(
+            s,
+            "- per hop p50 ≤ 1.5× the bare relay's, {name} (median of {} paired rounds): {m:.2}× (rounds {}) — {}",
+            rounds.len(),
+            range(&v),
+            pass(m <= 1.5)
+        );
+    }
+}
+
+fn pass(b: bool) -> &'static str {
+    if b {
+        "met"
+    } else {
+        "NOT met"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median;
+
+    #[test]
+    fn the_median_of_odd_and_even_counts_skips_nan() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert_eq!(median(vec![f64::NAN, 5.0]), 5.0);
+        assert!(median(vec![]).is_nan());
+    }
+}
