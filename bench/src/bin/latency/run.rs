@@ -520,7 +520,7 @@ impl Latencies {
     /// so a prediction or the late sample itself may have no command.
     fn of(
         samples: &mut [ActuatorSample],
-        attitudes: &mut Vec<Trace>,
+        attitudes: &mut [Trace],
         t0: u64,
         floor: &Floor,
         core_floor: Option<&Floor>,
@@ -549,7 +549,7 @@ impl Latencies {
                 _ => firsts.push((a, 0)),
             }
         }
-        for (k, &(a, predictions)) in firsts.iter().enumerate() {
+        for (k, &(a, _)) in firsts.iter().enumerate() {
             let t = &a.trace;
             let mut p = t.rx_ns;
             for (i, &h) in t.hop_ns.iter().enumerate() {
@@ -705,16 +705,9 @@ mod tests {
             stalls: vec![(late.trace.rx_ns + MS / 2, late.trace.rx_ns + MS)],
             ..floor()
         };
-        let l = Latencies::of(&mut samples, &mut vec![], 0, &floor(), None, &watchdog);
+        let l = Latencies::of(&mut samples, &mut [], 0, &floor(), None, &watchdog);
         assert_eq!((l.over, l.over_stall), (1, 0), "core 0 saw nothing");
-        let l = Latencies::of(
-            &mut samples,
-            &mut vec![],
-            0,
-            &floor(),
-            Some(&core),
-            &watchdog,
-        );
+        let l = Latencies::of(&mut samples, &mut [], 0, &floor(), Some(&core), &watchdog);
         assert_eq!((l.over, l.over_stall), (1, 1));
     }
 
@@ -780,7 +773,7 @@ mod tests {
         ];
         samples.reverse();
         // the commands alone: 109's prediction cannot be placed, 112's is unseen
-        let l = Latencies::of(&mut samples, &mut vec![], 0, &floor(), None, &watchdog);
+        let l = Latencies::of(&mut samples, &mut [], 0, &floor(), None, &watchdog);
         assert_eq!(l.e2e.len(), 12, "one latency per IMU sample");
         let by_commands = Gaps {
             source_late: 2,
