@@ -112,11 +112,9 @@ pub fn newest_params<E: std::fmt::Display>(
     counters: &mut RunCounters,
     apply: impl FnOnce(&ipc_types::ParamSample) -> Result<bool, E>,
 ) {
-    match sub.latest() {
-        Ok(Some((p, _))) => log_params(role, p.revision, apply(&p)),
-        Ok(None) => {}
-        Err(e) => counters.receive_error(role, &e),
-    }
+    newest(sub, role, counters, |p| {
+        log_params(role, p.revision, apply(p))
+    });
 }
 
 /// Logs what became of a live parameter set: applied or refused (nothing

@@ -13,6 +13,7 @@ use std::path::Path;
 use ipc_types::hop;
 use services::config::Config;
 
+use crate::report::{pass, us};
 use crate::run::{run_variant, RunResult};
 use crate::variant::{Transport, Variant};
 
@@ -54,11 +55,11 @@ pub fn run(base: &Config, rounds: usize, seconds: f64, dir: &Path) -> Vec<Round>
 }
 
 fn p50_us(r: &RunResult, k: usize) -> f64 {
-    r.hops[k].value_at_quantile(0.5) as f64 / 1e3
+    us(&r.hops[k], 0.5)
 }
 
 fn ready_us(r: &RunResult, q: f64) -> f64 {
-    r.ready.value_at_quantile(q) as f64 / 1e3
+    us(&r.ready, q)
 }
 
 /// The median of `v` (NaN when empty).
@@ -161,14 +162,6 @@ pub fn targets(s: &mut String, rounds: &[Round]) {
             range(&v),
             pass(m <= 1.5)
         );
-    }
-}
-
-fn pass(b: bool) -> &'static str {
-    if b {
-        "met"
-    } else {
-        "NOT met"
     }
 }
 

@@ -15,7 +15,7 @@ use crate::paired::{self, Round};
 use crate::run::RunResult;
 use crate::variant::Transport;
 
-fn us(h: &Histogram<u64>, q: f64) -> f64 {
+pub(crate) fn us(h: &Histogram<u64>, q: f64) -> f64 {
     if h.is_empty() {
         return f64::NAN;
     }
@@ -300,7 +300,7 @@ fn per_hop_vs_relay(s: &mut String, runs: &Runs) {
 fn missed_deadlines(s: &mut String, runs: &Runs) {
     let _ = writeln!(
         s,
-        "\n## Estimator deadlines passed without an IMU sample\n\nAt each, the estimator publishes a prediction carrying the last sample's trace; those outputs are not in the latency tables above. Each is put where the next IMU sample was at the deadline (its command's trace, or else, where the controller took a newer sample of a burst, the trace of the estimator's output for it on the attitude topic; \"next sample missing\": in neither): not yet written by the stand-in autopilot (its tick late: a stall of its core, core 0, where the stall detector runs), written but not yet read by ingest (the pty's transit or ingest's wake-up), or read by ingest already (the pipeline's own delay).\n"
+        "\n## Estimator deadlines passed without an IMU sample\n\nAt each, the estimator publishes a prediction carrying the last sample's trace; those outputs are not in the latency tables above. With the real processes they are counted from the estimator's outputs on the attitude topic (the controller answers only the newest of a burst, so a prediction or its late sample may have no command), with the baselines from the commands. Each is put where the next IMU sample was at the deadline (\"next sample missing\": not among them): not yet written by the stand-in autopilot (its tick late: a stall of its core, core 0, where the stall detector runs), written but not yet read by ingest (the pty's transit or ingest's wake-up), or read by ingest already (the pipeline's own delay).\n"
     );
     let _ = writeln!(
         s,
@@ -327,7 +327,7 @@ fn missed_deadlines(s: &mut String, runs: &Runs) {
     }
 }
 
-fn pass(b: bool) -> &'static str {
+pub(crate) fn pass(b: bool) -> &'static str {
     if b {
         "met"
     } else {
@@ -352,11 +352,16 @@ fn targets(s: &mut String, runs: &Runs, fl: &Histogram<u64>) {
     let Some(a) = runs.long.or(a) else { return };
     floor_targets(s, a, fl);
     if let Some(c) = c {
-        socket_targets(s, a, c, runs.relay_for(a), runs.paired.is_empty());
+        socket_targets(s, a, c);
     }
     if !runs.paired.is_empty() {
         paired::targets(s, runs.paired);
-    } else if let Some(f) = runs.relay_for(a) {
+        return;
+    }
+    if let Some(c) = c {
+        ready_targets(s, a, c, runs.relay_for(a));
+    }
+    if let Some(f) = runs.relay_for(a) {
         relay_targets(s, a, f);
     }
 }
@@ -405,22 +410,18 @@ fn floor_targets(s: &mut String, a: &RunResult, fl: &Histogram<u64>) {
 }
 
 /// Against (c), the socket baseline pinned and idle.
-fn socket_targets(
-    s: &mut String,
-    a: &RunResult,
-    c: &RunResult,
-    f: Option<&RunResult>,
-    ready_lines: bool,
-) {
+fn socket_targets(s: &mut String, a: &RunResult, c: &RunResult) {
     let r = us(&c.e2e, 0.99) / us(&a.e2e, 0.99);
     let _ = writeln!(
         s,
         "- end-to-end p99 ≥ 2× lower than the socket baseline: {r:.2}× — {}",
         pass(r >= 2.0)
     );
-    if !ready_lines {
-        return;
-    }
+}
+
+/// Ready against (c) from single rows (without paired rounds), with the
+/// relay's own ratio beside it.
+fn ready_targets(s: &mut String, a: &RunResult, c: &RunResult, f: Option<&RunResult>) {
     let (r50, r99) = (
         us(&a.ready, 0.5) / us(&c.ready, 0.5),
         us(&a.ready, 0.99) / us(&c.ready, 0.99),

@@ -239,24 +239,12 @@ impl Pipeline {
             Transport::Iox | Transport::IoxEvent | Transport::IoxKeepAlive => {
                 let (n, _) = runtime::node::create(&format!("latency-{}", std::process::id()))
                     .expect("node");
-                collector.iox = Some(
-                    // Polled (every 10 ms): a woken collector would cost
-                    // the actuator a notification per sample.
-                    TopicSubscriber::<ActuatorSample>::open_polled(
-                        &n,
-                        &setup.cfg.pipeline.instance,
-                        512,
-                    )
-                    .expect("sub"),
-                );
-                collector.attitude = Some(
-                    TopicSubscriber::<AttitudeSample>::open_polled(
-                        &n,
-                        &setup.cfg.pipeline.instance,
-                        512,
-                    )
-                    .expect("sub"),
-                );
+                // Polled (every 10 ms): a woken collector would cost the
+                // publisher a notification per sample.
+                let instance = &setup.cfg.pipeline.instance;
+                collector.iox = Some(TopicSubscriber::open_polled(&n, instance, 512).expect("sub"));
+                collector.attitude =
+                    Some(TopicSubscriber::open_polled(&n, instance, 512).expect("sub"));
                 node = Some(Box::new(n));
                 spawn_processes(setup, &mut children);
             }
