@@ -49,6 +49,10 @@ pub struct TopicSubscriber<T: TopicSample> {
     /// Used by polled subscribers with a doorbell: what
     /// [`receive`](Self::receive) may skip.
     quiet: QuietGate,
+    /// A woken subscriber with a doorbell: the sequence read before
+    /// [`wait_readable`](Self::wait_readable) last found the queue empty
+    /// (taken by [`latest`](Self::latest)).
+    empty_at_seq: Cell<Option<u32>>,
 }
 
 /// When a polled receive can answer "nothing new" without iceoryx2: the
@@ -144,12 +148,14 @@ impl<T: TopicSample> TopicSubscriber<T> {
             listener,
             bell,
             quiet: QuietGate::default(),
+            empty_at_seq: Cell::new(None),
         })
     }
 
-    /// Sleeps until a notification arrives or `timeout` passes; consumes all
-    /// pending notifications (a listener left with pending events would make
-    /// every later wait return at once).
+    /// Returns at once when a sample is queued, else sleeps until a
+    /// notification arrives or `timeout` passes; consumes all pending
+    /// notifications (a listener left with pending events would make every
+    /// later wait return at once).
     pub fn wait(&self, timeout: Duration) -> Result<Wake, TopicError> {
         self.wait_readable(timeout)?;
         if self.bell.is_some() {
@@ -161,12 +167,10 @@ impl<T: TopicSample> TopicSubscriber<T> {
         self.drain_events()
     }
 
-    /// Sleeps until a sample is queued or notified, or `timeout` passes,
-    /// without consuming the notifications: the caller handles the samples
-    /// first and calls [`drain_events`](Self::drain_events) after (off the
-    /// latency path), then checks [`has_samples`](Self::has_samples) before
-    /// the next wait, since a notification drained late may belong to a
-    /// sample still queued.
+    /// Returns at once when a sample is queued, else sleeps until one is
+    /// queued or notified, or `timeout` passes, without consuming the
+    /// notifications: the caller handles the samples first and calls
+    /// [`drain_events`](Self::drain_events) after (off the latency path).
     pub fn wait_readable(&self, timeout: Duration) -> Result<(), TopicError> {
         let Some(listener) = &self.listener else {
             return Err(TopicError::Ipc {
@@ -177,9 +181,16 @@ impl<T: TopicSample> TopicSubscriber<T> {
         };
         if let Some(bell) = &self.bell {
             let seen = bell.seq();
-            if !self.has_samples()? {
+            if self.has_samples()? {
+                self.empty_at_seq.set(None);
+            } else {
+                self.empty_at_seq.set(Some(seen));
                 bell.wait(seen, timeout);
             }
+            return Ok(());
+        }
+        // a notification drained late may belong to a sample still queued
+        if self.has_samples()? {
             return Ok(());
         }
         // Not the listener's own timed_wait: it hands the timeout to
@@ -274,7 +285,21 @@ impl<T: TopicSample> TopicSubscriber<T> {
 
     /// Drains the queue and returns the newest sample and how many older ones
     /// were skipped.
+    ///
+    /// After a [`wait_readable`](Self::wait_readable) that found the queue
+    /// empty, a doorbell moved by one ring since means one sample: it is
+    /// returned without asking iceoryx2 for a second (an empty receive on
+    /// the controller's path). A sample queued without a ring (history
+    /// handed over on connecting) stays queued, and the next
+    /// `wait_readable` returns at once for it.
     pub fn latest(&self) -> Result<Option<(T, usize)>, TopicError> {
+        let one_ring = match (self.empty_at_seq.take(), &self.bell, &self.listener) {
+            (Some(seen), Some(bell), Some(_)) => bell.seq() == seen.wrapping_add(1),
+            _ => false,
+        };
+        if one_ring {
+            return Ok(self.receive()?.map(|v| (v, 0)));
+        }
         let mut newest = None;
         let mut skipped = 0;
         while let Some(v) = self.receive()? {

@@ -175,3 +175,56 @@ fn a_polled_subscriber_sees_every_sample_and_skips_iceoryx2_only_while_nothing_c
         "the history, at the first poll that asks iceoryx2"
     );
 }
+
+#[test]
+fn a_woken_latest_after_one_ring_takes_one_and_leaves_nothing_behind() {
+    let node = node();
+    let inst = instance("onering");
+    let att = |seq: u64| {
+        let mut a = AttitudeSample {
+            layout_version: LAYOUT_VERSION,
+            ..AttitudeSample::default()
+        };
+        a.trace.imu_seq = seq;
+        a
+    };
+    let publ = TopicPublisher::<AttitudeSample>::open_with(&node, &inst, WakeMode::Futex).unwrap();
+    // history 1: a subscriber connecting now is handed sample 0 at the
+    // publisher's next send, without a ring of its own
+    publ.publish(&att(0)).unwrap();
+    let sub =
+        TopicSubscriber::<AttitudeSample>::open_with(&node, &inst, 4, WakeMode::Futex).unwrap();
+    let seq = |r: Option<(AttitudeSample, usize)>| r.map(|(a, skipped)| (a.trace.imu_seq, skipped));
+    // The wait finds the queue empty (and times out); what is published
+    // after it is what a woken stage would find.
+    let after_an_empty_wait = |published: &[u64]| {
+        let t = std::time::Instant::now();
+        sub.wait_readable(Duration::from_millis(20)).unwrap();
+        assert!(
+            t.elapsed() >= Duration::from_millis(15),
+            "the queue was empty"
+        );
+        for &k in published {
+            publ.publish(&att(k)).unwrap();
+        }
+        seq(sub.latest().unwrap())
+    };
+    // sample 1 comes with the history and one ring: the shortcut takes the
+    // older and leaves sample 1 ...
+    assert_eq!(after_an_empty_wait(&[1]), Some((0, 0)));
+    // ... for which the next wait returns at once (no lasting lag)
+    let t = std::time::Instant::now();
+    sub.wait_readable(Duration::from_millis(200)).unwrap();
+    assert!(
+        t.elapsed() < Duration::from_millis(100),
+        "{:?}",
+        t.elapsed()
+    );
+    assert_eq!(seq(sub.latest().unwrap()), Some((1, 0)));
+    // the lockstep case: one ring, one sample
+    assert_eq!(after_an_empty_wait(&[2]), Some((2, 0)));
+    // a burst behind one wait: the newest, the others counted
+    assert_eq!(after_an_empty_wait(&[3, 4, 5]), Some((5, 2)));
+    // nothing published: nothing
+    assert_eq!(after_an_empty_wait(&[]), None);
+}

@@ -98,9 +98,15 @@ impl StatusFile {
     /// [`write_later`](Self::write_later) if a second has passed since the
     /// last write.
     pub fn maybe_write<T: Serialize>(&mut self, now_ns: u64, status: &T) {
-        if now_ns.saturating_sub(self.last_write_ns) >= 1_000_000_000 {
+        if self.due(now_ns) {
             self.write_later(now_ns, status);
         }
+    }
+
+    /// Whether [`maybe_write`](Self::maybe_write) would write now (a stage
+    /// builds its status only then).
+    pub fn due(&self, now_ns: u64) -> bool {
+        now_ns.saturating_sub(self.last_write_ns) >= 1_000_000_000
     }
 
     /// Hands the status to the writer thread without waiting (skipped while

@@ -189,16 +189,22 @@ impl Waiter {
         }
     }
 
-    /// Returns when an input is queued or `wake_by_ns` has come. The
+    /// Returns at once when an input is queued (one taken per pass, so the
+    /// rest of a burst lands here), else when one is or `wake_by_ns` has
+    /// come (`now_ns`: the time the deadline was computed at). The
     /// notifications are left for the runner to drain after the step.
     fn wait<T: TopicSample>(
         &self,
         input: &TopicSubscriber<T>,
+        now_ns: u64,
         wake_by_ns: u64,
         counters: &mut RunCounters,
     ) -> Result<(), ipc_types::TopicError> {
-        let sleep = |until: u64| {
-            let now = monotonic_ns();
+        // The first sleep is timed from `now_ns` (a clock read fewer on the
+        // path; it is taken just before).
+        let mut now = Some(now_ns);
+        let mut sleep = |until: u64| {
+            let now = now.take().unwrap_or_else(monotonic_ns);
             input.wait_readable(Duration::from_nanos(until.saturating_sub(now)))
         };
         match self.wait {
@@ -322,28 +328,28 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
 
     let mut waiter = Waiter::new(&config);
     while !runtime::signals::stop_requested() {
-        let wake_by_ns = stage.wake_by_ns(monotonic_ns());
-        // An input already queued (its notification drained with the last
-        // step's) is taken without waiting.
-        if !input.has_samples().map_err(CliError::runtime)? {
-            waiter
-                .wait(&input, wake_by_ns, &mut counters)
-                .map_err(CliError::runtime)?;
-        }
+        // Between a step's publish and the next stage's wake-up only this
+        // runs (the next stage has the lower priority on the shared core):
+        // one clock read and one queue check before the sleep.
+        let now_ns = monotonic_ns();
+        let wake_by_ns = stage.wake_by_ns(now_ns);
+        waiter
+            .wait(&input, now_ns, wake_by_ns, &mut counters)
+            .map_err(CliError::runtime)?;
         let found_ns = monotonic_ns();
         stage.poll(&mut counters);
         let mut got = false;
         match S::TAKE {
-            Take::Each => loop {
-                match input.receive() {
-                    Ok(Some(s)) => {
-                        got = true;
-                        let out = stage.on_input(&s, 0);
-                        publish(out, &mut counters);
-                    }
-                    Ok(None) => break,
-                    Err(e) => counters.receive_error(S::ROLE, &e),
+            // One sample per pass: the wait returns at once for the next of
+            // a burst, so no empty receive follows each publish.
+            Take::Each => match input.receive() {
+                Ok(Some(s)) => {
+                    got = true;
+                    let out = stage.on_input(&s, 0);
+                    publish(out, &mut counters);
                 }
+                Ok(None) => {}
+                Err(e) => counters.receive_error(S::ROLE, &e),
             },
             Take::Newest => match input.latest() {
                 Ok(Some((s, skipped))) => {
@@ -374,7 +380,9 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
                 &format!("the publisher of {} died", input.service()),
             );
         }
-        status_file.maybe_write(monotonic_ns(), &StatusDoc::of(&mut stage, &counters));
+        if status_file.due(found_ns) {
+            status_file.write_later(found_ns, &StatusDoc::of(&mut stage, &counters));
+        }
     }
     status_file.write(monotonic_ns(), &StatusDoc::of(&mut stage, &counters));
     Ok(())

@@ -47,12 +47,14 @@ impl Transport {
 
 /// Equal priorities on the pipeline's core (the default before
 /// 2026-12-22): a woken consumer waits until its producer blocks anyway, but
-/// the order among the woken is the kernel's.
+/// the order among the woken is the kernel's. With `block` (a `--config`
+/// asking for `spin_then_block` would be refused under equal priorities).
 const EQUAL_PRIORITIES: &[&str] = &[
     "processes.ingest.priority=80",
     "processes.estimator.priority=80",
     "processes.controller.priority=80",
     "processes.actuator.priority=80",
+    "pipeline.wait=\"block\"",
 ];
 /// Priorities falling along the chain (the default's; given again so the
 /// variant holds under a `--config` without them): a spinning consumer
