@@ -401,6 +401,24 @@ fn floor_targets(s: &mut String, a: &RunResult, fl: &Histogram<u64>) {
         g.unknown,
         pass(unexplained == 0)
     );
+    if !a.late_unexplained.is_empty() {
+        let each: Vec<String> = a
+            .late_unexplained
+            .iter()
+            .map(|h| {
+                let us: Vec<String> = h
+                    .iter()
+                    .map(|&v| format!("{:.0}", v as f64 / 1e3))
+                    .collect();
+                us.join(" / ")
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "  (late commands no measured stall explains, hops link → ingest published / → estimator / → controller / → actuator sent, µs: {})",
+            each.join("; ")
+        );
+    }
     let _ = writeln!(
         s,
         "- pipeline CPU ≤ 10 % of one core: {:.1} % — {}",

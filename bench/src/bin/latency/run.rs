@@ -39,6 +39,9 @@ pub struct RunResult {
     pub sent: u64,
     pub over_deadline: u64,
     pub over_deadline_in_stall: u64,
+    /// The hops of the first late commands no measured stall explains, ns
+    /// (which stage held them).
+    pub late_unexplained: Vec<[u64; hop::COUNT]>,
     pub estimator_missed: Option<u64>,
     /// The estimator's deadlines that passed without an IMU sample, by where
     /// the late sample was ([`Gaps`]).
@@ -495,8 +498,14 @@ struct Latencies {
     jitter: Histogram<u64>,
     over: u64,
     over_stall: u64,
+    /// The hops (link → ingest published, → estimator, → controller,
+    /// → actuator sent) of the first late commands no stall explains, ns.
+    late_unexplained: Vec<[u64; hop::COUNT]>,
     gaps: Gaps,
 }
+
+/// How many unexplained late commands a run keeps the hops of.
+const LATE_KEPT: usize = 16;
 
 impl Latencies {
     /// Sorts `samples` by IMU sequence and records those received from `t0`
@@ -522,6 +531,7 @@ impl Latencies {
             jitter: histogram(),
             over: 0,
             over_stall: 0,
+            late_unexplained: Vec::new(),
             gaps: Gaps::default(),
         };
         let period = 1_000_000u64;
@@ -540,8 +550,10 @@ impl Latencies {
         for (k, &(a, _)) in firsts.iter().enumerate() {
             let t = &a.trace;
             let mut p = t.rx_ns;
+            let mut hops = [0u64; hop::COUNT];
             for (i, &h) in t.hop_ns.iter().enumerate() {
-                let _ = l.hops[i].record(h.saturating_sub(p).max(1));
+                hops[i] = h.saturating_sub(p);
+                let _ = l.hops[i].record(hops[i].max(1));
                 p = h;
             }
             let e = t.hop_ns[hop::ACTUATOR].saturating_sub(t.rx_ns).max(1);
@@ -555,6 +567,8 @@ impl Latencies {
                     || core_floor.is_some_and(|c| c.stalled_during(from, to))
                 {
                     l.over_stall += 1;
+                } else if l.late_unexplained.len() < LATE_KEPT {
+                    l.late_unexplained.push(hops);
                 }
             }
             let next = firsts.get(k + 1).map(|&(n, _)| n);
@@ -644,6 +658,7 @@ fn collect(v: Variant, mut w: Window, src_res: SourceResult, watchdog: Watchdog)
         sent: src_res.imu_sent,
         over_deadline: l.over,
         over_deadline_in_stall: l.over_stall,
+        late_unexplained: l.late_unexplained,
         estimator_missed: w.estimator_missed,
         gaps: l.gaps,
         cpu_pct: 100.0 * cpu / w.wall,
@@ -695,8 +710,17 @@ mod tests {
         };
         let l = Latencies::of(&mut samples, &mut [], 0, &floor(), None, &watchdog);
         assert_eq!((l.over, l.over_stall), (1, 0), "core 0 saw nothing");
+        // unexplained: its hops are kept, the actuator's holding the time
+        assert_eq!(l.late_unexplained.len(), 1);
+        let h = l.late_unexplained[0];
+        assert_eq!(
+            h[hop::ACTUATOR],
+            late.trace.rx_ns + 2 * MS - late.trace.hop_ns[hop::CONTROLLER]
+        );
+        assert!(h[hop::ACTUATOR] > MS && h[..hop::ACTUATOR].iter().all(|&v| v < MS));
         let l = Latencies::of(&mut samples, &mut [], 0, &floor(), Some(&core), &watchdog);
         assert_eq!((l.over, l.over_stall), (1, 1));
+        assert!(l.late_unexplained.is_empty(), "explained");
     }
 
     fn floor() -> Floor {
