@@ -293,8 +293,9 @@ impl<T: TopicSample> TopicSubscriber<T> {
     /// handed over on connecting) stays queued, and the next
     /// `wait_readable` returns at once for it.
     pub fn latest(&self) -> Result<Option<(T, usize)>, TopicError> {
-        let one_ring = match (self.empty_at_seq.take(), &self.bell, &self.listener) {
-            (Some(seen), Some(bell), Some(_)) => bell.seq() == seen.wrapping_add(1),
+        // (recorded only by a woken subscriber's wait, which has the bell)
+        let one_ring = match (self.empty_at_seq.take(), &self.bell) {
+            (Some(seen), Some(bell)) => bell.seq() == seen.wrapping_add(1),
             _ => false,
         };
         if one_ring {

@@ -406,11 +406,11 @@ fn floor_targets(s: &mut String, a: &RunResult, fl: &Histogram<u64>) {
             .late_unexplained
             .iter()
             .map(|h| {
-                let us: Vec<String> = h
+                let hops_us: Vec<String> = h
                     .iter()
                     .map(|&v| format!("{:.0}", v as f64 / 1e3))
                     .collect();
-                us.join(" / ")
+                hops_us.join(" / ")
             })
             .collect();
         let _ = writeln!(
