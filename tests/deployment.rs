@@ -96,6 +96,8 @@ fn one_sim() -> std::sync::MutexGuard<'static, ()> {
 /// The simulated Pixhawk alone, real time, behind a stable device symlink.
 struct Sim {
     _group: Group,
+    /// After `_group`: the sim's doorbells, once it is gone.
+    _bells: ipc_types::doorbell::BellsGuard,
     dir: PathBuf,
     device: PathBuf,
     /// After `_group`: released once the process is gone.
@@ -138,6 +140,7 @@ impl Sim {
         wait_file(&link_file, Duration::from_secs(10));
         Sim {
             _group: group,
+            _bells: ipc_types::doorbell::BellsGuard::new(&format!("{}-sim", instance(name))),
             dir: dir.to_path_buf(),
             device,
             _one: one,
@@ -453,6 +456,7 @@ fn preflight_fails_when_real_time_is_not_permitted() {
 fn preflight_refuses_a_live_instance_and_cleans_a_dead_one() {
     let dir = scratch("dep-preflight-shm");
     let name = "dep-preflight-shm";
+    let _bells = ipc_types::doorbell::BellsGuard::new(&instance(name));
     let cfg = vehicle_config(
         &dir,
         name,

@@ -116,6 +116,7 @@ fn a_wait_on_a_deadline_already_due_returns_at_once() {
         services::runtime::node::create(&format!("it-zero-wait-{}", std::process::id()))
             .expect("node");
     let inst = common::instance("zero-wait");
+    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let sub = TopicSubscriber::<ControlSample>::open(&node, &inst).expect("subscriber");
     let _publ = ipc_types::TopicPublisher::<ControlSample>::open(&node, &inst).expect("publisher");
     for timeout in [

@@ -138,6 +138,7 @@ fn pymavlink_tunes_the_running_controller_and_estimator() {
     let Some(py) = python_or_skip() else { return };
     let dir = scratch("gcs-params");
     let inst = instance("gcsp");
+    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let port = free_udp_port();
     // A logger status that reports a loss: the telemetry must say so.
     let fake_logger = dir.join("logger.status.json");
@@ -488,6 +489,7 @@ fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
     let py = python_or_skip();
     let dir = scratch("gcs-logger");
     let inst = instance("gcsl");
+    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let file = dir.join("flight.ulg");
     let mut logger = start_logger(&dir, &inst, &file.display().to_string());
     let p = published();
@@ -698,6 +700,7 @@ fn the_logger_writes_what_was_published_and_pyulog_reads_it() {
 fn a_full_disk_costs_data_not_the_logger() {
     let dir = scratch("gcs-full");
     let inst = instance("gcsf");
+    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let mut logger = start_logger(&dir, &inst, "/dev/full");
     let p = published();
     publish_all(&inst, &p);
@@ -818,6 +821,7 @@ fn fly_starts_the_logger_and_telemetry_and_its_log_plots() {
 fn signing_required_keeps_out_a_ground_station_without_the_key() {
     let dir = scratch("gcs-signing");
     let inst = instance("gcssig");
+    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let port = free_udp_port();
     let key = dir.join("gcs.key");
     let out = run_quadctl(

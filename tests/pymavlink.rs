@@ -64,7 +64,13 @@ fn assert_all_checks(v: &Value) {
     assert!(checks.len() >= 15, "{v:#}");
 }
 
-fn start_sim(name: &str, extra: &[String]) -> (Guard, String) {
+/// The sim's process, then (dropped after it) its doorbells.
+struct Sim {
+    _process: Guard,
+    _bells: ipc_types::doorbell::BellsGuard,
+}
+
+fn start_sim(name: &str, extra: &[String]) -> (Sim, String) {
     let dir = scratch(name);
     let link = dir.join("link.url");
     let mut cmd = Command::new(quadctl());
@@ -77,7 +83,10 @@ fn start_sim(name: &str, extra: &[String]) -> (Guard, String) {
         .args(extra)
         .stdout(Stdio::null())
         .stderr(Stdio::inherit());
-    let guard = Guard::spawn(&mut cmd);
+    let guard = Sim {
+        _process: Guard::spawn(&mut cmd),
+        _bells: ipc_types::doorbell::BellsGuard::new(&instance(name)),
+    };
     let url = wait_file(&link, Duration::from_secs(10))
         .lines()
         .next()

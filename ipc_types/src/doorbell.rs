@@ -55,6 +55,24 @@ pub fn remove_bells(instance: &str) {
     }
 }
 
+/// Removes the doorbells of an instance when it drops: for whoever made the
+/// instance and leaves before its stages can (a test, a fault trial).
+/// Declared before the publishers, subscribers and child processes it
+/// outlives.
+pub struct BellsGuard(String);
+
+impl BellsGuard {
+    pub fn new(instance: &str) -> BellsGuard {
+        BellsGuard(instance.to_string())
+    }
+}
+
+impl Drop for BellsGuard {
+    fn drop(&mut self) {
+        remove_bells(&self.0);
+    }
+}
+
 /// Opens (or creates) `path` as a private shared-memory file of at least
 /// `len` bytes and maps it read-write (`MAP_SHARED`). Mode 0600 and no
 /// symbolic link, owner checked: another user must neither ring, silence nor

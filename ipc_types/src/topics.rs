@@ -93,8 +93,10 @@ impl Topic {
         match self {
             // The estimator must see every IMU sample (each contributes its dt):
             // it asks for ESTIMATOR_IMU_QUEUE, room for a stall of 32 ms before
-            // the oldest is overwritten; the logger polls with the deepest queue.
-            Topic::Imu => TopicSettings::new(0, 512),
+            // the oldest is overwritten; the logger polls with the deepest queue,
+            // as deep as the attitude's: at 512 it lost 568 of 50 000 in a
+            // lockstep flight on 2 busy cores, and the replay lost bit-identity.
+            Topic::Imu => TopicSettings::new(0, 4096),
             // A late controller gets the current sticks.
             Topic::Rc => TopicSettings::new(1, 64),
             // Deep enough for a logger or `quadctl fly`'s collector to fall

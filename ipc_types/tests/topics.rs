@@ -20,6 +20,7 @@ fn instance(tag: &str) -> String {
 fn publish_wakes_subscriber_and_preserves_the_sample() {
     let node = node();
     let inst = instance("roundtrip");
+    let _bells = doorbell::BellsGuard::new(&inst);
     let sub = TopicSubscriber::<ImuSample>::open(&node, &inst).unwrap();
     let publ = TopicPublisher::<ImuSample>::open(&node, &inst).unwrap();
     assert_eq!(sub.service(), format!("{inst}/imu"));
@@ -48,6 +49,7 @@ fn publish_wakes_subscriber_and_preserves_the_sample() {
 fn latest_drains_and_counts_skipped() {
     let node = node();
     let inst = instance("latest");
+    let _bells = doorbell::BellsGuard::new(&inst);
     let sub = TopicSubscriber::<ControlSample>::open(&node, &inst).unwrap();
     let publ = TopicPublisher::<ControlSample>::open(&node, &inst).unwrap();
     for i in 0..3 {
@@ -67,6 +69,7 @@ fn latest_drains_and_counts_skipped() {
 fn a_sample_with_another_version_is_refused() {
     let node = node();
     let inst = instance("version");
+    let _bells = doorbell::BellsGuard::new(&inst);
     let sub = TopicSubscriber::<RcSample>::open(&node, &inst).unwrap();
     let publ = TopicPublisher::<RcSample>::open(&node, &inst).unwrap();
     publ.publish(&RcSample {
@@ -104,6 +107,7 @@ impl TopicSample for ForeignImu {
 fn a_topic_with_another_layout_is_refused_with_a_clear_error() {
     let node = node();
     let inst = instance("layout");
+    let _bells = doorbell::BellsGuard::new(&inst);
     let _foreign = TopicPublisher::<ForeignImu>::open(&node, &inst).unwrap();
     let err = match TopicSubscriber::<ImuSample>::open(&node, &inst) {
         Ok(_) => panic!("a mismatched layout was accepted"),
@@ -133,6 +137,7 @@ fn instance_names_are_checked() {
 fn a_polled_subscriber_sees_every_sample_and_skips_iceoryx2_only_while_nothing_changed() {
     let node = node();
     let inst = instance("polled");
+    let _bells = doorbell::BellsGuard::new(&inst);
     let sub = TopicSubscriber::<ParamSample>::open_polled(&node, &inst, 8).unwrap();
     let publ = TopicPublisher::<ParamSample>::open_with(&node, &inst, WakeMode::Futex).unwrap();
     let param = |revision| ParamSample {
@@ -180,6 +185,7 @@ fn a_polled_subscriber_sees_every_sample_and_skips_iceoryx2_only_while_nothing_c
 fn a_woken_latest_after_one_ring_takes_one_and_leaves_nothing_behind() {
     let node = node();
     let inst = instance("onering");
+    let _bells = doorbell::BellsGuard::new(&inst);
     let att = |seq: u64| {
         let mut a = AttitudeSample {
             layout_version: LAYOUT_VERSION,

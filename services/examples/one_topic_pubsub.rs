@@ -20,6 +20,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     // Its own service names, so this never meets a running flight.
     let instance = format!("example-{}", std::process::id());
+    // Dropped last: removes the topic's doorbell from /dev/shm.
+    let _bells = ipc_types::doorbell::BellsGuard::new(&instance);
     let (sub_node, _) = node::create("example-subscriber")?;
     let sub = TopicSubscriber::<ImuSample>::open(&sub_node, &instance)?;
 

@@ -130,7 +130,13 @@ fn main() {
     );
     remove_slots(&tag);
     drop(node);
-    ipc_types::doorbell::remove_bells(&instance);
+    for inst in [
+        instance.clone(),
+        format!("{instance}event"),
+        format!("{instance}futex"),
+    ] {
+        ipc_types::doorbell::remove_bells(&inst);
+    }
 
     println!(
         "IPC call costs, {} calls each, pinned to core {} (ns; cold = after 1 ms idle)\n",

@@ -122,6 +122,12 @@ fn print_report(rec: &Recording, r: &Replay, points: &[ReplayPoint], own_setting
             String::new()
         }
     );
+    let missing = imu_missing(rec);
+    if missing > 0 {
+        println!(
+            "  the log misses {missing} IMU samples (the logger fell behind: `imu_gaps` in its status); the estimate after the first gap cannot match"
+        );
+    }
     let max_diff = points
         .iter()
         .map(|p| p.difference_deg)
@@ -144,6 +150,14 @@ fn print_report(rec: &Recording, r: &Replay, points: &[ReplayPoint], own_setting
         "controller (open loop on the replayed estimate): {}",
         agreement("commands", &r.commands)
     );
+}
+
+/// IMU samples the log skips between its first and last (by sequence).
+fn imu_missing(rec: &Recording) -> u64 {
+    rec.imu
+        .windows(2)
+        .map(|w| w[1].trace.imu_seq.saturating_sub(w[0].trace.imu_seq + 1))
+        .sum()
 }
 
 fn quat_angle_deg(a: &[f64; 4], b: &[f64; 4]) -> f64 {

@@ -189,6 +189,8 @@ pub fn refusals(o: &Options) -> Result<Report, FlightError> {
     let inst = flight_config(&base, "layout", false, 10.0)
         .pipeline
         .instance;
+    // Dropped last: these trials' stages never remove their doorbells.
+    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let (node, _) = runtime::node::create(&format!("faults-layout-{}", std::process::id()))
         .map_err(|e| FlightError::Start(e.to_string()))?;
     let ts = |e: ipc_types::TopicError| FlightError::Start(e.to_string());
@@ -233,6 +235,8 @@ fn version_check(o: &Options, dir: &std::path::Path) -> Result<Trial, FlightErro
     let inst = flight_config(&Config::default_config(), "version", false, 10.0)
         .pipeline
         .instance;
+    // Dropped last: these trials' stages never remove their doorbells.
+    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let (node, _) = runtime::node::create(&format!("faults-version-{}", std::process::id()))
         .map_err(|e| FlightError::Start(e.to_string()))?;
     let ts = |e: ipc_types::TopicError| FlightError::Start(e.to_string());

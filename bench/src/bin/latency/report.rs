@@ -110,12 +110,35 @@ fn header(s: &mut String, seconds: f64, base: &Config) {
     let _ = writeln!(s, "# Pipeline latency report\n");
     let _ = writeln!(
         s,
-        "{} — {} vCPU, {} s per configuration after 1 s of warm-up, 1 kHz IMU source on a pseudo-terminal.\n",
+        "{} — {} vCPU ({}; cpuidle driver {}), {} s per configuration after 1 s of warm-up, 1 kHz IMU source on a pseudo-terminal.\n",
         humantime::format_rfc3339_seconds(std::time::SystemTime::now()),
         runtime::rt::num_cpus_online(),
+        cpu_model(),
+        cpuidle_driver(),
         seconds
     );
     let _ = writeln!(s, "(a), the configuration measured: {}.\n", describe(base));
+}
+
+/// The CPU's model name (`/proc/cpuinfo`): runs on different hosts of the
+/// same VM kind differ by 3× per hop, so a report names its host.
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find_map(|l| l.strip_prefix("model name")?.split_once(':'))
+                .map(|(_, m)| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "CPU model unknown".into())
+}
+
+/// The guest's idle driver: with `haltpoll` a PM QoS request makes the
+/// idle vCPU poll, with none it changes nothing.
+fn cpuidle_driver() -> String {
+    std::fs::read_to_string("/sys/devices/system/cpu/cpuidle/current_driver")
+        .map(|d| d.trim().to_string())
+        .unwrap_or_else(|_| "none".into())
 }
 
 /// The timer wake-up floor, then the bare relays: the machine's IPC floor.
