@@ -89,6 +89,8 @@ fn main() {
 
     for (mode, label) in [(WakeMode::Event, "event"), (WakeMode::Futex, "futex")] {
         let inst = format!("{instance}{label}");
+        // Dropped after p and s, at the end of each mode's rows.
+        let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
         let p = TopicPublisher::<ImuSample>::open_with(&node, &inst, mode).expect("publisher");
         let s = TopicSubscriber::<ImuSample>::open_with(&node, &inst, 32, mode).expect("sub");
         let sample = ImuSample::default();
@@ -130,13 +132,7 @@ fn main() {
     );
     remove_slots(&tag);
     drop(node);
-    for inst in [
-        instance.clone(),
-        format!("{instance}event"),
-        format!("{instance}futex"),
-    ] {
-        ipc_types::doorbell::remove_bells(&inst);
-    }
+    ipc_types::doorbell::remove_bells(&instance);
 
     println!(
         "IPC call costs, {} calls each, pinned to core {} (ns; cold = after 1 ms idle)\n",

@@ -133,8 +133,8 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "CPU model unknown".into())
 }
 
-/// The guest's idle driver: with `haltpoll` a PM QoS request makes the
-/// idle vCPU poll, with none it changes nothing.
+/// The guest's idle driver: the PM QoS row depends on it (slower with
+/// `haltpoll` in the one run there, no effect without a driver).
 fn cpuidle_driver() -> String {
     std::fs::read_to_string("/sys/devices/system/cpu/cpuidle/current_driver")
         .map(|d| d.trim().to_string())
