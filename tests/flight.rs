@@ -421,10 +421,90 @@ fn lockstep_is_deterministic_and_any_start_order_works() {
         flight_csv_without_latency(&run_b),
     );
     assert!(ca.lines().count() > 8_000);
-    assert!(ca == cb, "two lockstep flights differ");
+    if let Some((i, (la, lb))) = ca
+        .lines()
+        .zip(cb.lines())
+        .enumerate()
+        .find(|(_, (x, y))| x != y)
+    {
+        panic!(
+            "two lockstep flights differ from row {i}:\n{la}\n{lb}\nnotes: {}\n{}",
+            a["notes"], b["notes"]
+        );
+    }
+    assert!(ca == cb, "two lockstep flights differ in length");
     let ta = std::fs::read_to_string(run_a.join("truth.csv")).unwrap();
     let tb = std::fs::read_to_string(run_b.join("truth.csv")).unwrap();
     assert!(ta == tb, "the simulated vehicle moved differently");
+}
+
+/// A stage that comes up late (here the estimator, controller and actuator
+/// start 0.2, 0.5 and 0.8 s after the others) still gets its first input: the flight
+/// starts only once every consumer is subscribed, so no lockstep step waits
+/// out its timeout and every stage handles every sample. (Before the wiring
+/// counted each reader, the logger and telemetry could stand in for a late
+/// actuator, whose first command was then lost: 1 in ~100 suite flights.)
+#[test]
+fn late_starting_stages_miss_no_sample() {
+    let dir = scratch("late-stages");
+    let bin = dir.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let built = quadctl().parent().unwrap().to_path_buf();
+    // quadctl finds the dedicated binaries next to itself (its current_exe,
+    // so a link, not a symlink).
+    let q = bin.join("quadctl");
+    std::fs::hard_link(quadctl(), &q)
+        .or_else(|_| std::fs::copy(quadctl(), &q).map(|_| ()))
+        .unwrap();
+    for b in ["ingest", "logger", "telemetry", "pixhawk_sim"] {
+        std::os::unix::fs::symlink(built.join(b), bin.join(b)).unwrap();
+    }
+    // Staggered: the one waited for first must not stand in for the others.
+    for (b, delay_s) in [("estimator", 0.2), ("controller", 0.5), ("actuator", 0.8)] {
+        let script = format!(
+            "#!/bin/sh\nsleep {delay_s}\nexec '{}' \"$@\"\n",
+            built.join(b).display()
+        );
+        let path = bin.join(b);
+        std::fs::write(&path, script).unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    let _one = ONE_FLIGHT.lock().unwrap_or_else(|e| e.into_inner());
+    let out = std::process::Command::new(&q)
+        .args(["fly", "--lockstep", "--json", "--quiet", "--no-plots"])
+        .args([
+            "--runs-dir",
+            "runs",
+            "--duration-s",
+            "2",
+            "--dedicated-binaries",
+        ])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = std::fs::read_dir(dir.join("runs"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let status = |role: &str| -> Value {
+        let text = std::fs::read_to_string(run.join(format!("{role}.status.json"))).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    let sim = status("sim");
+    assert_eq!(sim["lockstep_waits_timed_out"], 0, "{sim}");
+    let steps = &sim["steps"];
+    assert_eq!(steps, 2000);
+    assert_eq!(&status("estimator")["counters"]["samples"], steps);
+    assert_eq!(&status("controller")["counters"]["cycles"], steps);
+    assert_eq!(&status("actuator")["counters"]["inputs"], steps);
 }
 
 #[test]

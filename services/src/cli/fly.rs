@@ -20,7 +20,7 @@ use super::CliError;
 use crate::config::{Config, ControllerKind, SimTransport};
 use crate::process::common::read_status;
 use crate::process::launch::{FlightStart, LaunchError};
-use crate::process::supervisor::{wait_until_wired, Role, Supervisor};
+use crate::process::supervisor::{wait_until_wired, Role, Supervisor, Wiring};
 use crate::report::plots;
 use crate::report::summary::{self, FlightRecord, LatencyHistograms, Summary};
 use crate::runtime::{self, monotonic_ns};
@@ -307,13 +307,13 @@ impl LiveFlight {
             .map_err(launch_err)?;
         // The flight log and the ground-station link read the topics; they
         // start with the pipeline so they see the flight from its first sample.
-        let mut imu_readers = 1;
+        let mut readers = 0;
         if config.logger.enabled {
             let out = start.dir.join("flight.ulg").display().to_string();
             start
                 .start_reader(&mut sup, Role::Logger, vec!["--output".into(), out])
                 .map_err(launch_err)?;
-            imu_readers += 1;
+            readers += 1;
         }
         if config.telemetry.enabled {
             let extra = vec![
@@ -325,13 +325,16 @@ impl LiveFlight {
             start
                 .start_reader(&mut sup, Role::Telemetry, extra)
                 .map_err(launch_err)?;
-            imu_readers += 1;
+            readers += 1;
         }
         wait_until_wired(
             &node,
             instance,
             &mut sup,
-            imu_readers,
+            Wiring {
+                readers,
+                collector_reads_imu: false,
+            },
             Duration::from_secs(15),
         )?;
         Ok(Self {

@@ -191,15 +191,19 @@ impl Flight {
         start
             .start_pipeline(&mut sup, &Role::PIPELINE, &url, &command_url)
             .map_err(|e| FlightError::Start(e.to_string()))?;
-        let mut imu_readers = 1 + usize::from(spec.record_imu);
-        if spec.readers {
-            imu_readers += start_readers(&start, &mut sup, &spec.config)?;
-        }
+        let readers = if spec.readers {
+            start_readers(&start, &mut sup, &spec.config)?
+        } else {
+            0
+        };
         crate::process::supervisor::wait_until_wired(
             &node,
             &instance,
             &mut sup,
-            imu_readers,
+            crate::process::supervisor::Wiring {
+                readers,
+                collector_reads_imu: spec.record_imu,
+            },
             Duration::from_secs(30),
         )
         .map_err(|e| FlightError::Start(format!("{e} ({})", dir.display())))?;
@@ -449,21 +453,20 @@ fn drain<T: TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) {
     }
 }
 
-/// Starts the readers `config` enables, as `quadctl fly` does; how many of
-/// them read the IMU topic.
+/// Starts the readers `config` enables, as `quadctl fly` does; how many.
 fn start_readers(
     start: &FlightStart,
     sup: &mut Supervisor,
     config: &Config,
 ) -> Result<usize, FlightError> {
     let err = |e: crate::process::launch::LaunchError| FlightError::Start(e.to_string());
-    let mut imu_readers = 0;
+    let mut readers = 0;
     if config.logger.enabled {
         let out = start.dir.join("flight.ulg").display().to_string();
         start
             .start_reader(sup, Role::Logger, vec!["--output".into(), out])
             .map_err(err)?;
-        imu_readers += 1;
+        readers += 1;
     }
     if config.telemetry.enabled {
         let extra = vec![
@@ -473,9 +476,9 @@ fn start_readers(
         start
             .start_reader(sup, Role::Telemetry, extra)
             .map_err(err)?;
-        imu_readers += 1;
+        readers += 1;
     }
-    Ok(imu_readers)
+    Ok(readers)
 }
 
 /// Lines of the children's logs that report a panic.

@@ -311,11 +311,13 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
     let (config, node) = start(S::ROLE, args)?;
     let instance = config.instance();
     let wake = config.pipeline.wake.into();
-    let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::INPUT_BUFFER, wake)
-        .map_err(CliError::runtime)?;
+    // The input last: a launcher that sees this stage subscribed to it
+    // (`wait_until_wired`) knows its side inputs and output are open too.
+    let mut stage = S::open(&config, &node)?;
     let output = TopicPublisher::<S::Output>::open_with(&node, &instance, wake)
         .map_err(CliError::runtime)?;
-    let mut stage = S::open(&config, &node)?;
+    let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::INPUT_BUFFER, wake)
+        .map_err(CliError::runtime)?;
     let mut counters = RunCounters::default();
     let mut status_file = StatusFile::new(args.status_file.as_deref());
     let publish = |out: Option<S::Output>, counters: &mut RunCounters| {

@@ -393,27 +393,59 @@ pub fn wait_for_sim_urls(path: &Path, timeout: Duration) -> Option<(String, Stri
     let command_url = lines.next().unwrap_or_default().to_string();
     Some((url, command_url))
 }
-/// Waits until every topic has its publisher and its pipeline subscriber
-/// (and the IMU its `imu_readers`: the estimator, logger, telemetry).
+/// Who must be subscribed before a simulated flight starts, besides the
+/// pipeline stage that consumes each topic (estimator ← IMU, controller ←
+/// attitude, actuator ← control).
+#[derive(Debug, Clone, Copy)]
+pub struct Wiring {
+    /// Topic readers started with the flight (logger, telemetry): each
+    /// reads the IMU, attitude and control topics.
+    pub readers: usize,
+    /// The launcher's own collector reads attitude and control, and the
+    /// IMU where it records it.
+    pub collector_reads_imu: bool,
+}
+
+impl Wiring {
+    /// Subscribers each of the IMU, attitude and control topics must have.
+    fn subscribers(self) -> [usize; 3] {
+        let common = 1 + self.readers;
+        [
+            common + usize::from(self.collector_reads_imu),
+            common + 1,
+            common + 1,
+        ]
+    }
+}
+
+/// Waits until the IMU, attitude and control topics have their publisher and
+/// every subscriber [`Wiring`] names, each counted: a reader that came
+/// up first must not stand in for a stage that has not (a control sample sent
+/// before the actuator subscribed is lost, since the topic keeps no history,
+/// and a lockstep flight then waits out its first step).
 pub fn wait_until_wired(
     node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
     instance: &str,
     sup: &mut Supervisor,
-    imu_readers: usize,
+    wiring: Wiring,
     timeout: Duration,
 ) -> Result<(), CliError> {
     use ipc_types::connections;
     let until = monotonic_ns() + timeout.as_nanos() as u64;
+    let [imu, attitude, control] = wiring.subscribers();
     loop {
         let ok = |r: Result<(usize, usize), ipc_types::TopicError>, subs: usize| {
             r.is_ok_and(|(p, s)| p >= 1 && s >= subs)
         };
-        // The launcher's own collector is one of the subscribers.
-        let wired = ok(
-            connections::<ipc_types::ImuSample>(node, instance),
-            imu_readers,
-        ) && ok(connections::<ipc_types::AttitudeSample>(node, instance), 2)
-            && ok(connections::<ipc_types::ControlSample>(node, instance), 2);
+        let wired = ok(connections::<ipc_types::ImuSample>(node, instance), imu)
+            && ok(
+                connections::<ipc_types::AttitudeSample>(node, instance),
+                attitude,
+            )
+            && ok(
+                connections::<ipc_types::ControlSample>(node, instance),
+                control,
+            );
         if wired {
             return Ok(());
         }
