@@ -185,24 +185,30 @@ pub fn refusals(o: &Options) -> Result<Report, FlightError> {
             report.trials.push(t);
         }
     }
-    // Foreign layouts: each process refuses the first topic it opens.
-    let inst = flight_config(&base, "layout", false, 10.0)
+    // Foreign layouts: each process refuses its input topic (the ingest its
+    // output), each in an instance of its own where only that topic is foreign.
+    let base_inst = flight_config(&base, "layout", false, 10.0)
         .pipeline
         .instance;
-    // Dropped last: these trials' stages never remove their doorbells.
-    let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let (node, _) = runtime::node::create(&format!("faults-layout-{}", std::process::id()))
         .map_err(|e| FlightError::Start(e.to_string()))?;
     let ts = |e: ipc_types::TopicError| FlightError::Start(e.to_string());
-    let _imu = TopicPublisher::<ForeignImu>::open(&node, &inst).map_err(ts)?;
-    let _att = TopicPublisher::<ForeignAttitude>::open(&node, &inst).map_err(ts)?;
-    let _ctl = TopicPublisher::<ForeignControl>::open(&node, &inst).map_err(ts)?;
     for (role, topic) in [
         (Role::Ingest, "imu"),
         (Role::Estimator, "imu"),
         (Role::Controller, "attitude"),
         (Role::Actuator, "control"),
     ] {
+        let inst = format!("{base_inst}-{}", role.name());
+        // Dropped last: these trials' stages never remove their doorbells.
+        let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
+        let _foreign: Box<dyn std::any::Any> = match topic {
+            "imu" => Box::new(TopicPublisher::<ForeignImu>::open(&node, &inst).map_err(ts)?),
+            "attitude" => {
+                Box::new(TopicPublisher::<ForeignAttitude>::open(&node, &inst).map_err(ts)?)
+            }
+            _ => Box::new(TopicPublisher::<ForeignControl>::open(&node, &inst).map_err(ts)?),
+        };
         let mut args = vec![
             "--set".to_string(),
             format!("pipeline.instance={inst:?}"),
