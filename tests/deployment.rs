@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{instance, quadctl, run_quadctl, scratch, wait_file};
+use common::{instance, only_run, quadctl, run_quadctl, scratch, wait_file};
 use serde_json::Value;
 use services::config::Config;
 
@@ -684,12 +684,7 @@ fn fly(dir: &Path, duration_s: &str, sets: &[&str]) -> PathBuf {
     }
     let o = run_quadctl(&args, dir, Duration::from_secs(120));
     assert!(o.status.success(), "quadctl fly failed:\n{}", text(&o));
-    std::fs::read_dir(dir.join("runs"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path()
+    only_run(dir)
 }
 
 /// Highest altitude in truth.csv, m.

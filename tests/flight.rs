@@ -38,12 +38,7 @@ fn fly(name: &str, extra: &[&str]) -> (Value, std::path::PathBuf) {
     );
     let summary: Value =
         serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("not JSON ({e}): {stdout}"));
-    let run = std::fs::read_dir(dir.join("runs"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let run = only_run(&dir);
     (summary, run)
 }
 
@@ -488,12 +483,7 @@ fn late_starting_stages_miss_no_sample() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let run = std::fs::read_dir(dir.join("runs"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let run = only_run(&dir);
     let status = |role: &str| -> Value {
         let text = std::fs::read_to_string(run.join(format!("{role}.status.json"))).unwrap();
         serde_json::from_str(&text).unwrap()

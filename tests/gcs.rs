@@ -753,12 +753,7 @@ fn fly_starts_the_logger_and_telemetry_and_its_log_plots() {
         String::from_utf8_lossy(&out.stderr)
     );
     let summary: Value = serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
-    let run = std::fs::read_dir(dir.join("runs"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let run = only_run(&dir);
 
     // the ground station got MAVLink from the flight
     let mut parser = services::link::frame::FrameParser::new();

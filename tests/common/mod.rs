@@ -19,6 +19,16 @@ pub fn scratch(name: &str) -> PathBuf {
     p
 }
 
+/// The run folder a flight with `--runs-dir runs` made in `dir` (its only one).
+pub fn only_run(dir: &Path) -> PathBuf {
+    std::fs::read_dir(dir.join("runs"))
+        .expect("runs folder")
+        .next()
+        .expect("a run folder")
+        .expect("readable")
+        .path()
+}
+
 /// An iceoryx2 instance name no other test uses.
 pub fn instance(name: &str) -> String {
     format!("it-{name}-{}", std::process::id())
