@@ -438,7 +438,7 @@ fn lockstep_is_deterministic_and_any_start_order_works() {
 /// starts only once every consumer is subscribed, so no lockstep step waits
 /// out its timeout and every stage handles every sample. (Before the wiring
 /// counted each reader, the logger and telemetry could stand in for a late
-/// actuator, whose first command was then lost: 1 in ~100 suite flights.)
+/// actuator, whose first command was then lost: 3 flights of earlier suite runs.)
 #[test]
 fn late_starting_stages_miss_no_sample() {
     let dir = scratch("late-stages");

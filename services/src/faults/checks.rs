@@ -5,6 +5,7 @@
 //! counted; the shared memory and dead nodes of a killed run must not stop
 //! the next start on the same instance.
 
+use std::any::Any;
 use std::os::unix::process::CommandExt;
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -193,22 +194,18 @@ pub fn refusals(o: &Options) -> Result<Report, FlightError> {
     let (node, _) = runtime::node::create(&format!("faults-layout-{}", std::process::id()))
         .map_err(|e| FlightError::Start(e.to_string()))?;
     let ts = |e: ipc_types::TopicError| FlightError::Start(e.to_string());
-    for (role, topic) in [
-        (Role::Ingest, "imu"),
-        (Role::Estimator, "imu"),
-        (Role::Controller, "attitude"),
-        (Role::Actuator, "control"),
-    ] {
+    type Open = fn(&Node<ipc::Service>, &str) -> Result<Box<dyn Any>, ipc_types::TopicError>;
+    let cases: [(Role, &str, Open); 4] = [
+        (Role::Ingest, "imu", foreign::<ForeignImu>),
+        (Role::Estimator, "imu", foreign::<ForeignImu>),
+        (Role::Controller, "attitude", foreign::<ForeignAttitude>),
+        (Role::Actuator, "control", foreign::<ForeignControl>),
+    ];
+    for (role, topic, open_foreign) in cases {
         let inst = format!("{base_inst}-{}", role.name());
         // Dropped last: these trials' stages never remove their doorbells.
         let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
-        let _foreign: Box<dyn std::any::Any> = match topic {
-            "imu" => Box::new(TopicPublisher::<ForeignImu>::open(&node, &inst).map_err(ts)?),
-            "attitude" => {
-                Box::new(TopicPublisher::<ForeignAttitude>::open(&node, &inst).map_err(ts)?)
-            }
-            _ => Box::new(TopicPublisher::<ForeignControl>::open(&node, &inst).map_err(ts)?),
-        };
+        let _foreign = open_foreign(&node, &inst).map_err(ts)?;
         let mut args = vec![
             "--set".to_string(),
             format!("pipeline.instance={inst:?}"),
@@ -233,6 +230,14 @@ pub fn refusals(o: &Options) -> Result<Report, FlightError> {
     }
     report.trials.push(version_check(o, &dir)?);
     Ok(report)
+}
+
+/// A publisher of a foreign layout on `T`'s topic, kept open while it lives.
+fn foreign<T: ipc_types::TopicSample>(
+    node: &Node<ipc::Service>,
+    instance: &str,
+) -> Result<Box<dyn Any>, ipc_types::TopicError> {
+    Ok(Box::new(TopicPublisher::<T>::open(node, instance)?))
 }
 
 /// Samples of another layout version into a running estimator: refused,
