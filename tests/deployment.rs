@@ -227,7 +227,8 @@ fn vehicle_config(dir: &Path, name: &str, url: &str, extra: &str) -> PathBuf {
 instance = "{inst}"
 [link]
 url = "{url}"
-heartbeat_timeout_ms = 1200
+# companion.toml's: 1.2 s left a 1 Hz heartbeat 200 ms against a host stall
+heartbeat_timeout_ms = 2000
 [calibration]
 gyro_bias_rad_s = [0.0031, -0.0019, 0.0011]
 accel_bias_m_s2 = [0.051, -0.039, 0.081]
@@ -570,7 +571,7 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
         received(&sim) > before
     });
 
-    // HEARTBEATs lost longer than link.heartbeat_timeout_ms (1.2 s) while the
+    // HEARTBEATs lost longer than link.heartbeat_timeout_ms (2 s) while the
     // IMU flows: counted, and no reconnect throws the live stream away.
     let imu_before = num(&ingest(), &["counters", "imu_received"]);
     sim.control(r#"{"cmd":"heartbeat_loss","duration_ms":3500}"#);

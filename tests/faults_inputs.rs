@@ -124,12 +124,19 @@ fn a_wait_on_a_deadline_already_due_returns_at_once() {
         Duration::from_nanos(300),
         Duration::from_micros(1500),
     ] {
-        let t = Instant::now();
-        sub.wait(timeout).expect("wait");
-        let took = t.elapsed();
+        // The quickest of five: a host stall or the FIFO flights beside this
+        // test can hold one wait off, a wait that blocks holds off all.
+        let took = (0..5)
+            .map(|_| {
+                let t = Instant::now();
+                sub.wait(timeout).expect("wait");
+                t.elapsed()
+            })
+            .min()
+            .unwrap_or_default();
         assert!(
             took < timeout + Duration::from_millis(50),
-            "wait({timeout:?}) took {took:?}"
+            "wait({timeout:?}) took {took:?} at the quickest of 5"
         );
     }
     // And the timeout is precise (poll's high-resolution timer, not the
@@ -165,13 +172,26 @@ fn the_supervisor_backs_off_a_crash_loop_and_starts_over_after_a_healthy_run() {
     // Runs 1.2 s (healthy), then dies: each restart comes after 50 ms.
     sup.spawn(spec(Role::Controller, "sleep 1.2; exit 4"))
         .unwrap();
+    // When the supervisor was polled: it can restart a child only then, so
+    // a poller held off (a machine stall, the flights beside this test)
+    // lengthens a gap by the time it went unpolled, and that is allowed.
+    let mut polls = vec![];
     let start = Instant::now();
     while start.elapsed() < Duration::from_millis(4000) {
         sup.poll();
+        polls.push(services::runtime::monotonic_ns());
         std::thread::sleep(Duration::from_millis(2));
     }
     sup.stop_all(Duration::from_millis(500));
-    let gaps = |role: Role| -> Vec<f64> {
+    let unpolled_ms = |from: u64, to: u64| -> f64 {
+        polls
+            .windows(2)
+            .filter(|w| w[1] >= from && w[0] <= to)
+            .map(|w| (w[1] - w[0]) as f64 / 1e6)
+            .fold(0.0, f64::max)
+    };
+    // (gap, longest unpolled time inside it) per restart, ms.
+    let gaps = |role: Role| -> Vec<(f64, f64)> {
         let mut exit = None;
         let mut v = vec![];
         for e in sup.events.iter().filter(|e| e.role == role) {
@@ -179,7 +199,7 @@ fn the_supervisor_backs_off_a_crash_loop_and_starts_over_after_a_healthy_run() {
                 EventKind::Exited { .. } => exit = Some(e.t_ns),
                 EventKind::Restarted { .. } => {
                     if let Some(x) = exit.take() {
-                        v.push((e.t_ns - x) as f64 / 1e6);
+                        v.push(((e.t_ns - x) as f64 / 1e6, unpolled_ms(x, e.t_ns)));
                     }
                 }
                 _ => {}
@@ -189,18 +209,18 @@ fn the_supervisor_backs_off_a_crash_loop_and_starts_over_after_a_healthy_run() {
     };
     let crash = gaps(Role::Ingest);
     assert!(crash.len() >= 4, "{crash:?}");
-    for (k, g) in crash.iter().take(4).enumerate() {
+    for (k, &(g, unpolled)) in crash.iter().take(4).enumerate() {
         let want = 50.0 * 2f64.powi(k as i32);
         assert!(
-            (want..want + 40.0).contains(g),
-            "restart {k}: {g:.0} ms, {crash:?}"
+            g >= want && g < want + 40.0 + unpolled,
+            "restart {k}: {g:.0} ms (unpolled for {unpolled:.0} ms inside it), {crash:?}"
         );
     }
     let healthy = gaps(Role::Controller);
     assert!(healthy.len() >= 2, "{healthy:?}");
-    for g in &healthy {
+    for &(g, unpolled) in &healthy {
         assert!(
-            (50.0..90.0).contains(g),
+            g >= 50.0 && g < 90.0 + unpolled,
             "a healthy child restarts after 50 ms: {healthy:?}"
         );
     }

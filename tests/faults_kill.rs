@@ -59,15 +59,27 @@ fn link_outages_and_corrupted_bytes_fail_safe_and_the_link_comes_back() {
     );
 }
 
+/// Also the trials' pilot: it arms 0.5 s after the start, while the
+/// estimator is still converging (`CONVERGING_S` 1.5 s), so the first arm
+/// is refused; the pilot starts over (switch off, throttle low, arm again)
+/// and the refusal is in the report with the controller's reason.
 #[test]
 fn a_starved_imu_stream_fails_safe_stays_safe_and_needs_a_new_arm() {
     let _one = REAL_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let o = Options::ci(quadctl(), scratch("faults-starve"));
+    let mut o = Options::ci(quadctl(), scratch("faults-starve"));
+    o.base.sim.script.keyframes[1].t_s = 0.5;
     let det = StallDetector::start(DEFAULT_THRESHOLD_NS);
     let r = campaign::starve_flight(&o, &det).expect("starve flight");
     check(&r, "IMU stream starved");
     let t = &r.trials[0];
     assert!(t.detected && t.recovered && t.reported, "{t:?}");
+    assert!(
+        r.notes
+            .iter()
+            .any(|n| n.contains("refused arm") && n.contains("estimator still converging")),
+        "the early arm was refused and the pilot armed again: {:?}",
+        r.notes
+    );
 }
 
 #[test]

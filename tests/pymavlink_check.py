@@ -65,6 +65,20 @@ def collect(seconds, types=None):
     return out
 
 
+def rate_hz(msgs, stamp):
+    """Messages per second of the sender's own clock (`stamp` in seconds):
+    a stall of this machine pauses the sim and this reader alike, so a rate
+    by the wall clock would count the pause as missing frames."""
+    if len(msgs) < 2:
+        return 0.0
+    span = stamp(msgs[-1]) - stamp(msgs[0])
+    return (len(msgs) - 1) / span if span > 0 else float("inf")
+
+
+def imu_time(x):
+    return x.time_usec * 1e-6
+
+
 def heartbeat():
     m.mav.heartbeat_send(MAV.MAV_TYPE_ONBOARD_CONTROLLER, MAV.MAV_AUTOPILOT_INVALID, 0, 0, MAV.MAV_STATE_ACTIVE)
 
@@ -74,7 +88,7 @@ heartbeat()
 # Like PX4, HIGHRES_IMU starts slow ([autopilot] imu_default_rate_hz = 50)
 # until the companion asks for its rate with SET_MESSAGE_INTERVAL.
 slow = [x for _, x in collect(1.0, {"HIGHRES_IMU"})]
-check("highres_imu_default_rate", 35 <= len(slow) <= 65, f"{len(slow)} in 1 s before the request")
+check("highres_imu_default_rate", len(slow) >= 10 and 35 <= rate_hz(slow, imu_time) <= 65, f"{len(slow)} in 1 s before the request, {rate_hz(slow, imu_time):.1f} Hz by time_usec")
 m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 105, 1000, 0, 0, 0, 0, 0)
 collect(0.1)
 msgs = collect(1.5)
@@ -83,12 +97,12 @@ imu = [x for _, x in msgs if x.get_type() == "HIGHRES_IMU"]
 rc = [x for _, x in msgs if x.get_type() == "RC_CHANNELS"]
 servo = [x for _, x in msgs if x.get_type() == "SERVO_OUTPUT_RAW"]
 check("heartbeat_px4_quadrotor", hb and all(h.autopilot == MAV.MAV_AUTOPILOT_PX4 and h.type == MAV.MAV_TYPE_QUADROTOR for h in hb))
-check("highres_imu_rate", len(imu) > 1000, f"{len(imu)} in 1.5 s")
+check("highres_imu_rate", len(imu) > 300 and rate_hz(imu, imu_time) > 900, f"{len(imu)} in 1.5 s, {rate_hz(imu, imu_time):.0f} Hz by time_usec")
 times = [x.time_usec for x in imu]
 check("highres_imu_time_usec_increasing", all(b > a for a, b in zip(times, times[1:])))
 check("highres_imu_fields_updated", imu and all(x.fields_updated & 0x3F == 0x3F for x in imu) and any(x.fields_updated & 0x1C0 == 0x1C0 for x in imu) and any(x.fields_updated & 0x1C0 == 0 for x in imu))
 check("highres_imu_at_rest", imu and abs(sum(x.zacc for x in imu) / len(imu) + 9.81) < 0.5)
-check("rc_channels_50hz", 55 <= len(rc) <= 95, f"{len(rc)} in 1.5 s")
+check("rc_channels_50hz", len(rc) >= 20 and 40 <= rate_hz(rc, lambda x: x.time_boot_ms * 1e-3) <= 60, f"{len(rc)} in 1.5 s, {rate_hz(rc, lambda x: x.time_boot_ms * 1e-3):.1f} Hz by time_boot_ms")
 check("rc_channels_table_5_1", rc and all(955 <= x.chan1_raw <= 2045 and 971 <= x.chan3_raw <= 2062 for x in rc))
 check("servo_output_raw", len(servo) > 30)
 
@@ -97,7 +111,7 @@ m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 105, 10000, 0
 acks = collect(0.3, {"COMMAND_ACK"})
 check("set_message_interval_ack", any(a.command == MAV.MAV_CMD_SET_MESSAGE_INTERVAL and a.result == MAV.MAV_RESULT_ACCEPTED for _, a in acks))
 imu2 = [x for _, x in collect(1.0, {"HIGHRES_IMU"})]
-check("set_message_interval_applied", 80 <= len(imu2) <= 120, f"{len(imu2)} in 1 s at 100 Hz")
+check("set_message_interval_applied", len(imu2) >= 20 and 80 <= rate_hz(imu2, imu_time) <= 120, f"{len(imu2)} in 1 s at 100 Hz, {rate_hz(imu2, imu_time):.1f} Hz by time_usec")
 
 # TIMESYNC
 m.mav.timesync_send(0, 123456789)

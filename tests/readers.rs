@@ -126,7 +126,10 @@ fn plot_of_a_huge_array_count_is_a_quick_error_under_100_mb() {
                 && err.contains("x (float[4000000000])"),
             "{args:?}: {err}"
         );
-        assert!(took < Duration::from_secs(1), "{args:?} took {took:?}");
+        // Quick: no walk over the 4e9 elements (minutes). The bound holds a
+        // process start on a loaded machine and a host stall (up to 180 ms
+        // here), so it is loose; the memory limit is the sharp check.
+        assert!(took < Duration::from_secs(5), "{args:?} took {took:?}");
     }
     let _ = std::fs::remove_dir_all(dir);
 }

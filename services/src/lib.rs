@@ -1,16 +1,11 @@
-//! The flight library: the thesis algorithms as pure code (no I/O, no
-//! allocation inside a step), and around them what the processes need.
-//!
-//! By thesis chapter:
-//! - [`math`]: attitude representations, Chapter 2;
-//! - [`model`]: the quadrotor model and rotor allocation, Chapter 3;
-//! - [`identification`]: thrust/torque coefficients and bifilar-pendulum inertia, Section 3.2;
-//! - [`estimation`]: the nonlinear observer, prefilters and sensor calibration, Chapter 4;
-//! - [`control`]: RC mapping, the three attitude controllers, mixer and PWM, Chapters 5–6;
-//!
-//! and for the processes:
-//! - [`config`]: the strict TOML configuration;
-//! - [`sim`]: the simulated Pixhawk's plant and sensors (pure, stepped by its process).
+//! The `quadctl` library: the processes (`process`: ingest, estimator,
+//! controller and actuator runners, the simulated Pixhawk, telemetry,
+//! logger, supervisor, launcher), the fault campaign (`faults`), the
+//! reports (`report`: summary, plots, ULog, replay), the BROAD evaluation
+//! (`broad`) and the command line (`cli`). The thesis algorithms are pure
+//! code in the crates below it: `flight_core` (Chapters 2–6), `flight_sim`
+//! (the Chapter 3 vehicle and its sensors), `flight_settings`,
+//! `flight_runtime`, `flight_link` and `flight_stages`.
 
 pub mod broad;
 pub mod cli;

@@ -13,10 +13,24 @@ pub struct Applied {
     pub warnings: Vec<String>,
 }
 
-/// Pins the calling thread, raises it to SCHED_FIFO, locks memory and
-/// tightens the timer slack.
+/// Locks memory and tightens the timer slack (real-time placements), pins
+/// the calling thread, then raises it to SCHED_FIFO. In that order: locking
+/// faults in every page mapped so far, which at SCHED_FIFO on a shared core
+/// would hold off the stages below for as long.
 pub fn apply(placement: &ProcessPlacement) -> Applied {
     let mut a = Applied::default();
+    if placement.priority > 0 {
+        // SAFETY: plain syscalls without pointers.
+        unsafe {
+            a.memory_locked = libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0;
+            // 1 ns slack: wake-ups as close to the deadline as the kernel can.
+            libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
+        }
+        if !a.memory_locked {
+            a.warnings
+                .push("mlockall refused: page faults may add latency (LimitMEMLOCK)".into());
+        }
+    }
     if placement.core >= 0 {
         let core = placement.core as usize;
         let online = num_cpus_online();
@@ -53,16 +67,6 @@ pub fn apply(placement: &ProcessPlacement) -> Applied {
                  (needs root, CAP_SYS_NICE or LimitRTPRIO)",
                 placement.priority
             )),
-        }
-        // SAFETY: plain syscalls without pointers.
-        unsafe {
-            a.memory_locked = libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0;
-            // 1 ns slack: wake-ups as close to the deadline as the kernel can.
-            libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
-        }
-        if !a.memory_locked {
-            a.warnings
-                .push("mlockall refused: page faults may add latency (LimitMEMLOCK)".into());
         }
     }
     a

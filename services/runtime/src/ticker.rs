@@ -91,6 +91,13 @@ mod tests {
         let due = t.wait();
         assert!(monotonic_ns() >= due);
         let due2 = t.wait();
-        assert_eq!(due2 - due, 2_000_000);
+        // The next deadline on the grid: one period later, or a whole
+        // number of them when a late wake-up (a stall) skipped some.
+        assert!(
+            due2 > due && (due2 - due) % 2_000_000 == 0,
+            "{due} → {due2}"
+        );
+        // (and the second wait may itself have woken late)
+        assert!(t.missed >= (due2 - due) / 2_000_000 - 1);
     }
 }

@@ -186,6 +186,8 @@ pub struct Simulator {
     frozen: [Option<Vec3>; 3],
     truth: Truth,
     turntable: Option<Turntable>,
+    /// The sample at which the transmitter's script (re)started.
+    script_start_samples: u64,
 }
 
 impl Simulator {
@@ -257,6 +259,7 @@ impl Simulator {
                 mag_body_gauss: Vec3::zeros(),
             },
             turntable: None,
+            script_start_samples: 0,
         };
         sim.update_truth(&FaultEffects::default());
         sim.reset_last_readings();
@@ -349,7 +352,7 @@ impl Simulator {
         let (a, af) = self.deliver(SensorKind::Accel, Some(a), &e);
         let (m, mf) = self.deliver(SensorKind::Mag, m, &e);
 
-        let sticks = self.script.sticks_at(t1);
+        let sticks = self.script.sticks_at(t1 - self.script_start_s());
         self.pilot.update(
             dt,
             &sticks,
@@ -469,7 +472,20 @@ impl Simulator {
 
     /// The transmitter's sticks now (scripted, before the pilot).
     pub fn sticks(&self) -> Sticks {
-        self.script.sticks_at(self.time_s())
+        self.script.sticks_at(self.time_s() - self.script_start_s())
+    }
+
+    /// Simulated time at which the script (re)started, s.
+    fn script_start_s(&self) -> f64 {
+        self.script_start_samples as f64 / self.imu_rate_hz
+    }
+
+    /// The pilot starts the script over from now: the arm switch off and
+    /// the throttle low on the ground, then the arm and the take-off, as a
+    /// pilot answers a refused arm. The simulation still ends at the
+    /// simulated time it was given.
+    pub fn restart_script(&mut self) {
+        self.script_start_samples = self.samples;
     }
 
     /// The virtual pilot's throttle correction now, µs.

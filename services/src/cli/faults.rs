@@ -90,7 +90,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
     } else {
         args.only.clone()
     };
-    let report = campaign::run(&o, &parts).map_err(CliError::runtime)?;
+    let report = crate::faults::run(&o, &parts).map_err(CliError::runtime)?;
     let table = report.to_table();
     if args.verbose {
         for t in &report.trials {

@@ -71,9 +71,15 @@ impl Trial {
         }
     }
 
-    /// Late, but a measured machine stall overlapped it: reported as such.
+    /// Late, but a measured machine stall overlapped it and is long enough
+    /// to explain the lateness (within the margin): reported as such.
     pub fn excused_by_stall(&self) -> bool {
-        self.late() && self.stall_ms.is_some() && self.time_to_safe_ms.is_some()
+        match (self.deadline_ms, self.time_to_safe_ms, self.stall_ms) {
+            (Some(d), Some(t), Some(s)) => {
+                self.late() && t - (d + TARGET_MARGIN_MS) <= s + TARGET_MARGIN_MS
+            }
+            _ => false,
+        }
     }
 
     /// Meets every target.
@@ -231,6 +237,9 @@ pub struct KillInput {
     pub pwm_hi: u16,
     /// IMU period, ns (phase of the kill in the cycle, lost cycles).
     pub period_ns: u64,
+    /// The vehicle was on the ground after this trial (the autopilot's
+    /// failsafe had landed it) and the campaign's pilot took off again.
+    pub took_off_again: bool,
 }
 
 /// The phase of `t_ns` in the 1 kHz cycle: time since the newest IMU
@@ -240,6 +249,10 @@ pub fn cycle_phase_us(actuator: &[ActuatorSample], t_ns: u64, period_ns: u64) ->
     let rx = a.trace.rx_ns;
     (rx != 0 && rx <= t_ns).then(|| ((t_ns - rx) % period_ns.max(1)) as f64 / 1e3)
 }
+
+/// A safe landing by the autopilot's failsafe: tilt and touchdown speed.
+pub const LANDING_MAX_TILT_DEG: f64 = 20.0;
+pub const LANDING_MAX_SPEED_M_S: f64 = 1.5;
 
 /// A kill trial, measured.
 ///
@@ -306,6 +319,31 @@ pub fn kill_trial(
             m.max_tilt_deg <= limits.max_tilt_deg && m.min_altitude_m >= limits.min_altitude_m
         })
         && k.ready_again_ns.is_some();
+    // A replacement actuator later than COM_OF_LOSS_T because the machine
+    // stalled (reported, not failed: `excused_by_stall`): the autopilot's
+    // offboard-loss failsafe lands, as it must. Recovered then means that
+    // landing was safe and the flight could go on after it.
+    let mut landed = String::new();
+    if !t.recovered && k.role == Role::Actuator && t.excused_by_stall() {
+        if let Some(l) =
+            motion(&data.truth, k.kill_ns, end).filter(|l| l.offboard_lost && l.touched_ground)
+        {
+            t.recovered = restarted.is_some()
+                && l.max_tilt_deg <= LANDING_MAX_TILT_DEG
+                && l.touchdown_speed_m_s
+                    .is_some_and(|v| v.abs() <= LANDING_MAX_SPEED_M_S)
+                && k.ready_again_ns.is_some();
+            landed = format!(
+                ", the autopilot's offboard-loss failsafe landed it (touchdown {} m/s, max tilt {:.1} °)",
+                l.touchdown_speed_m_s
+                    .map_or("—".into(), |v| format!("{v:.2}")),
+                l.max_tilt_deg
+            );
+        }
+    }
+    if k.took_off_again {
+        landed.push_str(", on the ground after it: took off again");
+    }
     t.out_of_range = out_of_range(act, k.kill_ns, end, k.pwm_lo, k.pwm_hi);
     // Cycles from the kill until fresh commands again.
     let gap_end = nominal_ns.unwrap_or(end);
@@ -317,8 +355,20 @@ pub fn kill_trial(
     };
     t.reported = exited.is_some() && flagged;
     let phase = cycle_phase_us(act, k.kill_ns, k.period_ns);
+    // Where a late safe command's time went: its own write to the link, and
+    // the silence before it (the actuator's deadline runs from the newest
+    // input's reception, so a gap over the deadline means it woke late).
+    let late_detail = safe_idx.filter(|_| t.late()).map_or(String::new(), |i| {
+        let before = i.checked_sub(1).map(|j| FlightData::sent_ns(&act[j]));
+        format!(
+            ", the safe command's write {:.1} ms, {} ms after the command before it (input received {:.1} ms before the kill)",
+            act[i].write_ns as f64 / 1e6,
+            before.map_or("—".into(), |b| format!("{:.1}", (FlightData::sent_ns(&act[i]) - b) as f64 / 1e6)),
+            (k.kill_ns as f64 - act[i].trace.rx_ns as f64) / 1e6,
+        )
+    });
     t.detail = format!(
-        "phase {} µs, restart {} ms, NOMINAL again {} ms, max tilt {} °, min alt {} m",
+        "phase {} µs, restart {} ms, NOMINAL again {} ms, max tilt {} °, min alt {} m{late_detail}{landed}",
         phase.map_or("?".into(), |p| format!("{p:.0}")),
         restarted.map_or("—".into(), |r| format!(
             "{:.0}",
@@ -580,208 +630,4 @@ impl Report {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use ipc_types::{truth_flags, Trace, TruthSample, LAYOUT_VERSION};
-
-    const MS: u64 = 1_000_000;
-
-    fn cmd(sent_ms: f64, rx_ms: f64, state: u32, pwm: u16) -> ActuatorSample {
-        let mut a = ActuatorSample {
-            layout_version: LAYOUT_VERSION,
-            safe_state: state,
-            flags: actuator_flags::ARMED
-                | if state == safe_state::NOMINAL {
-                    0
-                } else {
-                    actuator_flags::FAILSAFE
-                },
-            pwm_us: [pwm; 4],
-            trace: Trace {
-                rx_ns: (rx_ms * 1e6) as u64,
-                ..Trace::default()
-            },
-            ..ActuatorSample::default()
-        };
-        a.trace.hop_ns[ipc_types::hop::ACTUATOR] = (sent_ms * 1e6) as u64;
-        a
-    }
-
-    fn hover(t_ms: f64) -> TruthSample {
-        TruthSample {
-            layout_version: LAYOUT_VERSION,
-            publish_ns: (t_ms * 1e6) as u64,
-            q: [1.0, 0.0, 0.0, 0.0],
-            position_m: [0.0, 0.0, -1.5],
-            ..TruthSample::default()
-        }
-    }
-
-    fn event(t_ms: f64, what: EventKind) -> SupervisorEvent {
-        SupervisorEvent {
-            t_ns: (t_ms * 1e6) as u64,
-            role: Role::Controller,
-            what,
-        }
-    }
-
-    /// A controller killed at 1000 ms: commands every ms before, the
-    /// actuator's HOLD at 1020.4 ms, the restart at 1060, NOMINAL at 1080.
-    fn flight() -> (FlightData, Vec<SupervisorEvent>) {
-        let mut d = FlightData::default();
-        for k in 900..1000 {
-            d.actuator
-                .push(cmd(k as f64, k as f64 - 0.1, safe_state::NOMINAL, 1530));
-        }
-        d.actuator.push(cmd(1020.4, 999.9, safe_state::HOLD, 1530));
-        d.actuator.push(cmd(1040.4, 999.9, safe_state::HOLD, 1530));
-        for k in 1080..1600 {
-            d.actuator
-                .push(cmd(k as f64, k as f64 - 0.1, safe_state::NOMINAL, 1532));
-        }
-        d.truth = (900..1600).map(|k| hover(k as f64)).collect();
-        let ev = vec![
-            event(
-                1003.0,
-                EventKind::Exited {
-                    code: None,
-                    signal: Some(9),
-                },
-            ),
-            event(1060.0, EventKind::Restarted { pid: 2, attempt: 1 }),
-        ];
-        (d, ev)
-    }
-
-    fn input(ready: Option<u64>) -> KillInput {
-        KillInput {
-            role: Role::Controller,
-            kill_ns: 1000 * MS,
-            window_end_ns: 1600 * MS,
-            ready_again_ns: ready,
-            deadline_ms: 20.0,
-            pwm_lo: 971,
-            pwm_hi: 2062,
-            period_ns: MS,
-        }
-    }
-
-    #[test]
-    fn a_kill_trial_is_measured_from_the_records() {
-        let (d, ev) = flight();
-        let t = kill_trial(
-            &input(Some(1500 * MS)),
-            &d,
-            &ev,
-            &[],
-            &RecoveryLimits::default(),
-        );
-        assert!(t.detected && t.recovered && t.passed(), "{t:?}");
-        assert!((t.time_to_safe_ms.unwrap() - 20.4).abs() < 1e-6);
-        assert_eq!(t.lost, 80, "cycles until NOMINAL again");
-        assert_eq!(t.out_of_range, 0);
-        assert!(t.detail.contains("phase 100 µs"), "{}", t.detail);
-    }
-
-    #[test]
-    fn late_out_of_range_unrecovered_or_unreported_trials_fail() {
-        let (mut d, ev) = flight();
-        // the failsafe came 30 ms after the kill
-        d.actuator[100] = cmd(1030.0, 999.9, safe_state::HOLD, 1530);
-        let late = kill_trial(
-            &input(Some(1500 * MS)),
-            &d,
-            &ev,
-            &[],
-            &RecoveryLimits::default(),
-        );
-        assert!(late.late() && !late.passed());
-        // …but inside a measured stall it is reported as stalled
-        let stall = [Stall {
-            start_ns: 1005 * MS,
-            end_ns: 1028 * MS,
-        }];
-        let excused = kill_trial(
-            &input(Some(1500 * MS)),
-            &d,
-            &ev,
-            &stall,
-            &RecoveryLimits::default(),
-        );
-        assert!(
-            excused.excused_by_stall() && excused.passed(),
-            "{excused:?}"
-        );
-        assert_eq!(excused.stall_ms, Some(23.0));
-        // a pulse out of range
-        let (mut d, ev) = flight();
-        d.actuator[300].pwm_us[2] = 2100;
-        let t = kill_trial(
-            &input(Some(1500 * MS)),
-            &d,
-            &ev,
-            &[],
-            &RecoveryLimits::default(),
-        );
-        assert_eq!((t.out_of_range, t.passed()), (1, false));
-        // never steady again, or the vehicle came down
-        let (mut d, ev) = flight();
-        assert!(!kill_trial(&input(None), &d, &ev, &[], &RecoveryLimits::default()).recovered);
-        for t in &mut d.truth[150..] {
-            t.position_m[2] = 0.0;
-            t.flags = truth_flags::ON_GROUND;
-        }
-        assert!(
-            !kill_trial(
-                &input(Some(1500 * MS)),
-                &d,
-                &ev,
-                &[],
-                &RecoveryLimits::default()
-            )
-            .recovered
-        );
-        // no exit event: the loss is not reported, the kill not detected
-        let (d, _) = flight();
-        let t = kill_trial(
-            &input(Some(1500 * MS)),
-            &d,
-            &[],
-            &[],
-            &RecoveryLimits::default(),
-        );
-        assert!(!t.detected && t.silent());
-    }
-
-    #[test]
-    fn rows_fold_trials_and_the_quantiles_are_nearest_rank() {
-        assert_eq!(quantile(&[], 0.5), None);
-        assert_eq!(quantile(&[3.0, 1.0, 2.0], 0.5), Some(2.0));
-        assert_eq!(quantile(&[3.0, 1.0, 2.0, 4.0], 1.0), Some(4.0));
-        let mut a = Trial::new("a", 0);
-        a.detected = true;
-        a.recovered = true;
-        a.time_to_safe_ms = Some(19.0);
-        a.deadline_ms = Some(20.0);
-        let mut b = a.clone();
-        b.time_to_safe_ms = Some(30.0);
-        let mut c = Trial::new("b", 0);
-        c.lost = 4;
-        c.reported = false;
-        let r = rows(&[a, b, c]);
-        assert_eq!(r.len(), 2);
-        assert_eq!((r[0].trials, r[0].detected, r[0].late), (2, 2, 1));
-        assert_eq!(
-            (r[0].safe_p50_ms, r[0].safe_max_ms),
-            (Some(19.0), Some(30.0))
-        );
-        assert_eq!((r[1].lost, r[1].silent), (4, 1));
-    }
-
-    #[test]
-    fn tilt_is_the_angle_of_the_body_z_axis_from_the_vertical() {
-        let q = crate::math::Quat::from_euler(0.3, 0.0, 1.0).to_array();
-        assert!((tilt_deg(&q) - 0.3f64.to_degrees()).abs() < 1e-9);
-        assert!(tilt_deg(&[1.0, 0.0, 0.0, 0.0]).abs() < 1e-12);
-    }
-}
+mod tests;

@@ -281,10 +281,20 @@ fn version_check(o: &Options, dir: &std::path::Path) -> Result<Trial, FlightErro
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    // Let it reach its loop, then pace the samples well within its queue.
+    // Let it reach its loop, then pace the samples well within its queue:
+    // 2 ms apart, and never more than 8 good ones ahead of its outputs (an
+    // estimator at normal priority held off for 64 ms by the real-time
+    // flights beside it would otherwise lose the oldest of its 32).
     std::thread::sleep(Duration::from_millis(300));
-    let (mut good, mut bad) = (0u64, 0u64);
+    let (mut good, mut bad, mut outputs) = (0u64, 0u64, 0u64);
     for k in 0..200u64 {
+        let give_up = monotonic_ns() + 2_000_000_000;
+        while good > outputs + 8 && monotonic_ns() < give_up {
+            while let Ok(Some(_)) = att.receive() {
+                outputs += 1;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
         let foreign = k % 4 == 3;
         let s = ImuSample {
             layout_version: if foreign {
@@ -310,7 +320,6 @@ fn version_check(o: &Options, dir: &std::path::Path) -> Result<Trial, FlightErro
         std::thread::sleep(Duration::from_millis(2));
     }
     std::thread::sleep(Duration::from_millis(300));
-    let mut outputs = 0u64;
     while let Ok(Some(_)) = att.receive() {
         outputs += 1;
     }

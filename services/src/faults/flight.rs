@@ -95,6 +95,8 @@ pub struct FlightRecord {
     pub panics: Vec<String>,
     /// None: truth.csv missing or unreadable (e.g. on /dev/full).
     pub applied: Option<AppliedPwm>,
+    /// The take-off's refused arms, each with the controller's reason.
+    pub arm_refusals: Vec<String>,
 }
 
 impl FlightRecord {
@@ -133,6 +135,8 @@ pub struct Flight {
     dir: PathBuf,
     truth_log: PathBuf,
     started_ns: u64,
+    /// The take-off's refused arms, each with the controller's reason.
+    pub arm_refusals: Vec<String>,
 }
 
 impl Flight {
@@ -221,6 +225,7 @@ impl Flight {
             dir,
             truth_log,
             started_ns: monotonic_ns(),
+            arm_refusals: vec![],
         })
     }
 
@@ -414,6 +419,7 @@ impl Flight {
             dir: self.dir.clone(),
             panics,
             applied,
+            arm_refusals: std::mem::take(&mut self.arm_refusals),
         }
     }
 }
@@ -423,13 +429,15 @@ impl Flight {
     /// supervisor's), for the post-mortem of a trial.
     fn write_records(&self) {
         use std::fmt::Write;
-        let mut csv =
-            String::from("sent_ns,rx_ns,sensor_time_us,safe_state,flags,pwm1,pwm2,pwm3,pwm4\n");
+        let mut csv = String::from(
+            "sent_ns,write_ns,rx_ns,sensor_time_us,safe_state,flags,pwm1,pwm2,pwm3,pwm4\n",
+        );
         for a in &self.data.actuator {
             let _ = writeln!(
                 csv,
-                "{},{},{},{},{},{},{},{},{}",
+                "{},{},{},{},{},{},{},{},{},{}",
                 FlightData::sent_ns(a),
+                a.write_ns,
                 a.trace.rx_ns,
                 a.trace.sensor_time_us,
                 a.safe_state,

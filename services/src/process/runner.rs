@@ -275,19 +275,39 @@ impl<'a, T: Serialize> StatusDoc<'a, T> {
     }
 }
 
-/// What every process does first: its configuration, the stop signals, its
-/// CPU placement and priority (`[processes.<role>]`) and its iceoryx2 node
-/// (cleaning up the nodes of dead processes).
+/// What every process does first: its configuration, the stop signals and
+/// its iceoryx2 node (cleaning up the nodes of dead processes). All at
+/// normal priority: see [`enter_real_time`].
 pub fn start(
     role: &'static str,
     args: &ProcessArgs,
 ) -> Result<(Config, Node<ipc::Service>), CliError> {
     let config = args.load_config()?;
     runtime::signals::install();
-    let placement = config
-        .processes
-        .of(role)
-        .ok_or_else(|| CliError::Usage(format!("{role} has no [processes.{role}] section")))?;
+    if config.processes.of(role).is_none() {
+        return Err(CliError::Usage(format!(
+            "{role} has no [processes.{role}] section"
+        )));
+    }
+    let (node, removed) = runtime::node::create(&format!("{role}-{}", std::process::id()))
+        .map_err(CliError::runtime)?;
+    if removed > 0 {
+        log(role, &format!("removed {removed} dead node(s)"));
+    }
+    Ok((config, node))
+}
+
+/// The CPU placement and priority of `[processes.<role>]`, taken once the
+/// process has opened everything it uses: the set-up of a restarted stage
+/// (its node, its services, locking the memory mapped so far) runs at
+/// normal priority, so it cannot hold off the stages below it on the
+/// pipeline's core. (Measured: the kill flight's actuator sends at the
+/// same gaps either way on this machine, 20–31 ms around a restart; the
+/// order is the one a real-time process should have, not a fix of that.)
+pub fn enter_real_time(role: &'static str, config: &Config) {
+    let Some(placement) = config.processes.of(role) else {
+        return;
+    };
     for w in runtime::rt::apply(placement).warnings {
         log(role, &w);
     }
@@ -298,12 +318,6 @@ pub fn start(
             }
         }
     }
-    let (node, removed) = runtime::node::create(&format!("{role}-{}", std::process::id()))
-        .map_err(CliError::runtime)?;
-    if removed > 0 {
-        log(role, &format!("removed {removed} dead node(s)"));
-    }
-    Ok((config, node))
 }
 
 /// Runs stage `S` as this process until SIGINT/SIGTERM.
@@ -318,6 +332,7 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
         .map_err(CliError::runtime)?;
     let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::INPUT_BUFFER, wake)
         .map_err(CliError::runtime)?;
+    enter_real_time(S::ROLE, &config);
     let mut counters = RunCounters::default();
     let mut status_file = StatusFile::new(args.status_file.as_deref());
     let publish = |out: Option<S::Output>, counters: &mut RunCounters| {
@@ -446,6 +461,7 @@ pub trait Source: Sized {
 pub fn run_source<S: Source>(args: &ProcessArgs) -> Result<(), CliError> {
     let (config, node) = start(S::ROLE, args)?;
     let mut stage = S::open(&config, &node)?;
+    enter_real_time(S::ROLE, &config);
     let mut status_file = StatusFile::new(args.status_file.as_deref());
     let mut buf = [0u8; 4096];
     while !runtime::signals::stop_requested() {

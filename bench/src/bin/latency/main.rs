@@ -18,6 +18,7 @@
 //! [`run`], the baseline processes in [`role`], the report in [`report`]
 //! and its `.hgrm` files and PNG in [`files`].
 
+mod figures;
 mod files;
 mod paired;
 mod report;

@@ -13,7 +13,7 @@ use std::path::Path;
 use ipc_types::hop;
 use services::config::Config;
 
-use crate::report::{pass, us};
+use crate::figures::{pass, us};
 use crate::run::{run_variant, RunResult};
 use crate::variant::{Transport, Variant};
 

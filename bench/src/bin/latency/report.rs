@@ -11,16 +11,10 @@ use ipc_types::hop;
 use services::config::Config;
 use services::runtime;
 
+use crate::figures::{pass, us};
 use crate::paired::{self, Round};
 use crate::run::RunResult;
 use crate::variant::Transport;
-
-pub(crate) fn us(h: &Histogram<u64>, q: f64) -> f64 {
-    if h.is_empty() {
-        return f64::NAN;
-    }
-    h.value_at_quantile(q) as f64 / 1e3
-}
 
 /// The runs a report is made of: the matrix and the `--long` run.
 struct Runs<'a> {
@@ -347,14 +341,6 @@ fn missed_deadlines(s: &mut String, runs: &Runs) {
             g.pipeline,
             g.unknown
         );
-    }
-}
-
-pub(crate) fn pass(b: bool) -> &'static str {
-    if b {
-        "met"
-    } else {
-        "NOT met"
     }
 }
 

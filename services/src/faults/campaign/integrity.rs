@@ -29,6 +29,13 @@ pub fn flight_checks(rec: &FlightRecord, c: &Config) -> Report {
             .notes
             .push(format!("{}: no readable truth.csv", rec.dir.display())),
     }
+    if !rec.arm_refusals.is_empty() {
+        r.notes.push(format!(
+            "take-off: {} refused arm(s), the pilot cycled the switch after each: {}",
+            rec.arm_refusals.len(),
+            rec.arm_refusals.join("; ")
+        ));
+    }
     for e in &rec.events {
         if let EventKind::Exited {
             code: Some(101), ..

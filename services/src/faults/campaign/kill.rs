@@ -31,7 +31,7 @@ pub fn kill_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightErr
     let period_ns = (1e9 / c.pipeline.imu_rate_hz) as u64;
     let mut f = Flight::start(&spec(o, "kill", c.clone(), false, false))?;
     takeoff(&mut f)?;
-    let mut kills = kill_each(o, &mut f, &c, period_ns);
+    let mut kills = kill_each(o, &mut f, &c, period_ns)?;
     mark_ready(&mut f, &mut kills);
     let loss_kill = kill_actuator_for_good(o, &mut f, &c);
     let rec = f.finish();
@@ -64,7 +64,12 @@ pub fn kill_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightErr
 /// The shuffled kills, each once the flight is steady (the previous kill's
 /// `ready_again_ns` set then) and the supervisor's backoff has started over,
 /// at a random phase of the cycle. Stops early when the sim has finished.
-fn kill_each(o: &Options, f: &mut Flight, c: &Config, period_ns: u64) -> Vec<KillInput> {
+fn kill_each(
+    o: &Options,
+    f: &mut Flight,
+    c: &Config,
+    period_ns: u64,
+) -> Result<Vec<KillInput>, FlightError> {
     let mut rng = StdRng::seed_from_u64(o.seed);
     let mut plan: Vec<Role> = (0..o.kill_trials).flat_map(|_| Role::PIPELINE).collect();
     plan.shuffle(&mut rng);
@@ -79,6 +84,15 @@ fn kill_each(o: &Options, f: &mut Flight, c: &Config, period_ns: u64) -> Vec<Kil
         mark_ready(f, &mut kills);
         if f.sim_finished() {
             break;
+        }
+        if kills.last().is_some_and(|k| k.ready_again_ns.is_none()) && on_ground(f) {
+            o.say("  on the ground after the last kill: taking off again");
+            f.sim_control(&crate::process::sim::SimControl::RestartScript)?;
+            takeoff(f)?;
+            if let Some(k) = kills.last_mut() {
+                k.took_off_again = true;
+                k.ready_again_ns = Some(monotonic_ns());
+            }
         }
         wait_out_backoff(f, role);
         let phase = rng.random_range(0..period_ns);
@@ -100,13 +114,29 @@ fn kill_each(o: &Options, f: &mut Flight, c: &Config, period_ns: u64) -> Vec<Kil
             pwm_lo: lo,
             pwm_hi: c.pwm.max_us,
             period_ns,
+            took_off_again: false,
         });
         if o.progress && (i + 1) % 10 == 0 {
             o.say(&format!("  {} / {} kills", i + 1, plan.len()));
         }
         f.pump(Duration::from_millis(100));
     }
-    kills
+    Ok(kills)
+}
+
+/// Landed by the autopilot's failsafe (a kill it could not ride out):
+/// waits up to 10 s for the touchdown.
+fn on_ground(f: &mut Flight) -> bool {
+    let landed = |f: &Flight| {
+        f.truth().is_some_and(|t| {
+            t.flags & truth_flags::ON_GROUND != 0 || t.flags & truth_flags::OFFBOARD_LOST != 0
+        })
+    };
+    landed(f)
+        && f.pump_until(Duration::from_secs(10), |f| {
+            f.truth()
+                .is_some_and(|t| t.flags & truth_flags::ON_GROUND != 0)
+        })
 }
 
 /// Waits (up to 6 s) for the flight to be steady; the last kill's
@@ -235,8 +265,9 @@ fn actuator_loss_trial(
         && regained.is_some()
         && m.is_some_and(|m| {
             m.touched_ground
-                && m.max_tilt_deg <= 20.0
-                && m.touchdown_speed_m_s.is_some_and(|v| v.abs() <= 1.5)
+                && m.max_tilt_deg <= analysis::LANDING_MAX_TILT_DEG
+                && m.touchdown_speed_m_s
+                    .is_some_and(|v| v.abs() <= analysis::LANDING_MAX_SPEED_M_S)
         });
     let bound = kill_ns + ((col_ms + analysis::TARGET_MARGIN_MS) * 1e6) as u64;
     t.stall_ms = overlapping(

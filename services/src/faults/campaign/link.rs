@@ -13,7 +13,7 @@ use super::Options;
 use crate::config::Config;
 use crate::faults::analysis::{self, failsafe, first_sent_after, motion, Report, Trial};
 use crate::faults::flight::{Flight, FlightData, FlightError};
-use crate::faults::stall::{overlapping, Stall, StallDetector};
+use crate::faults::stall::{overlapping, stream_gaps, Stall, StallDetector};
 use crate::process::sim::SimControl;
 use crate::process::supervisor::Role;
 
@@ -206,8 +206,9 @@ pub(super) fn outage_trial(
     )
     .map(|s| s.duration_ms());
     let link_back = back_ns.is_some_and(|b| b - end_ns < 500_000_000);
+    let recovery = Recovery::judge(d, c, e.t_ns, end_ns, nominal_ns);
     t.recovered = link_back
-        && nominal_ns.is_some_and(|n| n - end_ns < 1_000_000_000)
+        && recovery.in_time
         && m.is_some_and(|m| {
             m.max_tilt_deg <= 20.0
                 && if long {
@@ -230,13 +231,100 @@ pub(super) fn outage_trial(
     let during = missed(e.t_ns, back_ns.unwrap_or(window_end)).unwrap_or(0);
     t.reported = safe_ns.is_some() && during > before;
     t.detail = format!(
-        "IMU back {} ms after the link, NOMINAL {} ms after, {} missed deadlines counted, offboard lost {}",
+        "IMU back {} ms after the link, NOMINAL {} ms after ({}), {} missed deadlines counted, offboard lost {}, tilt ≤ {}°, altitude ≥ {} m",
         back_ns.map_or("—".into(), |b| format!("{:.0}", (b - end_ns) as f64 / 1e6)),
         nominal_ns.map_or("—".into(), |n| format!("{:.0}", (n as f64 - end_ns as f64) / 1e6)),
+        recovery.describe(end_ns),
         during.saturating_sub(before),
-        m.is_some_and(|m| m.offboard_lost)
+        m.is_some_and(|m| m.offboard_lost),
+        m.map_or("—".into(), |m| format!("{:.1}", m.max_tilt_deg)),
+        m.map_or("—".into(), |m| format!("{:.2}", m.min_altitude_m)),
     );
     t
+}
+
+/// When NOMINAL may come back after an outage, by the stack's own rule
+/// (`flight_stages::imu_rate`): the estimate is valid again after one
+/// window at `arm_rate_fraction` of the rate, or after
+/// `estimator.rate_recover_s` of such windows when the stream starved
+/// within `FLAP_US` of its last recovery (a flapping link; every outage
+/// after the first of a 1.5 s series). The count restarts at any window
+/// short of its samples, so an interruption of the IMU stream after the
+/// outage (the autopilot's host stalled: seen 25–180 ms on this VM) moves
+/// the start of the count to its end. The bound is counted from the last
+/// such interruption, plus two windows (the window in progress and the
+/// detecting one) and 100 ms for the chain: a stack slower than its own
+/// rule still fails, and a stall is named in the trial, never silent.
+pub(super) struct Recovery {
+    /// The stream starved within `FLAP_US` of the previous recovery.
+    flapping: bool,
+    /// The end and length of the last IMU interruption after the outage
+    /// that could short a window (None: counted from the outage's end).
+    restart: Option<(u64, u64)>,
+    bound_ns: u64,
+    pub in_time: bool,
+}
+
+impl Recovery {
+    pub(super) fn judge(
+        d: &FlightData,
+        c: &Config,
+        t_ns: u64,
+        end_ns: u64,
+        nominal_ns: Option<u64>,
+    ) -> Recovery {
+        use ipc_types::attitude_status::IMU_STARVED;
+        let e = &c.estimator;
+        let window_ns = (e.rate_window_ms * 1e6) as u64;
+        // The previous recovery: the last starved estimate before the outage.
+        let previous = d
+            .attitude
+            .iter()
+            .rev()
+            .map(|a| (a.status, a.trace.hop_ns[ipc_types::hop::ESTIMATOR]))
+            .find(|&(s, at)| s & IMU_STARVED != 0 && at != 0 && at < t_ns)
+            .map(|(_, at)| at);
+        let flapping = previous
+            .is_some_and(|p| t_ns - p < flight_stages::imu_rate::FLAP_US * 1000 + window_ns);
+        let needed_ns = if flapping {
+            ((e.rate_recover_s * 1e9) as u64).max(window_ns)
+        } else {
+            window_ns
+        };
+        // A reception gap that leaves a window short of its arm count.
+        let short_ns = (window_ns as f64 * (1.0 - e.arm_rate_fraction)) as u64;
+        let until = nominal_ns.unwrap_or(u64::MAX);
+        let restart = stream_gaps(&d.imu, short_ns, end_ns, until)
+            .map(|g| (g.end_ns, g.end_ns - g.start_ns))
+            .last();
+        let from = restart.map_or(end_ns, |(b, _)| b);
+        let bound_ns = from + needed_ns + 2 * window_ns + 100_000_000;
+        Recovery {
+            flapping,
+            restart,
+            bound_ns,
+            in_time: nominal_ns.is_some_and(|n| n <= bound_ns),
+        }
+    }
+
+    /// The rule applied, for the trial's detail.
+    pub(super) fn describe(&self, end_ns: u64) -> String {
+        let ms = |ns: u64| ns as f64 / 1e6;
+        let rule = if self.flapping {
+            "flapping: rate_recover_s at rate"
+        } else {
+            "one window at rate"
+        };
+        match self.restart {
+            Some((b, len)) => format!(
+                "{rule}, counted from a {:.0} ms IMU gap ending {:.0} ms after the link: bound {:.0} ms",
+                ms(len),
+                ms(b - end_ns),
+                ms(self.bound_ns - end_ns)
+            ),
+            None => format!("{rule}, bound {:.0} ms", ms(self.bound_ns - end_ns)),
+        }
+    }
 }
 
 pub(super) fn corrupt_trial(
@@ -276,4 +364,74 @@ pub(super) fn corrupt_trial(
         t.lost
     );
     t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::{attitude_status, AttitudeSample};
+
+    const MS: u64 = 1_000_000;
+
+    /// IMU receptions every ms over [from, to) ms, except inside `gaps`.
+    fn imu(from: u64, to: u64, gaps: &[(u64, u64)]) -> Vec<ImuSample> {
+        (from..to)
+            .filter(|k| !gaps.iter().any(|&(a, b)| *k > a && *k < b))
+            .map(|k| {
+                let mut s = ImuSample::default();
+                s.trace.rx_ns = k * MS;
+                s
+            })
+            .collect()
+    }
+
+    fn starved_at(ms: u64) -> AttitudeSample {
+        let mut a = AttitudeSample {
+            status: attitude_status::IMU_STARVED,
+            ..AttitudeSample::default()
+        };
+        a.trace.hop_ns[ipc_types::hop::ESTIMATOR] = ms * MS;
+        a
+    }
+
+    #[test]
+    fn the_recovery_bound_follows_the_stacks_rule_and_the_streams_gaps() {
+        let c = Config::default_config();
+        // an outage of 200 ms from 10 s
+        let (t, end) = (10_000 * MS, 10_200 * MS);
+        let outage = [(10_000, 10_200)];
+        let mut d = FlightData {
+            imu: imu(9_000, 12_000, &outage),
+            ..FlightData::default()
+        };
+        // The first starvation: one window (50 ms) + 2 windows + 100 ms.
+        let r = Recovery::judge(&d, &c, t, end, Some(end + 60 * MS));
+        assert!(r.in_time && !r.flapping && r.bound_ns == end + 250 * MS);
+        assert!(!Recovery::judge(&d, &c, t, end, Some(end + 300 * MS)).in_time);
+        assert!(!Recovery::judge(&d, &c, t, end, None).in_time);
+        // Starved 1 s before (flapping): rate_recover_s (0.5 s) at rate.
+        d.attitude.push(starved_at(9_000));
+        let r = Recovery::judge(&d, &c, t, end, Some(end + 600 * MS));
+        assert!(r.in_time && r.flapping && r.bound_ns == end + 700 * MS);
+        assert!(!Recovery::judge(&d, &c, t, end, Some(end + 900 * MS)).in_time);
+        // A 30 ms interruption 400 ms after the link: counted from its end…
+        d.imu = imu(9_000, 12_000, &[outage[0], (10_600, 10_630)]);
+        let r = Recovery::judge(&d, &c, t, end, Some(end + 900 * MS));
+        assert!(
+            r.in_time && r.bound_ns == 10_630 * MS + 700 * MS,
+            "{}",
+            r.describe(end)
+        );
+        assert!(
+            r.describe(end).contains("30 ms IMU gap"),
+            "{}",
+            r.describe(end)
+        );
+        // …but a gap shorter than a window's slack (5 ms) moves nothing.
+        d.imu = imu(9_000, 12_000, &[outage[0], (10_600, 10_604)]);
+        assert!(!Recovery::judge(&d, &c, t, end, Some(end + 900 * MS)).in_time);
+        // Starved more than FLAP_US + a window before: not flapping.
+        d.attitude = vec![starved_at(7_900)];
+        assert!(!Recovery::judge(&d, &c, t, end, Some(end + 60 * MS)).flapping);
+    }
 }

@@ -23,8 +23,9 @@
 //! The pieces: `options` (what to run: [`Options`], [`Part`]), `setup`
 //! (the flights' configuration, take-off and waits), `integrity` (the
 //! flight-wide checks and sample sanity counts), one module per kind of
-//! flight (`kill`, `link`, `starve`, `sensors`, `mag`, `disk`), and [`run`]
-//! here.
+//! flight (`kill`, `link`, `starve`, `sensors`, `mag`, `disk`). The
+//! campaign's order of parts is `faults::run`, above this module, the
+//! crafted frames and the start-up checks.
 
 mod disk;
 mod integrity;
@@ -47,47 +48,3 @@ pub use sensors::sensor_flight;
 pub use setup::flight_config;
 pub use soak::{soak_flight, SoakReport};
 pub use starve::starve_flight;
-
-use super::analysis::Report;
-use super::flight::FlightError;
-use super::stall::StallDetector;
-
-/// The campaign, or the given parts of it.
-pub fn run(o: &Options, parts: &[Part]) -> Result<Report, FlightError> {
-    let det = StallDetector::start(super::stall::DEFAULT_THRESHOLD_NS);
-    let mut r = Report {
-        stall_detector: det.running(),
-        ..Report::default()
-    };
-    let mut bar = o
-        .progress
-        .then(|| crate::progress::Progress::new("faults", parts.len()));
-    for p in parts {
-        if let Some(b) = &mut bar {
-            b.start(&format!("{p:?}").to_lowercase());
-        }
-        let part = match p {
-            Part::Kill => kill_flight(o, &det)?,
-            Part::Link => link_flight(o, &det)?,
-            Part::Starve => starve_flight(o, &det)?,
-            Part::Sensors => sensor_flight(o)?,
-            Part::Crafted => super::crafted::run(o)?.report,
-            Part::Mag => mag_flights(o)?,
-            Part::Disk => disk_full_flight(o, std::path::Path::new("/dev/full"))?,
-            Part::Refusals => super::checks::refusals(o)?,
-            Part::Stale => super::checks::stale_shared_memory(o)?,
-        };
-        r.merge(part);
-        if let Some(b) = &mut bar {
-            b.finish_step();
-        }
-    }
-    if let Some(b) = bar {
-        b.finish();
-    }
-    r.stalls = det.stalls();
-    if let Ok(j) = serde_json::to_string_pretty(&r) {
-        let _ = std::fs::write(o.dir.join("report.json"), j);
-    }
-    Ok(r)
-}

@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use ipc_types::truth_flags;
+use ipc_types::{arm_notice, control_flags, truth_flags};
 
 use super::Options;
 use crate::config::Config;
@@ -82,18 +82,78 @@ pub(super) fn steady(f: &Flight) -> bool {
         && calm_for(f, 200)
 }
 
+/// Refused arms after which the trial's pilot gives up.
+const ARM_TRIES: usize = 4;
+
+/// The controller's refusal of the arm request in progress, in its words
+/// (the `arm_notice` REFUSED bits of the control samples from `from` on).
+fn arm_refusal(f: &Flight, from: usize) -> Option<String> {
+    let bits = f.data.control.get(from..)?.iter().find_map(|c| {
+        let b = c.arm_notices & REFUSED;
+        (b != 0).then_some(b)
+    })?;
+    Some(notice_text(bits))
+}
+
+/// The notices that answer an arm request with a no.
+const REFUSED: u32 = !(arm_notice::SWITCH_ON_NO_EDGE | arm_notice::AUTOPILOT_ARMED_STACK_DISARMED);
+
+fn notice_text(bits: u32) -> String {
+    arm_notice::ALL
+        .iter()
+        .filter(|(b, _)| bits & b != 0)
+        .map(|(_, t)| *t)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Arm, take off and hover steady, as a pilot does it: an arm the
+/// controller refuses (an IMU stream below its rate on a loaded machine,
+/// an estimator still converging) is answered by starting over, switch
+/// off and throttle low, and arming again; each refusal is kept with its
+/// reason in [`Flight::arm_refusals`]. A take-off that still fails names
+/// the gate that stopped it.
 pub(super) fn takeoff(f: &mut Flight) -> Result<(), FlightError> {
-    if f.pump_until(Duration::from_secs(45), |f| {
-        hovering(f) && f.truth().is_some_and(|t| t.velocity_m_s[2].abs() < 0.2)
-    }) && f.pump_until(Duration::from_secs(10), steady)
-    {
-        Ok(())
-    } else {
-        Err(FlightError::Start(format!(
-            "the vehicle did not take off and hover (see {})",
-            f.dir().display()
-        )))
+    for _ in 0..ARM_TRIES {
+        let from = f.data.control.len();
+        let mut refused = None;
+        let lifted = f.pump_until(Duration::from_secs(45), |f| {
+            refused = arm_refusal(f, from);
+            refused.is_some()
+                || hovering(f) && f.truth().is_some_and(|t| t.velocity_m_s[2].abs() < 0.2)
+        });
+        match refused {
+            Some(why) => {
+                f.arm_refusals.push(why);
+                f.sim_control(&crate::process::sim::SimControl::RestartScript)?;
+                // The refusal is said until the switch is off.
+                f.pump_until(Duration::from_secs(2), |f| {
+                    f.data
+                        .control
+                        .last()
+                        .is_some_and(|c| c.arm_notices & REFUSED == 0)
+                });
+            }
+            None if lifted && f.pump_until(Duration::from_secs(10), steady) => return Ok(()),
+            None => break,
+        }
     }
+    let gate = match f.data.control.last() {
+        Some(c) if c.arm_notices != 0 => notice_text(c.arm_notices),
+        Some(c) if c.flags & control_flags::ARMED == 0 => "the controller never armed".into(),
+        Some(_) => "armed, but no steady hover".into(),
+        None => "no command from the controller".into(),
+    };
+    Err(FlightError::Start(format!(
+        "the vehicle did not take off and hover: {gate}; {} refused arm(s){} (see {})",
+        f.arm_refusals.len(),
+        if f.arm_refusals.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", f.arm_refusals.join("; "))
+        },
+        f.dir().display()
+    )))
 }
 
 /// Busy-waits the last half millisecond for a precise injection time.

@@ -57,8 +57,14 @@ pub fn starve_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightE
     let disarmed_ns =
         first_sent_after(&d.actuator, t_ns, |x| x.safe_state == safe_state::DISARMED).map(sent);
     t.time_to_safe_ms = safe_ns.map(|s| (s - t_ns) as f64 / 1e6);
-    t.stall_ms = overlapping(stalls.as_slice(), t_ns.saturating_sub(2_000_000), end_ns)
-        .map(|s| s.duration_ms());
+    // Only a stall between the starvation and its failsafe can delay it.
+    let bound_ns = t_ns + ((a.input_deadline_ms + analysis::TARGET_MARGIN_MS) * 1e6) as u64;
+    t.stall_ms = overlapping(
+        stalls.as_slice(),
+        t_ns.saturating_sub(2_000_000),
+        safe_ns.unwrap_or(bound_ns),
+    )
+    .map(|s| s.duration_ms());
     let nominal_after_safe = safe_ns.map_or(0, |s| {
         d.actuator
             .iter()
@@ -75,8 +81,14 @@ pub fn starve_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightE
     let ramp_after_hold_ms = ramp_ns
         .zip(safe_ns)
         .map(|(r, s)| r.saturating_sub(s) as f64 / 1e6);
-    let ramp_in_time =
-        ramp_after_hold_ms.is_some_and(|m| m <= a.hold_ms + analysis::TARGET_MARGIN_MS);
+    // The actuator times its HOLD on the wall clock: a measured stall inside
+    // the HOLD is named in the detail and lengthens the bound by its length.
+    let ramp_stall = safe_ns
+        .zip(ramp_ns)
+        .and_then(|(s, r)| overlapping(stalls.as_slice(), s, r));
+    let ramp_bound_ms =
+        a.hold_ms + analysis::TARGET_MARGIN_MS + ramp_stall.map_or(0.0, |s| s.duration_ms());
+    let ramp_in_time = ramp_after_hold_ms.is_some_and(|m| m <= ramp_bound_ms);
     t.detected = safe_ns.is_some();
     t.recovered =
         ramp_in_time && nominal_after_safe == 0 && disarmed_ns.is_some_and(|x| x <= end_ns);
@@ -86,11 +98,15 @@ pub fn starve_flight(o: &Options, det: &StallDetector) -> Result<Report, FlightE
     });
     t.lost = imu_lost(d, t_ns, end_ns);
     t.detail = format!(
-        "HOLD after {}, RAMP_DOWN after {} ms ({} ms after the HOLD, bound {:.0}), DISARMED after {} ms, {nominal_after_safe} armed NOMINAL commands after the failsafe",
+        "HOLD after {}, RAMP_DOWN after {} ms ({} ms after the HOLD, bound {:.0}{}), DISARMED after {} ms, {nominal_after_safe} armed NOMINAL commands after the failsafe",
         t.time_to_safe_ms.map_or("—".into(), |m| format!("{m:.1} ms")),
         ramp_ms.map_or("—".into(), |m| format!("{m:.0}")),
         ramp_after_hold_ms.map_or("—".into(), |m| format!("{m:.0}")),
-        a.hold_ms + analysis::TARGET_MARGIN_MS,
+        ramp_bound_ms,
+        ramp_stall.map_or(String::new(), |s| format!(
+            " with a {:.0} ms machine stall in the HOLD",
+            s.duration_ms()
+        )),
         disarmed_ns.map_or("—".into(), |x| format!("{:.0}", (x - t_ns) as f64 / 1e6)),
     );
     report.trials.push(t);

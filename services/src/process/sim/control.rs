@@ -73,6 +73,9 @@ pub enum SimControl {
         roll_rate_deg_s: f64,
         duration_s: f64,
     },
+    /// The pilot starts the transmitter's script over: switch off, throttle
+    /// low, then the arm and the take-off (a pilot's answer to a refused arm).
+    RestartScript,
     /// End the simulation (as if the script had ended).
     Stop,
 }
@@ -172,6 +175,7 @@ fn apply(cmd: SimControl, sim: &mut Simulator, ep: &mut Endpoint, now_ns: u64) {
                 log("sim", &format!("control socket: {e}"));
             }
         }
+        SimControl::RestartScript => sim.restart_script(),
         SimControl::Stop => runtime::signals::request_stop(),
     }
 }

@@ -145,11 +145,12 @@ pub fn run(args: &SimArgs) -> Result<(), CliError> {
     let config = args.common.load_config()?;
     runtime::signals::install();
     setup::install_start_signal();
-    let applied = runtime::rt::apply(&config.processes.sim);
-    for w in &applied.warnings {
+    let placement = config.processes.sim.clone();
+    let mut pixhawk = Pixhawk::open(args, config)?;
+    // Real time once open (see `runner::enter_real_time`).
+    for w in &runtime::rt::apply(&placement).warnings {
         log("sim", w);
     }
-    let mut pixhawk = Pixhawk::open(args, config)?;
     pixhawk.wait_for_start(args);
     let mut sim = SimLoop::start(pixhawk, args);
     while sim.running() {

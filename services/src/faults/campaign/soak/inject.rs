@@ -19,7 +19,7 @@ use super::super::setup::{next_at_phase, spin_until, steady};
 use crate::config::Config;
 use crate::faults::analysis::{event_after, kill_trial, motion, KillInput, RecoveryLimits, Trial};
 use crate::faults::flight::{Flight, FlightData, FlightError};
-use crate::faults::stall::StallDetector;
+use crate::faults::stall::{explained_by_stalls, overlapping, StallDetector};
 use crate::link::frame::FrameEncoder;
 use crate::link::messages;
 use crate::process::sim::SimControl;
@@ -218,6 +218,7 @@ impl Injector<'_> {
             pwm_lo: self.c.pwm.disarmed_us.min(self.c.pwm.min_us),
             pwm_hi: self.c.pwm.max_us,
             period_ns: self.period_ns,
+            took_off_again: false,
         };
         let stalls = self.det.stalls();
         let limits = RecoveryLimits::default();
@@ -263,13 +264,20 @@ impl Injector<'_> {
             .map(|s| s.trace.sensor_time_us);
         let read = count_rows(&killed);
         let bytes = std::fs::metadata(&killed).map_or(0, |m| m.len());
-        let failsafe = f
-            .data
-            .actuator
-            .iter()
-            .filter(|a| FlightData::sent_ns(a) >= kill_ns)
-            .filter(|a| a.safe_state != safe_state::NOMINAL)
-            .count();
+        // The logger is off the pipeline: a failsafe command after its kill
+        // is its fault unless a measured stall (the machine's, or the IMU
+        // stream's) explains it; those are counted and named, not failed.
+        let (stalled, failsafe) = explained_by_stalls(
+            f.data
+                .actuator
+                .iter()
+                .filter(|a| FlightData::sent_ns(a) >= kill_ns)
+                .filter(|a| a.safe_state != safe_state::NOMINAL)
+                .map(FlightData::sent_ns),
+            &self.det.stalls(),
+            &f.data.imu,
+            (self.c.actuator.input_deadline_ms * 1e6) as u64,
+        );
         let lg = &self.c.logger;
         let poll_us = 1e6 / lg.poll_hz;
         let (lost_us, bound_us) = match (&read, kill_us) {
@@ -281,7 +289,18 @@ impl Injector<'_> {
                 // The chunk's span at this file's data rate, or the 1 s flush.
                 let rate_b_per_us = bytes as f64 / (b.saturating_sub(a)).max(1) as f64;
                 let chunk_us = (lg.chunk_kib as f64 * 1024.0 / rate_b_per_us).min(1e6);
-                (Some(k.saturating_sub(b)), chunk_us + 2.0 * poll_us)
+                // A machine stall just before the kill held the logger's
+                // poll loop: its length is added (measured, named below).
+                let stall_us = overlapping(
+                    &self.det.stalls(),
+                    kill_ns.saturating_sub(((chunk_us + 2.0 * poll_us) * 1e3) as u64),
+                    kill_ns,
+                )
+                .map_or(0.0, |s| s.duration_ms() * 1e3);
+                (
+                    Some(k.saturating_sub(b)),
+                    chunk_us + 2.0 * poll_us + stall_us,
+                )
             }
             _ => (None, 0.0),
         };
@@ -299,7 +318,7 @@ impl Injector<'_> {
         t.lost = (lost_us.unwrap_or(0) + gap_us.unwrap_or(0)) / 1000;
         t.detail = match &read {
             Ok(c) => format!(
-                "{}: {} rows read to the end ({} bytes cut), its last row {} ms before the kill (last buffer ≤ {:.0} ms); the replacement's first row {} ms after it; {failsafe} failsafe commands",
+                "{}: {} rows read to the end ({} bytes cut), its last row {} ms before the kill (last buffer ≤ {:.0} ms); the replacement's first row {} ms after it; {failsafe} failsafe commands ({stalled} more in a measured stall)",
                 killed.display(),
                 c.rows.values().sum::<u64>(),
                 c.truncated_bytes,
