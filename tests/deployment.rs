@@ -544,7 +544,15 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
     let dir = scratch("dep-launch");
     let name = "dep-launch";
     let sim = Sim::start(&dir, name, &[]);
-    let cfg = vehicle_config(&dir, name, &sim.url(), "");
+    // The ground station: companion.toml's telemetry (component 191) sent here.
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let gcs_url = format!(
+        "[telemetry]\nurl = \"udpout:127.0.0.1:{}\"\n",
+        gcs.local_addr().unwrap().port()
+    );
+    let cfg = vehicle_config(&dir, name, &sim.url(), &gcs_url);
     let run = dir.join("run");
     let out = std::fs::File::create(dir.join("launch.out")).unwrap();
     let mut launch = Group::spawn(
@@ -565,6 +573,7 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
         imu_at_1khz(&sim.status(), &ingest()) && num(&actuator(), &["commands_sent"]) > 500.0
     });
     assert!(num(&ingest(), &["stream_requests"]) >= 1.0);
+    ground_station_sees_the_companion(&gcs);
     let received = |s: &Sim| num(&s.status(), &["commands_received"]);
     let before = received(&sim);
     eventually(Duration::from_secs(5), "commands at the sim", || {
@@ -661,6 +670,45 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
         assert!(t.contains(expect), "{expect:?} missing:\n{t}");
     }
     assert!(!t.contains("restarted"), "no process crashed:\n{t}");
+    // The flight log of the launch: every pipeline topic, read back whole.
+    let log = services::report::ulog::read(&run.join("flight.ulg")).expect("flight.ulg");
+    for topic in ["imu", "attitude", "control", "actuator"] {
+        let n = log.topic(topic).map_or(0, |v| v.len());
+        assert!(n > 1000, "{topic}: {n} rows in the launch's flight log");
+    }
+}
+
+/// Two seconds of what `quadctl launch`'s ground-station link sends: the
+/// companion as component 191 of system 1 with an onboard-controller
+/// HEARTBEAT (never a second autopilot, component 1), and the estimate's
+/// ATTITUDE at its configured 50 Hz (≥ 25 Hz counted here: a loaded host).
+fn ground_station_sees_the_companion(gcs: &std::net::UdpSocket) {
+    use mavlink::dialects::common::{MavMessage, MavType};
+    let mut parser = services::link::frame::FrameParser::new();
+    let mut senders = std::collections::BTreeSet::new();
+    let (mut heartbeats, mut attitudes) = (vec![], 0);
+    let mut buf = [0u8; 2048];
+    let until = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < until {
+        let Ok(n) = gcs.recv(&mut buf) else { continue };
+        parser.push(&buf[..n], |h, m| {
+            senders.insert((h.system_id, h.component_id));
+            match m {
+                MavMessage::HEARTBEAT(d) => heartbeats.push(d.mavtype),
+                MavMessage::ATTITUDE(_) => attitudes += 1,
+                _ => {}
+            }
+        });
+    }
+    assert_eq!(senders.into_iter().collect::<Vec<_>>(), vec![(1, 191)]);
+    assert!(
+        !heartbeats.is_empty()
+            && heartbeats
+                .iter()
+                .all(|t| *t == MavType::MAV_TYPE_ONBOARD_CONTROLLER),
+        "{heartbeats:?}"
+    );
+    assert!(attitudes >= 50, "{attitudes} ATTITUDE in 2 s");
 }
 
 // ---------------------------------------------------------------- backends

@@ -806,6 +806,45 @@ fn fly_starts_the_logger_and_telemetry_and_its_log_plots() {
     for f in ["estimation.png", "attitude.png", "latency.png"] {
         assert!(run.join(f).is_file(), "{f}");
     }
+
+    // The log cut as a power loss cuts it: export reads what is there, says
+    // where it was cut, and exits 0.
+    let whole = std::fs::read(run.join("flight.ulg")).unwrap();
+    let cut_at = whole.len() * 2 / 3 + 7;
+    let cut = dir.join("cut.ulg");
+    std::fs::write(&cut, &whole[..cut_at]).unwrap();
+    let csv = dir.join("cut-csv");
+    let out = run_quadctl(
+        &[
+            "export",
+            &cut.display().to_string(),
+            "--csv",
+            &csv.display().to_string(),
+        ],
+        &dir,
+        Duration::from_secs(60),
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let said = err
+        .lines()
+        .find(|l| l.contains("truncated at byte"))
+        .unwrap_or_else(|| panic!("no truncation warning: {err}"));
+    let at: usize = said
+        .split("truncated at byte ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap();
+    assert!(
+        at <= cut_at && at + 70_000 > cut_at,
+        "{said} (cut at {cut_at})"
+    );
+    let rows = std::fs::read_to_string(csv.join("cut_attitude_0.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert!(rows > samples / 3, "{rows} attitude rows of {samples}");
 }
 
 /// `telemetry.signing = "required"` against pymavlink's signing: without

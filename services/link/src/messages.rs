@@ -434,6 +434,38 @@ pub fn heartbeat_vehicle(armed: bool, failsafe: bool) -> MavMessage {
     })
 }
 
+/// MAV_COMP_ID_AUTOPILOT1: the component a ground station takes for the
+/// vehicle itself.
+pub const COMP_ID_AUTOPILOT1: u8 = 1;
+
+/// The ground-station link's HEARTBEAT as component `component_id`: the
+/// vehicle ([`heartbeat_vehicle`]) as component 1, where the telemetry is
+/// the only vehicle the station sees (the simulated flight); otherwise an
+/// onboard computer beside the autopilot (MAV_TYPE_ONBOARD_CONTROLLER,
+/// MAV_AUTOPILOT_INVALID), so that a station beside a real autopilot never
+/// sees two autopilots. Both report the arm state and a failsafe.
+pub fn heartbeat_gcs_link(component_id: u8, armed: bool, failsafe: bool) -> MavMessage {
+    if component_id == COMP_ID_AUTOPILOT1 {
+        return heartbeat_vehicle(armed, failsafe);
+    }
+    let mut base = MavModeFlag::empty();
+    if armed {
+        base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: base,
+        system_status: if failsafe {
+            MavState::MAV_STATE_CRITICAL
+        } else {
+            MavState::MAV_STATE_ACTIVE
+        },
+        mavlink_version: 3,
+    })
+}
+
 /// ATTITUDE: roll, pitch, yaw (2.10) and the body rates, rad and rad/s.
 pub fn attitude(time_boot_ms: u32, euler_rad: &[f64; 3], rate_rad_s: &[f64; 3]) -> MavMessage {
     MavMessage::ATTITUDE(ATTITUDE_DATA {

@@ -307,32 +307,18 @@ impl LiveFlight {
             .map_err(launch_err)?;
         // The flight log and the ground-station link read the topics; they
         // start with the pipeline so they see the flight from its first sample.
-        let mut readers = 0;
-        if config.logger.enabled {
-            let out = start.dir.join("flight.ulg").display().to_string();
+        let readers = crate::process::launch::readers(config, &start.dir);
+        for (role, extra) in &readers {
             start
-                .start_reader(&mut sup, Role::Logger, vec!["--output".into(), out])
+                .start_reader(&mut sup, *role, extra.clone())
                 .map_err(launch_err)?;
-            readers += 1;
-        }
-        if config.telemetry.enabled {
-            let extra = vec![
-                "--save-config".to_string(),
-                start.dir.join("params.toml").display().to_string(),
-                "--logger-status".into(),
-                start.status_path(Role::Logger).display().to_string(),
-            ];
-            start
-                .start_reader(&mut sup, Role::Telemetry, extra)
-                .map_err(launch_err)?;
-            readers += 1;
         }
         wait_until_wired(
             &node,
             instance,
             &mut sup,
             Wiring {
-                readers,
+                readers: readers.len(),
                 collector_reads_imu: false,
             },
             Duration::from_secs(15),

@@ -55,6 +55,25 @@ pub(crate) fn ulog_path(log: &Path) -> Option<PathBuf> {
     }
 }
 
+/// Reads a ULog file for `export`, `plot` and `replay`. A log cut short (a
+/// power loss, a full disk) is read up to its last whole message, with a
+/// warning on stderr naming the byte it was cut at; the command goes on
+/// with what is there and exits 0 (docs/ground-station.md). A file that is
+/// not a ULog at all is an error naming it.
+pub(crate) fn read_ulog(p: &Path) -> Result<ulog::UlogFile, CliError> {
+    let file = ulog::read(p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+    if file.truncated_bytes > 0 {
+        let len = std::fs::metadata(p).map_or(0, |m| m.len());
+        eprintln!(
+            "warning: {}: truncated at byte {} (the last {} bytes are not a whole message); reading what is before it",
+            p.display(),
+            len.saturating_sub(file.truncated_bytes as u64),
+            file.truncated_bytes
+        );
+    }
+    Ok(file)
+}
+
 /// Rows from the launcher's `flight.csv` (no latencies: the column may be empty).
 fn rows_from_flight_csv(path: &Path) -> Result<Vec<Row>, CliError> {
     let names = [
@@ -94,7 +113,7 @@ fn rows_from_flight_csv(path: &Path) -> Result<Vec<Row>, CliError> {
 /// Loads the rows a log argument names, and a label for the titles.
 pub fn load_rows(log: &Path) -> Result<(Vec<Row>, String), CliError> {
     if let Some(p) = ulog_path(log) {
-        let file = ulog::read(&p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+        let file = read_ulog(&p)?;
         let rows = rows_from_ulog(&file).map_err(|e| usage(format!("{}: {e}", p.display())))?;
         let label = file.info.get("sys_mcu").map_or("flight".to_string(), |s| {
             s.replace("companion computer, ", "")
@@ -183,12 +202,19 @@ pub fn export(args: &ExportArgs) -> Result<(), CliError> {
             args.log.display()
         ))
     })?;
-    let file = ulog::read(&p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+    let file = read_ulog(&p)?;
     let stem = p
         .file_stem()
         .map_or("flight".into(), |s| s.to_string_lossy().into_owned());
     let files = ulog::export_csv(&file, &args.csv, &stem)
         .map_err(|e| CliError::context(args.csv.display().to_string(), e))?;
+    // Never an empty output without a word.
+    for t in file.topics.iter().filter(|t| t.is_empty()) {
+        eprintln!("warning: {}: topic {} has no rows", p.display(), t.name);
+    }
+    if file.messages.is_empty() {
+        eprintln!("warning: {}: the log holds no messages", p.display());
+    }
     for f in files {
         println!("{}", f.display());
     }

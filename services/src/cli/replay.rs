@@ -17,7 +17,6 @@ use crate::math::Quat;
 use crate::process::logger::{max_thrust_n, RowEncoder};
 use crate::report::plots::{self, ReplayPoint};
 use crate::report::replay::{self, Agreement, Recording, Replay};
-use crate::report::ulog;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
@@ -63,7 +62,7 @@ pub fn run(args: &ReplayArgs) -> Result<(), CliError> {
         }
     };
     let config = Config::load(&config_path)?.with_overrides(&args.overrides)?;
-    let log = ulog::read(&path).map_err(|e| usage(format!("{}: {e}", path.display())))?;
+    let log = super::plot::read_ulog(&path)?;
     let rec = Recording::from_log(&log).map_err(|e| usage(format!("{}: {e}", path.display())))?;
     // a recorded change carries every gain: it would undo the caller's
     let own_settings = args.config.is_some() || !args.overrides.is_empty();

@@ -6,7 +6,7 @@
 //! ([`super::supervisor::wait_until_wired`]) and then starts the simulation
 //! (SIGUSR1 to the sim).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use super::supervisor::{wait_for_sim_urls, ChildSpec, Role, Supervisor};
@@ -40,6 +40,31 @@ pub struct FlightStart {
     /// Run each role's dedicated binary (next to this executable) instead
     /// of `<supervisor's executable> process <role>`.
     pub dedicated_binaries: bool,
+}
+
+/// The topic readers `config` enables, in their start order, each with its
+/// arguments beyond `--config` and `--status-file`: the logger writes
+/// `flight.ulg` in the run folder `dir`; the ground-station link saves the
+/// gains tuned in flight to `params.toml` there and reports the logger's
+/// status. The one set `quadctl fly` and `quadctl launch` start.
+pub fn readers(config: &crate::config::Config, dir: &Path) -> Vec<(Role, Vec<String>)> {
+    let path = |name: &str| dir.join(name).display().to_string();
+    let mut v = vec![];
+    if config.logger.enabled {
+        v.push((Role::Logger, vec!["--output".into(), path("flight.ulg")]));
+    }
+    if config.telemetry.enabled {
+        v.push((
+            Role::Telemetry,
+            vec![
+                "--save-config".into(),
+                path("params.toml"),
+                "--logger-status".into(),
+                path(&format!("{}.status.json", Role::Logger.name())),
+            ],
+        ));
+    }
+    v
 }
 
 fn toml_string(s: &str) -> String {

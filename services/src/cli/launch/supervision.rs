@@ -1,5 +1,6 @@
-//! The launched pipeline: the four processes under the [`Supervisor`]
-//! until SIGINT/SIGTERM, their restarts and a status line from their status
+//! The launched pipeline: the four processes and the configured topic
+//! readers (flight log, ground-station link) under the [`Supervisor`] until
+//! SIGINT/SIGTERM, their restarts and a status line from their status
 //! files.
 
 use std::path::{Path, PathBuf};
@@ -25,6 +26,8 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
         let _ = n.notify("READY=1");
     }
     let mut next_ping = started;
+    let mut notices = PilotNotices::default();
+    let mut next_notice = started;
     while !runtime::signals::stop_requested() {
         sup.poll();
         if let Some((n, every)) = notifier
@@ -47,6 +50,14 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
         }
         events_seen = sup.events.len();
         let now = monotonic_ns();
+        if now >= next_notice {
+            next_notice = now + NOTICE_POLL_NS;
+            let c = read_status(&status_path(&run_dir, Role::Controller));
+            let a = read_status(&status_path(&run_dir, Role::Actuator));
+            for line in notices.update(c.as_ref(), a.as_ref()) {
+                println!("[{:7.1} s] {line}", (now - started) as f64 / 1e9);
+            }
+        }
         if now >= next_status {
             next_status = now + interval_ns;
             println!(
@@ -72,7 +83,8 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
 }
 
 /// Writes the effective configuration into the run folder and spawns the
-/// four pipeline processes under a new supervisor.
+/// four pipeline processes, then the enabled readers, under a new
+/// supervisor.
 fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), CliError> {
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(format!("launch-{}", crate::runtime::run_stamp()))
@@ -90,15 +102,23 @@ fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), Cl
     .map_err(CliError::runtime)?;
 
     let mut sup = Supervisor::new().map_err(CliError::runtime)?;
-    for role in Role::PIPELINE {
+    // The pipeline, then the flight log and the ground-station link as
+    // `quadctl fly` starts them: normal priority off the pipeline's core
+    // ([processes.logger], [processes.telemetry]), restarted with the same
+    // backoff.
+    let readers = crate::process::launch::readers(&effective, &run_dir);
+    let set = Role::PIPELINE.iter().map(|r| (*r, vec![])).chain(readers);
+    for (role, extra) in set {
+        let mut args = vec![
+            "--config".to_string(),
+            cfg_path.display().to_string(),
+            "--status-file".into(),
+            status_path(&run_dir, role).display().to_string(),
+        ];
+        args.extend(extra);
         sup.spawn(ChildSpec {
             role,
-            args: vec![
-                "--config".into(),
-                cfg_path.display().to_string(),
-                "--status-file".into(),
-                status_path(&run_dir, role).display().to_string(),
-            ],
+            args,
             log: run_dir.join(format!("{}.log", role.name())),
             restart: true,
             program: None,
@@ -113,6 +133,74 @@ fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), Cl
         run_dir.display()
     );
     Ok((run_dir, sup))
+}
+
+/// How often the console looks for new pilot notices (the stages write
+/// their status files once a second).
+const NOTICE_POLL_NS: u64 = 200_000_000;
+
+/// What the pilot is told, from the controller's and the actuator's status
+/// files: arming and disarming, each arm notice or refusal as it appears
+/// (the controller's own words), and each change of the actuator's safe
+/// state (a failsafe and its end).
+#[derive(Debug, Default)]
+pub(super) struct PilotNotices {
+    armed: Option<bool>,
+    arm_notices: Vec<String>,
+    safe_state: Option<u32>,
+}
+
+impl PilotNotices {
+    /// The console lines for what changed since the last status files.
+    pub(super) fn update(
+        &mut self,
+        controller: Option<&serde_json::Value>,
+        actuator: Option<&serde_json::Value>,
+    ) -> Vec<String> {
+        let mut out = vec![];
+        if let Some(c) = controller {
+            if let Some(armed) = c.get("armed").and_then(|v| v.as_bool()) {
+                if self.armed.is_some_and(|a| a != armed) || (self.armed.is_none() && armed) {
+                    out.push(if armed { "ARMED" } else { "disarmed" }.to_string());
+                }
+                self.armed = Some(armed);
+            }
+            let now: Vec<String> = c
+                .get("arm_notices")
+                .and_then(|v| v.as_array())
+                .map(|v| {
+                    v.iter()
+                        .filter_map(|x| x.as_str().map(str::to_string))
+                        .collect()
+                })
+                .unwrap_or_default();
+            for n in now.iter().filter(|n| !self.arm_notices.contains(n)) {
+                out.push(format!("arming: {n}"));
+            }
+            self.arm_notices = now;
+        }
+        if let Some(state) = actuator
+            .and_then(|a| a.get("safe_state"))
+            .and_then(|v| v.as_u64())
+        {
+            let state = state as u32;
+            if self.safe_state.is_some_and(|s| s != state) {
+                out.push(format!("actuator {}", safe_state_name(state)));
+            }
+            self.safe_state = Some(state);
+        }
+        out
+    }
+}
+
+fn safe_state_name(s: u32) -> &'static str {
+    match s {
+        ipc_types::safe_state::NOMINAL => "nominal",
+        ipc_types::safe_state::HOLD => "HOLD",
+        ipc_types::safe_state::RAMP_DOWN => "RAMP_DOWN",
+        ipc_types::safe_state::DISARMED => "disarmed",
+        _ => "?",
+    }
 }
 
 fn status_path(run_dir: &Path, role: Role) -> PathBuf {
@@ -170,13 +258,7 @@ fn status_line(run_dir: &Path, sup: &Supervisor) -> String {
             "no commands"
         }
     });
-    let state = num(&actuator, "safe_state").map_or("?", |s| match s as u32 {
-        ipc_types::safe_state::NOMINAL => "nominal",
-        ipc_types::safe_state::HOLD => "HOLD",
-        ipc_types::safe_state::RAMP_DOWN => "RAMP_DOWN",
-        ipc_types::safe_state::DISARMED => "disarmed",
-        _ => "?",
-    });
+    let state = num(&actuator, "safe_state").map_or("?", |s| safe_state_name(s as u32));
     let restarts: u32 = Role::PIPELINE.iter().map(|r| sup.restarts(*r)).sum();
     format!(
         "link {link}, IMU {:.0} Hz, reconnects {:.0} | actuator {state}, {:.0} commands, read-back {readback} | restarts {restarts}",

@@ -126,3 +126,34 @@ fn a_standard_transmitter_loads_for_launch_and_only_the_simulator_checks_its_scr
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_console_tells_each_arm_notice_arming_and_failsafe_once() {
+    use serde_json::json;
+    let mut n = supervision::PilotNotices::default();
+    let ctl = |armed: bool, notices: &[&str]| json!({"armed": armed, "arm_notices": notices});
+    let act = |s: u32| json!({ "safe_state": s });
+    use ipc_types::safe_state::*;
+    assert!(n
+        .update(Some(&ctl(false, &[])), Some(&act(DISARMED)))
+        .is_empty());
+    let refusal = "Arming refused: IMU stream below its rate";
+    assert_eq!(
+        n.update(Some(&ctl(false, &[refusal])), Some(&act(DISARMED))),
+        vec![format!("arming: {refusal}")]
+    );
+    // said once while it stands
+    assert!(n.update(Some(&ctl(false, &[refusal])), None).is_empty());
+    assert_eq!(
+        n.update(Some(&ctl(true, &[])), Some(&act(NOMINAL))),
+        vec!["ARMED".to_string(), "actuator nominal".to_string()]
+    );
+    assert_eq!(
+        n.update(None, Some(&act(HOLD))),
+        vec!["actuator HOLD".to_string()]
+    );
+    assert_eq!(
+        n.update(Some(&ctl(false, &[])), Some(&act(DISARMED))),
+        vec!["disarmed".to_string(), "actuator disarmed".to_string()]
+    );
+}

@@ -280,7 +280,7 @@ impl Telemetry {
                 .act
                 .is_some_and(|a| a.safe_state != safe_state::NOMINAL);
             gcs.send(
-                &messages::heartbeat_vehicle(latest.armed(), failsafe),
+                &messages::heartbeat_gcs_link(status.component_id, latest.armed(), failsafe),
                 status,
             );
         }
