@@ -1183,6 +1183,11 @@ fn truth_rows(dir: &Path, from: f64, to: f64) -> Vec<(f64, f64, f64, bool)> {
         .collect()
 }
 
+/// Seconds from the pipeline being up (and the script skipped ahead) to
+/// the arm switch: the estimator has converged (the controller refuses an
+/// arm while it has not, ~0.5 s), the streams are at their rates.
+const ARM_LEAD_S: f64 = 3.0;
+
 /// `quadctl launch` against the simulated Pixhawk set up as a standard PX4
 /// vehicle flies arm → take-off → hover (within 2°) → land → disarm.
 /// Returns the run folder and the sim's and ingest's last status.
@@ -1214,10 +1219,9 @@ fn launch_standard_flight_once(
     last_try: bool,
 ) -> Option<(PathBuf, Value, Value)> {
     let dir = scratch(name);
-    // Arm at 25 s of sim time: the sim starts first, then the preflight and
-    // the pipeline's start-up; it was up at 4–5.3 s (printed below). Arming
-    // at 17 s was tried: one run on a loaded machine hovered below 1 m at
-    // t_arm + 5 s.
+    // The script arms at its 25 s: the sim starts first, then the preflight
+    // and the pipeline's start-up (up at 4–5.3 s of sim time, printed
+    // below); once up, the script skips to ARM_LEAD_S before the arm.
     let t_arm = 25.0;
     let script = standard_script(t_arm);
     let mut sets: Vec<&str> = STANDARD_RC.to_vec();
@@ -1250,12 +1254,25 @@ fn launch_standard_flight_once(
             ) > 500.0
     });
     let up_at = num(&sim.status(), &["sim_time_s"]);
-    eprintln!("{name}: the pipeline was up at {up_at:.1} s of sim time (arming at {t_arm} s)");
     assert!(
-        up_at < t_arm - 1.0,
+        up_at < t_arm - ARM_LEAD_S,
         "the pipeline came up at {up_at:.1} s, after the arm switch ({t_arm} s): the machine is too slow for this test\n{}",
         launch_text()
     );
+    // The pilot skips the wait on the ground: the script jumps to
+    // ARM_LEAD_S before its arm switch, instead of idling ~20 s of real time.
+    sim.control(&format!(
+        r#"{{"cmd":"skip_script","to_s":{}}}"#,
+        t_arm - ARM_LEAD_S
+    ));
+    let mut script_start_s = 0.0;
+    eventually(Duration::from_secs(5), "the script skipped ahead", || {
+        script_start_s = num(&sim.status(), &["script_start_s"]);
+        script_start_s < 0.0
+    });
+    // From here on in sim time, as truth.csv has it.
+    let t_arm = script_start_s + t_arm;
+    eprintln!("{name}: the pipeline was up at {up_at:.1} s of sim time (arming at {t_arm:.1} s)");
     // From here on the link loses nothing: no MAVLink sequence gap and no
     // jump in the IMU's own timestamps at ingest.
     let losses = |i: &Value| {

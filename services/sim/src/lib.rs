@@ -186,8 +186,9 @@ pub struct Simulator {
     frozen: [Option<Vec3>; 3],
     truth: Truth,
     turntable: Option<Turntable>,
-    /// The sample at which the transmitter's script (re)started.
-    script_start_samples: u64,
+    /// The sample at which the transmitter's script (re)started; negative
+    /// where the script was skipped ahead of the simulation's own time.
+    script_start_samples: i64,
 }
 
 impl Simulator {
@@ -475,8 +476,9 @@ impl Simulator {
         self.script.sticks_at(self.time_s() - self.script_start_s())
     }
 
-    /// Simulated time at which the script (re)started, s.
-    fn script_start_s(&self) -> f64 {
+    /// Simulated time at which the script (re)started, s (the script's
+    /// time is the simulated time minus this).
+    pub fn script_start_s(&self) -> f64 {
         self.script_start_samples as f64 / self.imu_rate_hz
     }
 
@@ -485,7 +487,15 @@ impl Simulator {
     /// pilot answers a refused arm. The simulation still ends at the
     /// simulated time it was given.
     pub fn restart_script(&mut self) {
-        self.script_start_samples = self.samples;
+        self.script_start_samples = self.samples as i64;
+    }
+
+    /// The script jumps to its time `to_s` now (a pilot who skips the wait
+    /// on the ground; the tests arm as soon as the pipeline is up). A jump
+    /// back repeats keyframes; one past the script's end holds its last.
+    pub fn skip_script_to(&mut self, to_s: f64) {
+        let to = (to_s.max(0.0) * self.imu_rate_hz).round() as i64;
+        self.script_start_samples = self.samples as i64 - to;
     }
 
     /// The virtual pilot's throttle correction now, µs.

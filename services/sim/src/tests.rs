@@ -603,3 +603,21 @@ fn turntable_turns_the_grounded_vehicle_through_every_field_direction() {
     }
     assert!(s.start_turntable(1.0, 1.0, 1.0).is_err());
 }
+
+#[test]
+fn the_script_restarts_and_skips_ahead_on_the_pilots_command() {
+    let mut s = sim();
+    for _ in 0..500 {
+        s.step_to_next_imu();
+    }
+    let t = s.time_s();
+    // skipped to its time 12 s: the sticks are the script's at 12 s
+    s.skip_script_to(12.0);
+    assert!((s.script_start_s() - (t - 12.0)).abs() < 1e-9);
+    assert_eq!(s.sticks().armed, s.script().sticks_at(12.0).armed);
+    assert!(s.sticks().armed, "the default script is armed at 12 s");
+    // started over: its time 0 again, disarmed
+    s.restart_script();
+    assert!((s.script_start_s() - t).abs() < 1e-9);
+    assert!(!s.sticks().armed);
+}

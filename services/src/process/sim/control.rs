@@ -76,6 +76,10 @@ pub enum SimControl {
     /// The pilot starts the transmitter's script over: switch off, throttle
     /// low, then the arm and the take-off (a pilot's answer to a refused arm).
     RestartScript,
+    /// The script jumps to its time `to_s` now (`Simulator::skip_script_to`).
+    SkipScript {
+        to_s: f64,
+    },
     /// End the simulation (as if the script had ended).
     Stop,
 }
@@ -176,6 +180,11 @@ fn apply(cmd: SimControl, sim: &mut Simulator, ep: &mut Endpoint, now_ns: u64) {
             }
         }
         SimControl::RestartScript => sim.restart_script(),
+        SimControl::SkipScript { to_s } if to_s.is_finite() => sim.skip_script_to(to_s),
+        SimControl::SkipScript { to_s } => log(
+            "sim",
+            &format!("control socket: skip_script to_s {to_s} is not a time"),
+        ),
         SimControl::Stop => runtime::signals::request_stop(),
     }
 }

@@ -259,6 +259,7 @@ impl SimLoop {
         let status = &mut self.ep.status;
         status.steps = self.seq;
         status.sim_time_s = self.sim.time_s();
+        status.script_start_s = self.sim.script_start_s();
         status.armed = armed;
         status.offboard_lost = lost;
         status.truth_log_lost_rows = self.truth_log.lost;

@@ -99,6 +99,8 @@ pub struct SimStatus {
     pub link: String,
     pub steps: u64,
     pub sim_time_s: f64,
+    /// The simulated time at which the transmitter's script's time 0 lies.
+    pub script_start_s: f64,
     pub armed: bool,
     pub offboard_lost: bool,
     pub offboard_loss_events: u64,
