@@ -4,7 +4,8 @@
 //! readers (logger, telemetry). Every child gets its log and status file in
 //! the run folder. The caller opens its own subscribers, waits for the wiring
 //! ([`super::supervisor::wait_until_wired`]) and then starts the simulation
-//! (SIGUSR1 to the sim).
+//! (SIGUSR1 to the sim). [`readers`] is the reader set `quadctl launch`
+//! starts too.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
