@@ -160,7 +160,8 @@ impl PilotNotices {
         let mut out = vec![];
         if let Some(c) = controller {
             if let Some(armed) = c.get("armed").and_then(|v| v.as_bool()) {
-                if self.armed.is_some_and(|a| a != armed) || (self.armed.is_none() && armed) {
+                // the first file sets the baseline; an armed one is news
+                if self.armed.unwrap_or(false) != armed {
                     out.push(if armed { "ARMED" } else { "disarmed" }.to_string());
                 }
                 self.armed = Some(armed);
