@@ -130,6 +130,7 @@ fn tilted_imu(seq: u64) -> ImuSample {
         gyro_rad_s: [0.0; 3],
         accel_m_s2: [a.x, a.y, a.z],
         mag_gauss: [m.x, m.y, m.z],
+        velocity_ned_m_s: [0.0; 3],
     }
 }
 
@@ -375,6 +376,7 @@ fn published() -> Published {
             gyro_rad_s: [u(1.0), u(1.0), u(1.0)],
             accel_m_s2: [u(1.0), u(1.0), -9.81 + u(0.1)],
             mag_gauss: [u(0.5), u(0.5), u(0.5)],
+            velocity_ned_m_s: [0.0; 3],
         });
         if k % 20 == 0 {
             let mut ch = [1500u16; 18];

@@ -14,7 +14,7 @@ use iceoryx2::prelude::*;
 
 /// Bumped on every change of any sample's layout. Part of every type name, so
 /// processes built from different layouts refuse to share a topic.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// Index of each pipeline stage in [`Trace::hop_ns`].
 pub mod hop {
@@ -59,12 +59,20 @@ pub mod imu_valid {
     pub const MAG_FRESH: u32 = 1 << 3;
     /// Ingest applied the calibration (gyro/accel bias, (4.17)).
     pub const CALIBRATED: u32 = 1 << 4;
+    /// [`ImuSample::velocity_ned_m_s`] holds the autopilot's velocity
+    /// (validated by ingest; the last one, held between its samples).
+    pub const VELOCITY: u32 = 1 << 5;
+    /// The velocity is a fresh measurement (not repeated).
+    pub const VELOCITY_FRESH: u32 = 1 << 6;
+    /// A velocity measurement arrived and ingest rejected it (not finite,
+    /// out of range): the estimator stops using the stream.
+    pub const VELOCITY_REJECTED: u32 = 1 << 7;
 }
 
 /// One IMU measurement as published by ingest (calibrated, validated).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("quad.ImuSample.v1")]
+#[type_name("quad.ImuSample.v2")]
 pub struct ImuSample {
     pub layout_version: u32,
     /// [`imu_valid`] bits; a sensor without its bit must not be used.
@@ -76,6 +84,9 @@ pub struct ImuSample {
     pub accel_m_s2: [f64; 3],
     /// m_B corrected with (4.17), gauss.
     pub mag_gauss: [f64; 3],
+    /// The autopilot's velocity estimate v_N (LOCAL_POSITION_NED), m/s, for
+    /// the observer's velocity aiding; valid with [`imu_valid::VELOCITY`].
+    pub velocity_ned_m_s: [f64; 3],
 }
 
 /// Flag bits of [`RcSample::flags`].

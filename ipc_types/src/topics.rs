@@ -207,7 +207,8 @@ topic_sample!(
         trace,
         gyro_rad_s,
         accel_m_s2,
-        mag_gauss
+        mag_gauss,
+        velocity_ned_m_s
     ]
 );
 topic_sample!(

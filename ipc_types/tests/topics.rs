@@ -86,7 +86,7 @@ fn a_sample_with_another_version_is_refused() {
 /// name, different fields.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("quad.ImuSample.v1")]
+#[type_name("quad.ImuSample.v2")]
 struct ForeignImu {
     layout_version: u32,
     valid: u32,

@@ -78,6 +78,11 @@ pub struct ObserverConfig {
     pub mag_new_field_min_rate_rad_s: f64,
     pub mag_max_reject_s: f64,
     pub output_lead_s: f64,
+    /// Velocity aiding (`estimation::aiding`): 0 = off.
+    pub velocity_observer_rad_s: f64,
+    pub velocity_max_age_s: f64,
+    pub velocity_max_jump_m_s: f64,
+    pub velocity_recover_s: f64,
 }
 
 /// `[calibration]`: Section 4.2, applied by ingest.

@@ -33,6 +33,14 @@ pub mod attitude_status {
     /// flag it last read: the rotor-drag model may run, the rest bias may
     /// not). Logged so `quadctl replay` takes the flag at the same cycle.
     pub const AIRBORNE: u32 = 1 << 10;
+    /// The autopilot's velocity took the linear acceleration out of the
+    /// accelerometer this cycle (`observer.velocity_observer_rad_s`).
+    pub const VELOCITY_AIDED: u32 = 1 << 11;
+    /// The velocity aiding is configured but out of use since its last fault
+    /// (one bit: stale, jumped, invalid), until the stream is good again.
+    pub const VELOCITY_STALE: u32 = 1 << 12;
+    pub const VELOCITY_JUMPED: u32 = 1 << 13;
+    pub const VELOCITY_INVALID: u32 = 1 << 14;
 }
 
 /// Flag bits of `ipc_types::ActuatorSample::flags`.

@@ -403,6 +403,7 @@ pub mod ids {
     pub const RC_CHANNELS: u32 = 65;
     pub const SERVO_OUTPUT_RAW: u32 = 36;
     pub const ATTITUDE: u32 = 30;
+    pub const LOCAL_POSITION_NED: u32 = 32;
 }
 
 // ---- Ground station (the telemetry process, docs/ground-station.md) ----

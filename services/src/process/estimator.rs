@@ -14,6 +14,7 @@ use super::common::ProcessArgs;
 use super::runner::{self, RunCounters, Stage, Take};
 use crate::config::Config;
 use crate::error::CliError;
+use crate::estimation::aiding::AidingEvent;
 use crate::runtime::monotonic_ns;
 use crate::stages::estimator::{EstimatorCounters, EstimatorStage, Watchdog};
 
@@ -69,7 +70,12 @@ impl Stage for EstimatorProcess {
     }
 
     fn on_input(&mut self, imu: &ImuSample, _: usize) -> Option<AttitudeSample> {
-        let mut out = self.stage.process(imu)?;
+        let out = self.stage.process(imu);
+        if let Some(e) = self.stage.take_aiding_event() {
+            // rare (a change of the velocity stream's health): said once
+            super::common::log(Self::ROLE, &aiding_text(e));
+        }
+        let mut out = out?;
         out.trace.hop_ns[hop::ESTIMATOR] = monotonic_ns();
         Some(out)
     }
@@ -91,6 +97,16 @@ impl Stage for EstimatorProcess {
     fn status(&mut self) -> &EstimatorStatus {
         self.status.counters = self.stage.counters;
         &self.status
+    }
+}
+
+fn aiding_text(e: AidingEvent) -> String {
+    match e {
+        AidingEvent::Engaged => "velocity aiding on: the autopilot's velocity takes the acceleration out of the accelerometer".into(),
+        AidingEvent::Lost(f) => format!(
+            "velocity aiding off ({}): IMU-only, the drag model where observer.drag_per_s is set, until the stream is good again",
+            f.describe()
+        ),
     }
 }
 

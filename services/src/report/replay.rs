@@ -64,6 +64,8 @@ pub fn imu_samples(log: &UlogFile) -> Result<Vec<ImuSample>, String> {
         c.arr::<3>("accel_m_s2")?,
         c.arr::<3>("mag_gauss")?,
     );
+    // logs before layout 3 have no velocity (and no VELOCITY bit)
+    let v = c.arr::<3>("velocity_ned_m_s").ok();
     Ok((0..t.len())
         .map(|i| {
             let mut s = ImuSample {
@@ -72,6 +74,7 @@ pub fn imu_samples(log: &UlogFile) -> Result<Vec<ImuSample>, String> {
                 gyro_rad_s: at(&g, i),
                 accel_m_s2: at(&a, i),
                 mag_gauss: at(&m, i),
+                velocity_ned_m_s: v.as_ref().map_or([0.0; 3], |v| at(v, i)),
                 ..ImuSample::default()
             };
             s.trace.imu_seq = seq[i] as u64;
@@ -505,6 +508,7 @@ mod tests {
                 gyro_rad_s: [0.01 * (k as f64 * 0.01).sin(), 0.02, -0.01],
                 accel_m_s2: [0.1, -0.2, -9.8],
                 mag_gauss: [0.158177, -0.010346, 0.537342],
+                velocity_ned_m_s: [0.0; 3],
                 ..ImuSample::default()
             };
             s.trace.imu_seq = k;

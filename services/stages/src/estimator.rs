@@ -10,6 +10,7 @@ use ipc_types::{
 use serde::Serialize;
 
 use crate::config::Config;
+use crate::estimation::aiding::{AidingEvent, VelocityInput};
 use crate::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
 use crate::estimation::initial::initial_attitude;
 use crate::estimation::observer::{Gains, ObserverError};
@@ -192,6 +193,12 @@ impl EstimatorStage {
         self.est.settings().gains
     }
 
+    /// The velocity aiding's last change not yet reported (engaged, or lost
+    /// and why): the process logs each once and tells the ground station.
+    pub fn take_aiding_event(&mut self) -> Option<AidingEvent> {
+        self.est.take_aiding_event()
+    }
+
     /// Whether the first usable sample has set the initial attitude.
     pub fn initialised(&self) -> bool {
         self.initialised
@@ -276,7 +283,17 @@ impl EstimatorStage {
                 } else {
                     MagInput::Unavailable
                 };
-                self.est.update_with_mag(&g, accel.as_ref(), m, dt)
+                let v = Vec3::from(imu.velocity_ned_m_s);
+                let vel = if imu.valid & imu_valid::VELOCITY_REJECTED != 0 {
+                    VelocityInput::Rejected
+                } else if imu.valid & imu_valid::VELOCITY == 0 {
+                    VelocityInput::Unavailable
+                } else if imu.valid & imu_valid::VELOCITY_FRESH != 0 {
+                    VelocityInput::Fresh(&v)
+                } else {
+                    VelocityInput::Held
+                };
+                self.est.update_aided(&g, accel.as_ref(), m, vel, dt)
             }
             None => {
                 self.counters.rejected += 1;
@@ -367,11 +384,62 @@ mod tests {
             gyro_rad_s: gyro,
             accel_m_s2: [0.0, 0.0, -9.81],
             mag_gauss: [0.158177, -0.010346, 0.537342],
+            velocity_ned_m_s: [0.0; 3],
         }
     }
 
     fn stage() -> EstimatorStage {
         EstimatorStage::new(&Config::default_config()).unwrap()
+    }
+
+    #[test]
+    fn a_velocity_stream_aids_and_its_faults_turn_it_off_once_each() {
+        let mut c = Config::default_config();
+        c.observer.velocity_observer_rad_s = 2.0;
+        let mut s = EstimatorStage::new(&c).unwrap();
+        let mut t = 0u64;
+        let mut step = |s: &mut EstimatorStage, valid: u32, v: [f64; 3]| {
+            t += 1000;
+            let mut x = imu(t, [0.0; 3]);
+            x.valid |= valid;
+            x.velocity_ned_m_s = v;
+            s.process(&x).unwrap().status
+        };
+        let fresh = imu_valid::VELOCITY | imu_valid::VELOCITY_FRESH;
+        let mut status = 0;
+        for k in 0..700 {
+            let bits = if k % 20 == 0 {
+                fresh
+            } else {
+                imu_valid::VELOCITY
+            };
+            status = step(&mut s, bits, [0.0; 3]);
+        }
+        assert_ne!(status & attitude_status::VELOCITY_AIDED, 0);
+        assert_eq!(s.take_aiding_event(), Some(AidingEvent::Engaged));
+        // ingest rejected a NaN: off at once, said once, the bit stays
+        let st = step(&mut s, imu_valid::VELOCITY_REJECTED, [0.0; 3]);
+        assert_eq!(st & attitude_status::VELOCITY_AIDED, 0);
+        assert_ne!(st & attitude_status::VELOCITY_INVALID, 0);
+        assert!(matches!(s.take_aiding_event(), Some(AidingEvent::Lost(_))));
+        for _ in 0..100 {
+            assert_ne!(
+                step(&mut s, 0, [0.0; 3]) & attitude_status::VELOCITY_INVALID,
+                0
+            );
+        }
+        assert_eq!(s.take_aiding_event(), None);
+        // a stream without the bits is never used
+        let mut plain = stage();
+        for _ in 0..2000 {
+            t += 1000;
+            let mut x = imu(t, [0.0; 3]);
+            x.velocity_ned_m_s = [5.0, 0.0, 0.0];
+            assert_eq!(
+                plain.process(&x).unwrap().status & attitude_status::VELOCITY_AIDED,
+                0
+            );
+        }
     }
 
     #[test]

@@ -27,6 +27,9 @@ pub const STUCK_SAMPLES: u32 = 50;
 /// RC and IMU times further apart than this are on different clocks.
 pub const CLOCK_MISMATCH_US: u64 = 10_000_000;
 
+/// A velocity beyond this is not a multicopter's (a corrupted field), m/s.
+pub const VELOCITY_LIMIT_M_S: f64 = 100.0;
+
 /// What ingest rejected, by cause.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
 pub struct IngestCounters {
@@ -47,6 +50,10 @@ pub struct IngestCounters {
     pub foreign_messages: u64,
     /// RC frames whose `time_boot_ms` was on another clock than `time_usec`.
     pub rc_time_remapped: u64,
+    /// LOCAL_POSITION_NED velocities received, and rejected (not finite,
+    /// beyond [`VELOCITY_LIMIT_M_S`]).
+    pub velocity_received: u64,
+    pub velocity_invalid: u64,
 }
 
 pub struct IngestStage {
@@ -68,6 +75,11 @@ pub struct IngestStage {
     /// for `observer.mag_max_age_s` instead of dropping the correction.
     last_mag: Option<[f64; 3]>,
     same_gyro: u32,
+    /// The autopilot's last valid velocity (NED, m/s), attached to every
+    /// IMU sample; `velocity_fresh`/`velocity_rejected`: news for the next.
+    velocity: Option<[f64; 3]>,
+    velocity_fresh: bool,
+    velocity_rejected: bool,
     imu_seq: u64,
     rc_seq: u64,
     /// `[calibration]` holds this vehicle's values (not all zero/identity):
@@ -123,6 +135,9 @@ impl IngestStage {
             last_gyro: [f32::NAN; 3],
             last_mag: None,
             same_gyro: 0,
+            velocity: None,
+            velocity_fresh: false,
+            velocity_rejected: false,
             imu_seq: 0,
             rc_seq: 0,
             calibrated: !cal.is_identity(),
@@ -201,6 +216,16 @@ impl IngestStage {
             valid |= imu_valid::MAG;
             s.mag_gauss = m;
         }
+        if std::mem::take(&mut self.velocity_rejected) {
+            valid |= imu_valid::VELOCITY_REJECTED;
+        }
+        if let Some(v) = self.velocity {
+            valid |= imu_valid::VELOCITY;
+            if std::mem::take(&mut self.velocity_fresh) {
+                valid |= imu_valid::VELOCITY_FRESH;
+            }
+            s.velocity_ned_m_s = v;
+        }
         s.valid = valid;
         s.trace = Trace {
             imu_seq: self.imu_seq,
@@ -212,6 +237,20 @@ impl IngestStage {
         self.counters.imu_published += 1;
         self.last_imu = Some((f.time_usec, rx_ns));
         Some(s)
+    }
+
+    /// LOCAL_POSITION_NED's velocity (NED, m/s): travels with the next IMU
+    /// samples (fresh on the first).
+    pub fn velocity(&mut self, v_ned_m_s: [f32; 3]) {
+        self.counters.velocity_received += 1;
+        if finite_within(&v_ned_m_s, VELOCITY_LIMIT_M_S) {
+            self.velocity = Some(v_ned_m_s.map(f64::from));
+            self.velocity_fresh = true;
+        } else {
+            self.counters.velocity_invalid += 1;
+            self.velocity = None;
+            self.velocity_rejected = true;
+        }
     }
 
     /// Whether a message from `system_id`/`component_id` is the autopilot's.
@@ -367,6 +406,33 @@ mod tests {
         assert_eq!(s.imu(&bad, 0, 0).unwrap().valid & imu_valid::MAG, 0);
         f.time_usec = 4000;
         assert_eq!(s.imu(&f, 0, 0).unwrap().valid & imu_valid::MAG, 0);
+    }
+
+    #[test]
+    fn the_autopilot_velocity_travels_fresh_then_held_and_a_bad_one_is_flagged() {
+        let mut s = stage();
+        let bits = |x: &ImuSample| {
+            x.valid
+                & (imu_valid::VELOCITY | imu_valid::VELOCITY_FRESH | imu_valid::VELOCITY_REJECTED)
+        };
+        assert_eq!(bits(&s.imu(&fields_at(1000, [0.0; 3]), 0, 0).unwrap()), 0);
+        s.velocity([1.0, -2.0, 0.5]);
+        let a = s.imu(&fields_at(2000, [0.0; 3]), 0, 0).unwrap();
+        assert_eq!(bits(&a), imu_valid::VELOCITY | imu_valid::VELOCITY_FRESH);
+        assert_eq!(a.velocity_ned_m_s, [1.0, -2.0, 0.5]);
+        let b = s.imu(&fields_at(3000, [0.0; 3]), 0, 0).unwrap();
+        assert_eq!(bits(&b), imu_valid::VELOCITY);
+        assert_eq!(b.velocity_ned_m_s, [1.0, -2.0, 0.5]);
+        for bad in [[f32::NAN, 0.0, 0.0], [0.0, 0.0, 1e6]] {
+            s.velocity(bad);
+            let c = s
+                .imu(&fields_at(4000 + s.imu_seq * 1000, [0.0; 3]), 0, 0)
+                .unwrap();
+            assert_eq!(bits(&c), imu_valid::VELOCITY_REJECTED);
+            assert_eq!(c.velocity_ned_m_s, [0.0; 3]);
+        }
+        assert_eq!(s.counters.velocity_received, 3);
+        assert_eq!(s.counters.velocity_invalid, 2);
     }
 
     #[test]

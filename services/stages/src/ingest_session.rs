@@ -110,6 +110,8 @@ pub struct IngestSession {
     imu_stream_hz: f64,
     rc_stream_hz: f64,
     servo_stream_hz: f64,
+    /// LOCAL_POSITION_NED for the velocity aiding (0: not asked for).
+    velocity_stream_hz: f64,
     conn: Connection,
     pub status: IngestStatus,
 }
@@ -130,6 +132,7 @@ impl IngestSession {
             imu_stream_hz: config.link.imu_stream_hz,
             rc_stream_hz: config.link.rc_stream_hz,
             servo_stream_hz: config.link.servo_stream_hz,
+            velocity_stream_hz: config.link.velocity_stream_hz,
             conn: Connection::new(0, 0),
             status: IngestStatus {
                 role: "ingest",
@@ -225,7 +228,8 @@ impl IngestSession {
     fn request_streams(&mut self, ports: &mut impl IngestPorts, now: u64) {
         if now < self.conn.next_stream_request
             || !ports.can_send()
-            || self.status.imu_rate_hz >= 0.9 * self.imu_stream_hz
+            || (self.status.imu_rate_hz >= 0.9 * self.imu_stream_hz
+                && (self.velocity_stream_hz <= 0.0 || self.stage.counters.velocity_received > 0))
         {
             return;
         }
@@ -236,8 +240,11 @@ impl IngestSession {
             (ids::HIGHRES_IMU, self.imu_stream_hz),
             (ids::RC_CHANNELS, self.rc_stream_hz),
             (ids::SERVO_OUTPUT_RAW, self.servo_stream_hz),
+            (ids::LOCAL_POSITION_NED, self.velocity_stream_hz),
         ] {
-            ports.send(&messages::set_message_interval(id, hz, ts, tc));
+            if hz > 0.0 {
+                ports.send(&messages::set_message_interval(id, hz, ts, tc));
+            }
         }
     }
 
@@ -289,7 +296,9 @@ impl IngestSession {
         rx_ns: u64,
     ) {
         match msg {
-            MavMessage::HIGHRES_IMU(_) | MavMessage::RC_CHANNELS(_)
+            MavMessage::HIGHRES_IMU(_)
+            | MavMessage::RC_CHANNELS(_)
+            | MavMessage::LOCAL_POSITION_NED(_)
                 if !self.stage.from_target(h.system_id, h.component_id, None) => {}
             MavMessage::HEARTBEAT(hb)
                 if !self.stage.from_target(
@@ -298,6 +307,7 @@ impl IngestSession {
                     Some(hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID),
                 ) => {}
             MavMessage::HIGHRES_IMU(d) => self.imu(ports, &d, rx_ns),
+            MavMessage::LOCAL_POSITION_NED(d) => self.stage.velocity([d.vx, d.vy, d.vz]),
             MavMessage::RC_CHANNELS(d) => {
                 self.conn.watch.data(rx_ns);
                 let ch = messages::read_rc_channels(&d);

@@ -72,6 +72,7 @@ impl Chain {
                 gyro_rad_s: [0.0; 3],
                 accel_m_s2: [0.0, 0.0, -9.81],
                 mag_gauss: [0.158177, -0.010346, 0.537342],
+                velocity_ned_m_s: [0.0; 3],
             })
         } else {
             self.est.on_missed_deadline()

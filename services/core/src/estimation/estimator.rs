@@ -10,6 +10,9 @@
 //! yaw-only magnetometer correction and the magnetometer tests.
 
 use crate::config::ObserverConfig;
+use crate::estimation::aiding::{
+    AidingEvent, VelocityAiding, VelocityAidingSettings, VelocityInput,
+};
 use crate::estimation::filters::{BodyTurn, LowPass3};
 use crate::estimation::mag_field::{MagFieldSettings, MagFieldTracker, NormDip};
 use crate::estimation::observer::{sat, Corrections, Gains, Observer, ObserverError, E3};
@@ -102,6 +105,10 @@ pub struct Robustness {
     /// shows as an attitude lag of rate × delay in fast manoeuvres. The
     /// observer's own state is not changed. 0: off.
     pub output_lead_s: f64,
+    /// The autopilot's velocity takes the linear acceleration out of the
+    /// accelerometer ([`crate::estimation::aiding`]); while it is in use it
+    /// replaces the drag model. `observer_rad_s` 0: off.
+    pub velocity: VelocityAidingSettings,
 }
 
 impl Robustness {
@@ -124,6 +131,10 @@ impl Robustness {
             ),
             ("mag_max_reject_s", self.mag_max_reject_s),
             ("output_lead_s", self.output_lead_s),
+            ("velocity_observer_rad_s", self.velocity.observer_rad_s),
+            ("velocity_max_age_s", self.velocity.max_age_s),
+            ("velocity_max_jump_m_s", self.velocity.max_jump_m_s),
+            ("velocity_recover_s", self.velocity.recover_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(ObserverError::Setting(name, format!("{v} must be ≥ 0")));
@@ -133,6 +144,14 @@ impl Robustness {
             return Err(ObserverError::Setting(
                 "drag_observer_rad_s",
                 "must be > 0 when drag_per_s is on".into(),
+            ));
+        }
+        let v = &self.velocity;
+        if v.enabled() && !(v.max_age_s > 0.0 && v.max_jump_m_s > 0.0) {
+            return Err(ObserverError::Setting(
+                "velocity_max_age_s",
+                "velocity_max_age_s and velocity_max_jump_m_s must be > 0 when velocity aiding is on"
+                    .into(),
             ));
         }
         Ok(())
@@ -190,6 +209,12 @@ impl ObserverSettings {
                 mag_new_field_min_rate_rad_s: c.mag_new_field_min_rate_rad_s,
                 mag_max_reject_s: c.mag_max_reject_s,
                 output_lead_s: c.output_lead_s,
+                velocity: VelocityAidingSettings {
+                    observer_rad_s: c.velocity_observer_rad_s,
+                    max_age_s: c.velocity_max_age_s,
+                    max_jump_m_s: c.velocity_max_jump_m_s,
+                    recover_s: c.velocity_recover_s,
+                },
             },
         }
     }
@@ -253,6 +278,7 @@ pub struct AttitudeEstimator {
     /// pipeline), not assumed (a recording).
     airborne_known: bool,
     mag_field: MagFieldTracker,
+    aiding: VelocityAiding,
 }
 
 impl AttitudeEstimator {
@@ -302,6 +328,7 @@ impl AttitudeEstimator {
             airborne: true,
             airborne_known: false,
             mag_field: MagFieldTracker::new(mag_field_settings(&s.robust), reference_field(&s)),
+            aiding: VelocityAiding::new(s.robust.velocity),
         })
     }
 
@@ -362,6 +389,7 @@ impl AttitudeEstimator {
         self.rest_s = 0.0;
         self.drag_v_b = Vec3::zeros();
         self.mag_field.reset(reference_field(&self.settings));
+        self.aiding.reset();
     }
 
     /// Q̂ (sensor → NED), η ≥ 0.
@@ -423,14 +451,28 @@ impl AttitudeEstimator {
         self.update_with_mag(gyro, accel, mag, dt)
     }
 
-    /// [`update`](Self::update) for a magnetometer slower than the IMU: the
-    /// magnetometer prefilter runs at the magnetometer's own sample times,
-    /// and its output is used while it is younger than `mag_max_age_s`.
+    /// [`update_aided`](Self::update_aided) without a velocity stream.
     pub fn update_with_mag(
         &mut self,
         gyro: &Vec3,
         accel: Option<&Vec3>,
         mag: MagInput<'_>,
+        dt: f64,
+    ) -> Estimate {
+        self.update_aided(gyro, accel, mag, VelocityInput::Unavailable, dt)
+    }
+
+    /// [`update`](Self::update) for a magnetometer slower than the IMU: the
+    /// magnetometer prefilter runs at the magnetometer's own sample times,
+    /// and its output is used while it is younger than `mag_max_age_s`;
+    /// and with the autopilot's velocity (NED, m/s), used while the stream
+    /// is healthy ([`VelocityAiding`]).
+    pub fn update_aided(
+        &mut self,
+        gyro: &Vec3,
+        accel: Option<&Vec3>,
+        mag: MagInput<'_>,
+        velocity: VelocityInput<'_>,
         dt: f64,
     ) -> Estimate {
         if !(dt.is_finite() && dt > 0.0) {
@@ -455,12 +497,20 @@ impl AttitudeEstimator {
 
         let accel = accel.filter(finite);
         let a_f = accel.map(|a| self.accel_lp.update(a, dt));
-        let u_b = match a_f {
+        self.aiding.feed(velocity, dt);
+        let k1 = self.observer.gains.k1;
+        let aided = match accel {
+            Some(a) if self.aiding.active() => self.aiding.gravity(&self.observer.q, a, k1, g, dt),
+            _ => None,
+        };
+        // the drag model runs beside the aiding, so it takes over warm
+        let drag = match a_f {
             Some(f) if s.robust.drag_per_s > 0.0 && self.airborne => {
                 Some(self.drag_gravity(&f, &(omega - self.observer.b), dt))
             }
-            a => a.map(|a| a * (-1.0 / g)),
+            _ => None,
         };
+        let u_b = aided.or(drag).or(a_f.map(|a| a * (-1.0 / g)));
         let s = &self.settings;
 
         self.mag_age_s += dt;
@@ -480,7 +530,9 @@ impl AttitudeEstimator {
             _ => None,
         };
 
+        // the aided direction has the acceleration taken out: no norm gate
         let w_u = match a_f {
+            Some(_) if aided.is_some() => 1.0,
             Some(a) => ramp((a.norm() - g).abs(), s.robust.accel_reject_m_s2),
             None => 0.0,
         };
@@ -502,7 +554,7 @@ impl AttitudeEstimator {
             s.robust.mag_yaw_only,
         );
         let gate = s.robust.bias_accel_reject_m_s2;
-        if let Some(a) = accel.filter(|_| gate > 0.0) {
+        if let Some(a) = accel.filter(|_| gate > 0.0 && aided.is_none()) {
             c.sigma_b *= ramp((a.norm() - g).abs(), gate);
         }
         let before = self.observer;
@@ -525,6 +577,7 @@ impl AttitudeEstimator {
         if !c.used_u {
             status |= attitude_status::ACCEL_UNUSED;
         }
+        status |= self.aiding.status(aided.is_some());
         self.status = status;
         self.estimate()
     }
@@ -553,6 +606,7 @@ impl AttitudeEstimator {
             self.mag_lp.turn(&turn);
         }
         self.mag_age_s += dt;
+        self.aiding.feed(VelocityInput::Held, dt);
         self.rate = self.observer.step(&self.last_gyro, &c, dt);
         self.status = attitude_status::MAG_UNUSED | attitude_status::ACCEL_UNUSED;
         if self.observer.bias_saturated() {
@@ -611,6 +665,17 @@ impl AttitudeEstimator {
     /// true offline, where nobody sets it).
     pub fn airborne(&self) -> bool {
         self.airborne
+    }
+
+    /// Whether the velocity aiding was used in the last step.
+    pub fn velocity_aided(&self) -> bool {
+        self.aiding.active()
+    }
+
+    /// The aiding's last change of state not yet reported (engaged, or
+    /// lost and why): the process says each one once.
+    pub fn take_aiding_event(&mut self) -> Option<AidingEvent> {
+        self.aiding.take_event()
     }
 
     /// v̂_B of the drag model, m/s (zero when it is off).

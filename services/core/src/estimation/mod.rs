@@ -4,6 +4,8 @@
 //! - [`estimator`]: [`AttitudeEstimator`], the per-IMU-sample object
 //!   (prefilters, observer, optional robustness extensions) the estimator
 //!   process calls;
+//! - [`aiding`]: the autopilot's velocity in place of the drag model
+//!   under sustained acceleration;
 //! - [`filters`]: the low-pass prefilters of Section 4.3;
 //! - [`initial`]: Q̂(0) from one accelerometer + magnetometer sample;
 //! - [`calibration`]: Section 4.2 (gyro/accel bias at rest, the magnetometer
@@ -15,6 +17,7 @@
 //! Everything here is pure: no I/O, and no allocation in the per-sample
 //! steps.
 
+pub mod aiding;
 pub mod calibration;
 pub mod estimator;
 pub mod filters;

@@ -440,7 +440,13 @@ fn a_slower_magnetometer_held_between_samples_converges_alike() {
 #[test]
 fn the_shipped_thesis_config_is_the_pure_thesis_observer() {
     let s = thesis_settings();
-    assert_eq!(s.robust, crate::estimation::Robustness::default());
+    // the velocity stream's limits are kept, the aiding itself is off
+    let pure = crate::estimation::Robustness {
+        velocity: s.robust.velocity,
+        ..Default::default()
+    };
+    assert_eq!(s.robust, pure);
+    assert!(!s.robust.velocity.enabled());
     assert_eq!(s.gains, Gains::THESIS);
     assert_eq!((s.accel_cutoff_hz, s.mag_cutoff_hz), (40.0, 10.0));
     // the default keeps the gains (4.18) and adds the extensions
@@ -653,7 +659,28 @@ fn accel_norm_gate_drops_the_gravity_terms_under_acceleration() {
 /// thrust holding the height). Noise-free; the estimator starts on the
 /// truth. Returns (worst over the whole run, error at the end).
 fn drag_flight_tilt_error(s: ObserverSettings, mu_per_s: f64, hold_end_s: f64) -> (f64, f64) {
+    flight_tilt_error(s, mu_per_s, hold_end_s, None)
+}
+
+/// The autopilot's velocity in [`flight_tilt_error`]: true v_N at `hz`,
+/// `delay_s` old, until `stop_s`.
+#[derive(Clone, Copy)]
+struct VelocityStream {
+    hz: f64,
+    delay_s: f64,
+    stop_s: f64,
+}
+
+/// [`drag_flight_tilt_error`], with a velocity stream when given.
+fn flight_tilt_error(
+    s: ObserverSettings,
+    mu_per_s: f64,
+    hold_end_s: f64,
+    velocity: Option<VelocityStream>,
+) -> (f64, f64) {
+    use crate::estimation::aiding::VelocityInput;
     let mut est = start(s, Quat::IDENTITY, Vec3::zeros());
+    let mut history: std::collections::VecDeque<Vec3> = Default::default();
     let dt = 1e-3;
     let roll_rate = 20f64.to_radians() / 0.2;
     let mut q = Quat::IDENTITY;
@@ -676,7 +703,23 @@ fn drag_flight_tilt_error(s: ObserverSettings, mu_per_s: f64, hold_end_s: f64) -
         let fz = (-G - r[(2, 0)] * fx - r[(2, 1)] * fy) / r[(2, 2)];
         let f = Vec3::new(fx, fy, fz);
         let m = q.rotate_inverse(&Vec3::from(M_I));
-        let e = est.update(&omega, Some(&f), Some(&m), dt);
+        history.push_back(v_i);
+        let vel = match velocity {
+            Some(vs) if t < vs.stop_s => {
+                let lag = (vs.delay_s / dt) as usize;
+                while history.len() > lag + 1 {
+                    history.pop_front();
+                }
+                let every = (1.0 / (vs.hz * dt)).round() as usize;
+                if k % every == 0 {
+                    VelocityInput::Fresh(&history[0])
+                } else {
+                    VelocityInput::Held
+                }
+            }
+            _ => VelocityInput::Unavailable,
+        };
+        let e = est.update_aided(&omega, Some(&f), MagInput::Fresh(&m), vel, dt);
         // truth one step on
         v_i += (Vec3::new(0.0, 0.0, G) + q.rotate(&f)) * dt;
         q = q.integrate_body_rate(&omega, dt);
@@ -706,4 +749,44 @@ fn drag_model_keeps_the_tilt_under_sustained_acceleration() {
     // 6 s after rolling back level the drag model is level again (the
     // thesis observer is still 5° off: measured 5.4°)
     assert!(drag_end < 0.1, "{drag_end}°");
+}
+
+fn aided_settings(drag_per_s: f64) -> ObserverSettings {
+    let mut s = drag_settings(drag_per_s.max(1e-3));
+    s.robust.drag_per_s = drag_per_s;
+    s.robust.velocity.observer_rad_s = 2.0;
+    s.robust.velocity.max_age_s = 0.2;
+    s.robust.velocity.max_jump_m_s = 2.0;
+    s.robust.velocity.recover_s = 0.5;
+    s
+}
+
+#[test]
+fn velocity_aiding_keeps_the_tilt_without_a_drag_model() {
+    // the same 20° bank held 10 s, drag model off, EKF2-like velocity at
+    // 30 Hz and 50 ms old: the acceleration is taken out of the
+    // accelerometer by the measured velocity
+    let stream = VelocityStream {
+        hz: 30.0,
+        delay_s: 0.05,
+        stop_s: f64::INFINITY,
+    };
+    let (aided, aided_end) = flight_tilt_error(aided_settings(0.0), 0.3, 11.0, Some(stream));
+    assert!(aided < 1.5, "aided {aided}°");
+    assert!(aided_end < 0.1, "{aided_end}°");
+    // without the stream the same settings are the thesis observer's error
+    let (none, _) = flight_tilt_error(aided_settings(0.0), 0.3, 11.0, None);
+    assert!(none > 10.0, "no stream {none}°");
+}
+
+#[test]
+fn a_velocity_stream_that_stops_mid_hold_falls_back_to_the_drag_model_warm() {
+    let stream = VelocityStream {
+        hz: 30.0,
+        delay_s: 0.05,
+        stop_s: 6.0,
+    };
+    let (worst, end) = flight_tilt_error(aided_settings(0.3), 0.3, 11.0, Some(stream));
+    assert!(worst < 1.5, "{worst}°");
+    assert!(end < 0.1, "{end}°");
 }

@@ -160,6 +160,36 @@ fn check_observer(c: &Config, v: &mut Checks) {
             "must be > 0 when observer.drag_per_s is on",
         );
     }
+    v.range(
+        "observer.velocity_observer_rad_s",
+        o.velocity_observer_rad_s,
+        0.0,
+        50.0,
+    );
+    v.range(
+        "observer.velocity_max_age_s",
+        o.velocity_max_age_s,
+        0.001,
+        5.0,
+    );
+    v.range(
+        "observer.velocity_max_jump_m_s",
+        o.velocity_max_jump_m_s,
+        0.01,
+        100.0,
+    );
+    v.range(
+        "observer.velocity_recover_s",
+        o.velocity_recover_s,
+        0.0,
+        60.0,
+    );
+    if o.velocity_observer_rad_s > 0.0 && c.link.velocity_stream_hz <= 0.0 {
+        v.fail(
+            "observer.velocity_observer_rad_s",
+            "velocity aiding needs the autopilot's velocity: set link.velocity_stream_hz (LOCAL_POSITION_NED, e.g. 30)",
+        );
+    }
 }
 
 /// The checks of `[estimator]`.
@@ -398,6 +428,9 @@ fn check_link(c: &Config, v: &mut Checks) {
     v.range("link.imu_stream_hz", l.imu_stream_hz, 1.0, 8000.0);
     v.range("link.rc_stream_hz", l.rc_stream_hz, 1.0, 500.0);
     v.range("link.servo_stream_hz", l.servo_stream_hz, 1.0, 500.0);
+    if l.velocity_stream_hz != 0.0 {
+        v.range("link.velocity_stream_hz", l.velocity_stream_hz, 1.0, 500.0);
+    }
     if !(100..=60_000).contains(&l.heartbeat_timeout_ms) {
         v.fail("link.heartbeat_timeout_ms", "must be 100–60000 ms");
     }

@@ -229,6 +229,9 @@ pub struct LinkConfig {
     pub rc_stream_hz: f64,
     /// SERVO_OUTPUT_RAW rate requested for the read-back.
     pub servo_stream_hz: f64,
+    /// LOCAL_POSITION_NED rate for the observer's velocity aiding (0: not
+    /// requested).
+    pub velocity_stream_hz: f64,
     /// No sign of the autopilot (HEARTBEAT, IMU or RC) for this long: link
     /// lost, reconnect. HEARTBEATs alone missing this long while the IMU
     /// flows are counted (`heartbeat_gaps` in ingest's status), not a loss.

@@ -107,6 +107,22 @@ fn out_of_range_value_is_named() {
 }
 
 #[test]
+fn velocity_aiding_without_the_autopilot_velocity_stream_is_refused() {
+    let err = Config::from_toml_str(
+        "base = \"default\"\n[observer]\nvelocity_observer_rad_s = 2.0\n",
+        "t.toml",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("link.velocity_stream_hz"), "{err}");
+    Config::from_toml_str(
+        "base = \"default\"\n[observer]\nvelocity_observer_rad_s = 2.0\n[link]\nvelocity_stream_hz = 30.0\n",
+        "t.toml",
+    )
+    .unwrap();
+}
+
+#[test]
 fn a_wait_strategy_that_would_starve_a_stage_is_refused() {
     let with = |sets: &[&str]| {
         Config::default_config()

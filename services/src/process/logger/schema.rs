@@ -53,6 +53,7 @@ fn stack_formats() -> Vec<(u16, Format)> {
                     (T::F64, 3, "gyro_rad_s"),
                     (T::F64, 3, "accel_m_s2"),
                     (T::F64, 3, "mag_gauss"),
+                    (T::F64, 3, "velocity_ned_m_s"),
                 ],
             ),
         ),
@@ -307,7 +308,8 @@ impl RowEncoder {
             .u32(s.valid)
             .f64s(&s.gyro_rad_s)
             .f64s(&s.accel_m_s2)
-            .f64s(&s.mag_gauss);
+            .f64s(&s.mag_gauss)
+            .f64s(&s.velocity_ned_m_s);
         e.end_row();
     }
 

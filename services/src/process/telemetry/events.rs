@@ -57,6 +57,8 @@ pub struct FlightEvents {
     degraded_reported_us: Option<u64>,
     arm_notices: u32,
     arm_notices_reported_us: u64,
+    /// The velocity-aiding bits of the last attitude sample.
+    velocity: Option<u32>,
 }
 
 pub const DEGRADED_REPORT_GAP_US: u64 = 2_000_000;
@@ -205,5 +207,35 @@ impl FlightEvents {
             );
         }
         self.degraded = degraded;
+        self.velocity_aiding(a, out);
+    }
+
+    /// The velocity aiding engaged, or lost and why (once per change).
+    fn velocity_aiding(&mut self, a: &AttitudeSample, out: &mut Vec<FlightEvent>) {
+        use attitude_status::{VELOCITY_AIDED, VELOCITY_INVALID, VELOCITY_JUMPED, VELOCITY_STALE};
+        let bits =
+            a.status & (VELOCITY_AIDED | VELOCITY_STALE | VELOCITY_JUMPED | VELOCITY_INVALID);
+        let before = self.velocity.replace(bits);
+        if before.is_none_or(|b| b == bits) {
+            return;
+        }
+        let t = a.trace.sensor_time_us;
+        let why = match bits {
+            VELOCITY_AIDED => {
+                return Self::push(out, t, Severity::Notice, "Velocity aiding on");
+            }
+            VELOCITY_STALE => "velocity stale",
+            VELOCITY_JUMPED => "velocity jumped",
+            VELOCITY_INVALID => "velocity invalid",
+            _ => return,
+        };
+        if before == Some(VELOCITY_AIDED) {
+            Self::push(
+                out,
+                t,
+                Severity::Warning,
+                format!("Velocity aiding off: {why}; IMU-only"),
+            );
+        }
     }
 }

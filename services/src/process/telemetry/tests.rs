@@ -314,3 +314,31 @@ fn simulink_frames_have_the_thesis_header_and_terminator() {
     assert_eq!(v[0], 2.5);
     assert_eq!(v[3], 0.3);
 }
+
+#[test]
+fn the_velocity_aiding_is_said_once_when_it_engages_and_when_a_fault_ends_it() {
+    let mut e = FlightEvents::default();
+    let mut out = vec![];
+    let v = attitude_status::VALID;
+    for (t, bits) in [
+        (1, 0),
+        (2, attitude_status::VELOCITY_AIDED),
+        (3, attitude_status::VELOCITY_AIDED),
+        (4, attitude_status::VELOCITY_STALE),
+        (5, attitude_status::VELOCITY_STALE),
+        (6, attitude_status::VELOCITY_AIDED),
+        (7, attitude_status::VELOCITY_INVALID),
+    ] {
+        e.attitude(&att(t, v | bits), &mut out);
+    }
+    let texts: Vec<&str> = out.iter().map(|e| e.text.as_str()).collect();
+    assert_eq!(
+        texts,
+        [
+            "Velocity aiding on",
+            "Velocity aiding off: velocity stale; IMU-only",
+            "Velocity aiding on",
+            "Velocity aiding off: velocity invalid; IMU-only",
+        ]
+    );
+}
