@@ -37,6 +37,14 @@ fn kill_9_of_every_process_keeps_the_motors_bounded_and_the_flight_recovers() {
     }
     assert_eq!(trials(&r, "kill -9 actuator, no restart"), 1);
     assert!(r.commands_checked > 10_000 && r.applied_rows_checked > 10_000);
+    // every restarted estimator resumed from its predecessor's estimate
+    let log = std::fs::read_to_string(o.dir.join("kill").join("estimator.log")).unwrap();
+    let warm = log.matches("warm start from the estimate").count();
+    assert!(
+        warm >= 20,
+        "{warm} warm starts in {} restarts",
+        trials(&r, "kill -9 estimator")
+    );
 }
 
 #[test]

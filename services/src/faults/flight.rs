@@ -137,6 +137,8 @@ pub struct Flight {
     started_ns: u64,
     /// The take-off's refused arms, each with the controller's reason.
     pub arm_refusals: Vec<String>,
+    /// The estimate the estimator's restart arguments hold.
+    warm: Option<crate::stages::estimator::WarmStart>,
 }
 
 impl Flight {
@@ -226,6 +228,7 @@ impl Flight {
             truth_log,
             started_ns: monotonic_ns(),
             arm_refusals: vec![],
+            warm: None,
         })
     }
 
@@ -285,10 +288,29 @@ impl Flight {
             // per sample); the queues hold seconds of flight.
             std::thread::sleep(Duration::from_nanos((until - now).min(5_000_000)));
             self.drain_all();
+            self.warm_start_args();
             self.sup.poll();
         }
         self.drain_all();
+        self.warm_start_args();
         self.sup.poll();
+    }
+
+    /// A restarted estimator resumes from the newest valid estimate
+    /// (as the launcher's [`WarmStartTracker`](crate::process::supervisor::WarmStartTracker)).
+    fn warm_start_args(&mut self) {
+        use crate::stages::estimator::WarmStart;
+        let newest = self
+            .data
+            .attitude
+            .iter()
+            .rev()
+            .find_map(WarmStart::from_sample);
+        if let Some(w) = newest.filter(|w| Some(*w) != self.warm) {
+            self.warm = Some(w);
+            self.sup
+                .set_restart_args(Role::Estimator, vec!["--warm-start".into(), w.to_arg()]);
+        }
     }
 
     /// Pumps until `done` holds (checked every few ms) or `timeout`; returns

@@ -21,6 +21,10 @@ pub struct ProcessArgs {
     /// Write JSON counters here (about once a second and at exit)
     #[arg(long)]
     pub status_file: Option<PathBuf>,
+    /// Estimator only: resume from this estimate (`t_us:q:bias:rate`, what
+    /// the launcher hands a restarted estimator) instead of a cold start
+    #[arg(long, value_name = "STATE", hide = true)]
+    pub warm_start: Option<String>,
 }
 
 impl ProcessArgs {

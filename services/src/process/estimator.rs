@@ -16,7 +16,7 @@ use crate::config::Config;
 use crate::error::CliError;
 use crate::estimation::aiding::AidingEvent;
 use crate::runtime::monotonic_ns;
-use crate::stages::estimator::{EstimatorCounters, EstimatorStage, Watchdog};
+use crate::stages::estimator::{EstimatorCounters, EstimatorStage, WarmStart, Watchdog};
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct EstimatorStatus {
@@ -51,6 +51,18 @@ impl Stage for EstimatorProcess {
             watchdog: Watchdog::new(config),
             status: EstimatorStatus::default(),
         })
+    }
+
+    fn start_args(&mut self, args: &ProcessArgs) -> Result<(), CliError> {
+        if let Some(text) = &args.warm_start {
+            let w = WarmStart::parse(text).map_err(CliError::Usage)?;
+            self.stage.warm_start(w);
+            super::common::log(
+                Self::ROLE,
+                &format!("warm start from the estimate at {} µs", w.sensor_time_us),
+            );
+        }
+        Ok(())
     }
 
     fn wake_by_ns(&self, now_ns: u64) -> u64 {

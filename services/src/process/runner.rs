@@ -148,6 +148,11 @@ pub trait Stage: Sized {
 
     /// Builds the stage and opens its side inputs (polled topics, links).
     fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError>;
+    /// The process's own arguments beyond the configuration (the
+    /// estimator's `--warm-start`); none by default.
+    fn start_args(&mut self, _args: &ProcessArgs) -> Result<(), CliError> {
+        Ok(())
+    }
     /// The latest time the stage must run even without input (watchdog,
     /// failsafe); `now_ns` + [`IDLE_WAIT_NS`] when it has none.
     fn wake_by_ns(&self, now_ns: u64) -> u64 {
@@ -328,6 +333,7 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
     // The input last: a launcher that sees this stage subscribed to it
     // (`wait_until_wired`) knows its side inputs and output are open too.
     let mut stage = S::open(&config, &node)?;
+    stage.start_args(args)?;
     let output = TopicPublisher::<S::Output>::open_with(&node, &instance, wake)
         .map_err(CliError::runtime)?;
     let input = TopicSubscriber::<S::Input>::open_with(&node, &instance, S::INPUT_BUFFER, wake)

@@ -114,6 +114,8 @@ struct Slot {
     exited: bool,
     /// When the running child started (its uptime resets the backoff).
     started_ns: u64,
+    /// Appended to the arguments of a restart (not the first start).
+    restart_args: Vec<String>,
 }
 
 pub struct Supervisor {
@@ -198,6 +200,7 @@ impl Supervisor {
             restart_at_ns: None,
             backoff_ns: BACKOFF_FIRST_NS,
             exited: false,
+            restart_args: Vec::new(),
             started_ns: monotonic_ns(),
         });
         Ok(pid)
@@ -223,6 +226,14 @@ impl Supervisor {
             .filter(|s| s.spec.role == role)
             .map(|s| s.restarts)
             .sum()
+    }
+
+    /// Arguments added when `role` is restarted (the estimator's warm
+    /// start, kept current by [`WarmStartTracker`]).
+    pub fn set_restart_args(&mut self, role: Role, args: Vec<String>) {
+        for s in self.slots.iter_mut().filter(|s| s.spec.role == role) {
+            s.restart_args = args.clone();
+        }
     }
 
     /// Turns the restart of `role` off (it stays down after an exit, e.g. to
@@ -289,7 +300,11 @@ impl Supervisor {
                     removed_nodes = true;
                 }
                 let spec = self.slots[i].spec.clone();
-                match self.command(&spec).and_then(|mut c| c.spawn()) {
+                let restart_args = &self.slots[i].restart_args;
+                let spawned = self
+                    .command(&spec)
+                    .and_then(|mut c| c.args(restart_args).spawn());
+                match spawned {
                     Ok(child) => {
                         let slot = &mut self.slots[i];
                         slot.restarts += 1;
@@ -456,5 +471,42 @@ pub fn wait_until_wired(
             ));
         }
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Keeps the estimator's restart arguments on its latest valid estimate, so
+/// a restarted estimator resumes from it (`--warm-start`,
+/// [`crate::stages::estimator::WarmStart`]) instead of starting cold from an
+/// accelerometer that reads the manoeuvre. Opened after the pipeline is
+/// wired (it is one more attitude reader).
+pub struct WarmStartTracker {
+    attitude: ipc_types::TopicSubscriber<ipc_types::AttitudeSample>,
+    latest: Option<crate::stages::estimator::WarmStart>,
+}
+
+impl WarmStartTracker {
+    pub fn open(
+        node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+        instance: &str,
+    ) -> Result<Self, CliError> {
+        Ok(Self {
+            attitude: ipc_types::TopicSubscriber::open_polled(node, instance, 256)
+                .map_err(CliError::runtime)?,
+            latest: None,
+        })
+    }
+
+    /// Reads what the estimator published since the last call (call at least
+    /// every 0.2 s) and hands the newest valid estimate to `sup`.
+    pub fn update(&mut self, sup: &mut Supervisor) {
+        let before = self.latest;
+        while let Ok(Some(a)) = self.attitude.receive() {
+            if let Some(w) = crate::stages::estimator::WarmStart::from_sample(&a) {
+                self.latest = Some(w);
+            }
+        }
+        if let Some(w) = self.latest.filter(|w| Some(*w) != before) {
+            sup.set_restart_args(Role::Estimator, vec!["--warm-start".into(), w.to_arg()]);
+        }
     }
 }

@@ -20,6 +20,90 @@ use crate::math::{Quat, Vec3};
 /// After (re)initialisation the estimate is flagged CONVERGING this long.
 pub const CONVERGING_S: f64 = 1.5;
 
+/// A warm start older than this (autopilot time) is not used: the estimator
+/// starts cold from the accelerometer and magnetometer.
+pub const WARM_START_MAX_AGE_US: u64 = 1_000_000;
+
+/// The state a restarted estimator resumes from: its predecessor's last
+/// published estimate, handed over by the launcher (`--warm-start`), so a
+/// restart in flight does not re-initialise from an accelerometer that reads
+/// the manoeuvre, not gravity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WarmStart {
+    pub q: [f64; 4],
+    pub gyro_bias_rad_s: [f64; 3],
+    pub rate_rad_s: [f64; 3],
+    /// The autopilot time of the estimate.
+    pub sensor_time_us: u64,
+}
+
+impl WarmStart {
+    /// From a published estimate; None unless it is VALID and finite.
+    pub fn from_sample(a: &AttitudeSample) -> Option<Self> {
+        let w = Self {
+            q: a.q,
+            gyro_bias_rad_s: a.gyro_bias_rad_s,
+            rate_rad_s: a.rate_rad_s,
+            sensor_time_us: a.trace.sensor_time_us,
+        };
+        (a.status & attitude_status::VALID != 0 && w.finite()).then_some(w)
+    }
+
+    fn finite(&self) -> bool {
+        let norm: f64 = self.q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        self.q
+            .iter()
+            .chain(&self.gyro_bias_rad_s)
+            .chain(&self.rate_rad_s)
+            .all(|x| x.is_finite())
+            && (norm - 1.0).abs() < 1e-3
+    }
+
+    /// `t_us:q0,q1,q2,q3:bx,by,bz:px,py,pz` (what [`parse`](Self::parse) reads).
+    pub fn to_arg(&self) -> String {
+        let j = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:e}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        format!(
+            "{}:{}:{}:{}",
+            self.sensor_time_us,
+            j(&self.q),
+            j(&self.gyro_bias_rad_s),
+            j(&self.rate_rad_s)
+        )
+    }
+
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let bad = |why: &str| {
+            format!("--warm-start {text:?}: {why} (expected t_us:q0,q1,q2,q3:bx,by,bz:px,py,pz)")
+        };
+        let parts: Vec<&str> = text.split(':').collect();
+        let [t, q, b, r] = parts[..] else {
+            return Err(bad("not four ':'-separated parts"));
+        };
+        fn nums<const N: usize>(p: &str) -> Option<[f64; N]> {
+            let v: Vec<f64> = p
+                .split(',')
+                .map(|x| x.trim().parse().ok())
+                .collect::<Option<_>>()?;
+            v.try_into().ok()
+        }
+        let w = Self {
+            sensor_time_us: t.trim().parse().map_err(|_| bad("time not an integer"))?,
+            q: nums(q).ok_or_else(|| bad("quaternion not 4 numbers"))?,
+            gyro_bias_rad_s: nums(b).ok_or_else(|| bad("bias not 3 numbers"))?,
+            rate_rad_s: nums(r).ok_or_else(|| bad("rate not 3 numbers"))?,
+        };
+        if !w.finite() {
+            return Err(bad("not finite, or the quaternion is not a unit one"));
+        }
+        Ok(w)
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct EstimatorCounters {
     pub samples: u64,
@@ -35,6 +119,8 @@ pub struct EstimatorCounters {
     pub missed_deadlines: u64,
     pub max_missed_in_row: u32,
     pub initialisations: u64,
+    /// Initialisations from a [`WarmStart`] (a restart resumed).
+    pub warm_starts: u64,
     /// Live parameter samples that changed the observer.
     pub param_updates: u64,
     /// Times the IMU stream fell below `estimator.min_rate_fraction`.
@@ -118,6 +204,8 @@ pub struct EstimatorStage {
     uncalibrated: bool,
     /// The configuration the live parameters are applied to.
     config: Config,
+    /// Resumed from at the first usable sample when recent enough.
+    warm: Option<WarmStart>,
     pub counters: EstimatorCounters,
 }
 
@@ -152,6 +240,7 @@ impl EstimatorStage {
             rate: ImuRateMonitor::new(c),
             uncalibrated: false,
             config: c.clone(),
+            warm: None,
             counters: EstimatorCounters::default(),
         })
     }
@@ -199,6 +288,12 @@ impl EstimatorStage {
         self.est.take_aiding_event()
     }
 
+    /// Resume from `w` at the first usable sample (if it is at most
+    /// [`WARM_START_MAX_AGE_US`] older), instead of a cold start.
+    pub fn warm_start(&mut self, w: WarmStart) {
+        self.warm = Some(w);
+    }
+
     /// Whether the first usable sample has set the initial attitude.
     pub fn initialised(&self) -> bool {
         self.initialised
@@ -228,16 +323,28 @@ impl EstimatorStage {
                 self.counters.rejected += 1;
                 return None;
             };
-            // Section 4.3 starts from a guess; we start from the first
-            // accelerometer + magnetometer sample when there is one.
-            let q0 = mag
-                .and_then(|m| initial_attitude(&a, &m, &self.mag_ref).ok())
-                .unwrap_or(Quat::IDENTITY);
-            self.est.reset(&q0, &self.initial_bias);
+            let warm = self.warm.take().filter(|w| {
+                t_us > w.sensor_time_us && t_us - w.sensor_time_us <= WARM_START_MAX_AGE_US
+            });
+            self.converging_until_us = t_us;
+            if let Some(w) = warm {
+                // the predecessor's estimate, carried over the gap on its rate
+                let dt = (t_us - w.sensor_time_us) as f64 * 1e-6;
+                let q0 = Quat::from_array(w.q).integrate_body_rate(&Vec3::from(w.rate_rad_s), dt);
+                self.est.reset(&q0, &Vec3::from(w.gyro_bias_rad_s));
+                self.counters.warm_starts += 1;
+            } else {
+                // Section 4.3 starts from a guess; we start from the first
+                // accelerometer + magnetometer sample when there is one.
+                let q0 = mag
+                    .and_then(|m| initial_attitude(&a, &m, &self.mag_ref).ok())
+                    .unwrap_or(Quat::IDENTITY);
+                self.est.reset(&q0, &self.initial_bias);
+                self.converging_until_us += (CONVERGING_S * 1e6) as u64;
+            }
             self.initialised = true;
             self.counters.initialisations += 1;
             self.integrated_until_us = t_us;
-            self.converging_until_us = t_us + (CONVERGING_S * 1e6) as u64;
             self.last_gyro = g;
             self.last_trace = imu.trace;
             self.missed_in_row = 0;
@@ -390,6 +497,47 @@ mod tests {
 
     fn stage() -> EstimatorStage {
         EstimatorStage::new(&Config::default_config()).unwrap()
+    }
+
+    #[test]
+    fn a_restart_resumes_from_the_warm_start_carried_over_the_gap() {
+        // the predecessor: rolled 20°, rolling at 0.5 rad/s, bias 0.01 rad/s
+        let w = WarmStart {
+            q: Quat::from_euler(20f64.to_radians(), 0.0, 0.3).to_array(),
+            gyro_bias_rad_s: [0.01, 0.0, 0.0],
+            rate_rad_s: [0.5, 0.0, 0.0],
+            sensor_time_us: 10_000_000,
+        };
+        assert_eq!(WarmStart::parse(&w.to_arg()), Ok(w));
+        // the accelerometer reads a level vehicle (a banked turn): a cold
+        // start would take it for level
+        let mut s = stage();
+        s.warm_start(w);
+        let out = s.process(&imu(10_100_000, [0.5, 0.0, 0.0])).unwrap();
+        let roll = out.euler_rad[0].to_degrees();
+        let expect = 20.0 + (0.5 * 0.1f64).to_degrees();
+        assert!((roll - expect).abs() < 0.1, "{roll}° vs {expect}°");
+        assert!((out.euler_rad[2] - 0.3).abs() < 0.01);
+        assert_eq!(out.gyro_bias_rad_s, [0.01, 0.0, 0.0]);
+        assert_eq!(out.status & attitude_status::CONVERGING, 0);
+        assert_eq!(s.counters.warm_starts, 1);
+        // older than WARM_START_MAX_AGE_US: cold, from the accelerometer
+        let mut s = stage();
+        s.warm_start(w);
+        let out = s.process(&imu(11_100_000, [0.0; 3])).unwrap();
+        assert!(out.euler_rad[0].abs() < 0.01);
+        assert_ne!(out.status & attitude_status::CONVERGING, 0);
+        assert_eq!(s.counters.warm_starts, 0);
+        for bad in [
+            "",
+            "1:1,0,0:0,0,0:0,0,0",
+            "x:1,0,0,0:0,0,0:0,0,0",
+            "1:2,0,0,0:0,0,0:0,0,0",
+            "1:1,0,0,0:NaN,0,0:0,0,0",
+        ] {
+            let e = WarmStart::parse(bad).unwrap_err();
+            assert!(e.contains("--warm-start"), "{e}");
+        }
     }
 
     #[test]

@@ -9,12 +9,16 @@ use std::time::Duration;
 use super::{CliError, LaunchArgs};
 use crate::config::Config;
 use crate::process::common::read_status;
-use crate::process::supervisor::{ChildSpec, EventKind, Role, Supervisor};
+use crate::process::supervisor::{ChildSpec, EventKind, Role, Supervisor, WarmStartTracker};
 use crate::runtime::{self, monotonic_ns};
 
 /// Starts the pipeline set and keeps it running until SIGINT/SIGTERM.
 pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
     let (run_dir, mut sup) = start(args, config)?;
+    // a restarted estimator resumes from the last estimate (one more reader)
+    let (node, _) = runtime::node::create(&format!("launch-{}", std::process::id()))
+        .map_err(CliError::runtime)?;
+    let mut warm = WarmStartTracker::open(&node, &config.instance())?;
     let started = monotonic_ns();
     let interval_ns = (args.status_interval_s * 1e9) as u64;
     let mut next_status = started + interval_ns;
@@ -29,6 +33,7 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
     let mut notices = PilotNotices::default();
     let mut next_notice = started;
     while !runtime::signals::stop_requested() {
+        warm.update(&mut sup);
         sup.poll();
         if let Some((n, every)) = notifier
             .as_ref()
