@@ -225,3 +225,17 @@ fn the_supervisor_backs_off_a_crash_loop_and_starts_over_after_a_healthy_run() {
         );
     }
 }
+
+#[test]
+fn a_velocity_stream_that_stops_jumps_or_carries_nan_falls_back_and_says_so_once() {
+    let r = campaign::velocity_flight(&options("faults-velocity")).expect("velocity flight");
+    check(&r, "velocity aiding");
+    for fault in [
+        "velocity: stream stops 0.5 s",
+        "velocity: jumps 5 m/s",
+        "velocity: NaN",
+    ] {
+        let x = row(&r, fault);
+        assert!(x.detected > 0 && x.recovered > 0, "{fault}: {x:?}");
+    }
+}

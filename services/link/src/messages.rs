@@ -186,6 +186,23 @@ pub fn servo_output_raw(time_usec: u32, pwm: &[u16; 8]) -> MavMessage {
     })
 }
 
+/// LOCAL_POSITION_NED: the autopilot's position and velocity estimate (NED).
+pub fn local_position_ned(
+    time_boot_ms: u32,
+    position_m: [f32; 3],
+    velocity_m_s: [f32; 3],
+) -> MavMessage {
+    MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        time_boot_ms,
+        x: position_m[0],
+        y: position_m[1],
+        z: position_m[2],
+        vx: velocity_m_s[0],
+        vy: velocity_m_s[1],
+        vz: velocity_m_s[2],
+    })
+}
+
 pub fn read_servo_output_raw(d: &SERVO_OUTPUT_RAW_DATA) -> [u16; 8] {
     [
         d.servo1_raw,

@@ -15,15 +15,19 @@ pub enum SensorKind {
     Gyro,
     Accel,
     Mag,
+    /// The autopilot's velocity estimate (LOCAL_POSITION_NED): a dropout is
+    /// a stream that stops, spikes are jumps.
+    Velocity,
 }
 
 impl SensorKind {
-    /// Position in the per-sensor arrays: gyro 0, accel 1, mag 2.
+    /// Position in the per-sensor arrays: gyro 0, accel 1, mag 2, velocity 3.
     pub fn index(self) -> usize {
         match self {
             SensorKind::Gyro => 0,
             SensorKind::Accel => 1,
             SensorKind::Mag => 2,
+            SensorKind::Velocity => 3,
         }
     }
 }
@@ -77,12 +81,12 @@ impl Fault {
 /// Everything the active faults do at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FaultEffects {
-    /// Indexed by [`SensorKind`]: gyro, accel, mag.
-    pub dropout: [bool; 3],
-    pub frozen: [bool; 3],
-    pub nan: [bool; 3],
+    /// Indexed by [`SensorKind`]: gyro, accel, mag, velocity.
+    pub dropout: [bool; 4],
+    pub frozen: [bool; 4],
+    pub nan: [bool; 4],
     /// (magnitude, probability) of the spikes, if any.
-    pub spikes: [Option<(f64, f64)>; 3],
+    pub spikes: [Option<(f64, f64)>; 4],
     pub gyro_bias_delta_rad_s: Vec3,
     pub mag_extra_gauss: Vec3,
     pub motor_fraction: [f64; 4],
@@ -91,10 +95,10 @@ pub struct FaultEffects {
 impl Default for FaultEffects {
     fn default() -> Self {
         Self {
-            dropout: [false; 3],
-            frozen: [false; 3],
-            nan: [false; 3],
-            spikes: [None; 3],
+            dropout: [false; 4],
+            frozen: [false; 4],
+            nan: [false; 4],
+            spikes: [None; 4],
             gyro_bias_delta_rad_s: Vec3::zeros(),
             mag_extra_gauss: Vec3::zeros(),
             motor_fraction: [1.0; 4],

@@ -182,8 +182,8 @@ pub struct Simulator {
     temperature_c: f64,
     mag_field_ned: Vec3,
     /// Last delivered value per sensor (gyro, accel, mag) and frozen values.
-    last: [Vec3; 3],
-    frozen: [Option<Vec3>; 3],
+    last: [Vec3; 4],
+    frozen: [Option<Vec3>; 4],
     truth: Truth,
     turntable: Option<Turntable>,
     /// The sample at which the transmitter's script (re)started; negative
@@ -237,8 +237,8 @@ impl Simulator {
             substeps: s.physics_substeps,
             temperature_c: s.imu.temperature_c,
             mag_field_ned: Vec3::from(s.mag.field_ned_gauss),
-            last: [Vec3::zeros(); 3],
-            frozen: [None; 3],
+            last: [Vec3::zeros(); 4],
+            frozen: [None; 4],
             truth: Truth {
                 time_us: 0,
                 attitude: Quat::IDENTITY,
@@ -275,7 +275,20 @@ impl Simulator {
             t.omega_rad_s + t.gyro_bias_rad_s,
             t.specific_force_m_s2 + t.accel_bias_m_s2,
             self.mag.ideal(&t.attitude),
+            t.velocity_ned_m_s,
         ];
+    }
+
+    /// The autopilot's velocity estimate now (what LOCAL_POSITION_NED
+    /// carries: the true velocity, through the velocity faults); `None`
+    /// while a dropout stops the stream.
+    pub fn velocity_reading(&mut self) -> Option<Vec3> {
+        let e = self.faults.effects_at(self.time_s());
+        let v = self.truth.velocity_ned_m_s;
+        match self.deliver(SensorKind::Velocity, Some(v), &e) {
+            (v, true) => Some(v),
+            (_, false) => None,
+        }
     }
 
     /// Motor command from the autopilot's PWM outputs (µs, motor order of

@@ -26,7 +26,8 @@ pub use analysis::{Report, Row, Trial};
 pub use campaign::Options;
 
 use campaign::{
-    disk_full_flight, kill_flight, link_flight, mag_flights, sensor_flight, starve_flight, Part,
+    disk_full_flight, kill_flight, link_flight, mag_flights, sensor_flight, starve_flight,
+    velocity_flight, Part,
 };
 use flight::FlightError;
 use stall::StallDetector;
@@ -52,6 +53,7 @@ pub fn run(o: &Options, parts: &[Part]) -> Result<Report, FlightError> {
             Part::Sensors => sensor_flight(o)?,
             Part::Crafted => crafted::run(o)?.report,
             Part::Mag => mag_flights(o)?,
+            Part::Velocity => velocity_flight(o)?,
             Part::Disk => disk_full_flight(o, std::path::Path::new("/dev/full"))?,
             Part::Refusals => checks::refusals(o)?,
             Part::Stale => checks::stale_shared_memory(o)?,

@@ -15,6 +15,8 @@
 //!   and dropouts of each sensor from the simulated Pixhawk.
 //! - [`mag_flights`] (lockstep): a magnetometer disturbance against the
 //!   same flight without it: roll and pitch do not move ((4.5)).
+//! - [`velocity_flight`] (lockstep): the autopilot's velocity stream, used
+//!   by the observer, stops, jumps and carries NaN.
 //! - [`disk_full_flight`] (lockstep): the truth log on /dev/full.
 //!
 //! Real-time flights keep the configured placement (SCHED_FIFO, pinned), as
@@ -23,7 +25,7 @@
 //! The pieces: `options` (what to run: [`Options`], [`Part`]), `setup`
 //! (the flights' configuration, take-off and waits), `integrity` (the
 //! flight-wide checks and sample sanity counts), one module per kind of
-//! flight (`kill`, `link`, `starve`, `sensors`, `mag`, `disk`). The
+//! flight (`kill`, `link`, `starve`, `sensors`, `mag`, `velocity`, `disk`). The
 //! campaign's order of parts is `faults::run`, above this module, the
 //! crafted frames and the start-up checks.
 
@@ -37,6 +39,7 @@ mod sensors;
 mod setup;
 mod soak;
 mod starve;
+mod velocity;
 
 pub use disk::disk_full_flight;
 pub use integrity::{bogus_imu, flight_checks, non_finite_attitude};
@@ -48,3 +51,4 @@ pub use sensors::sensor_flight;
 pub use setup::flight_config;
 pub use soak::{soak_flight, SoakReport};
 pub use starve::starve_flight;
+pub use velocity::velocity_flight;

@@ -60,6 +60,8 @@ pub enum Part {
     Crafted,
     /// magnetometer disturbance against a clean flight
     Mag,
+    /// the autopilot's velocity stream stops, jumps, carries NaN
+    Velocity,
     /// truth log on /dev/full
     Disk,
     /// config, layout and version refusals
@@ -69,13 +71,14 @@ pub enum Part {
 }
 
 impl Part {
-    pub const ALL: [Part; 9] = [
+    pub const ALL: [Part; 10] = [
         Part::Kill,
         Part::Link,
         Part::Starve,
         Part::Sensors,
         Part::Crafted,
         Part::Mag,
+        Part::Velocity,
         Part::Disk,
         Part::Refusals,
         Part::Stale,

@@ -140,6 +140,7 @@ pub(super) fn valid_bit(s: SensorKind) -> u32 {
         SensorKind::Gyro => imu_valid::GYRO,
         SensorKind::Accel => imu_valid::ACCEL,
         SensorKind::Mag => imu_valid::MAG_FRESH,
+        SensorKind::Velocity => imu_valid::VELOCITY_FRESH,
     }
 }
 
@@ -149,6 +150,11 @@ pub(super) fn unused_flag(s: SensorKind) -> u32 {
         SensorKind::Gyro => attitude_status::INPUT_REJECTED,
         SensorKind::Accel => attitude_status::ACCEL_UNUSED,
         SensorKind::Mag => attitude_status::MAG_UNUSED,
+        SensorKind::Velocity => {
+            attitude_status::VELOCITY_STALE
+                | attitude_status::VELOCITY_JUMPED
+                | attitude_status::VELOCITY_INVALID
+        }
     }
 }
 
@@ -237,6 +243,7 @@ fn counter_key(k: &SensorCase) -> &'static str {
         (SensorKind::Accel, _, _) => "accel_invalid",
         (SensorKind::Mag, Expect::Some, _) => "mag_spikes",
         (SensorKind::Mag, _, _) => "mag_invalid",
+        (SensorKind::Velocity, _, _) => "velocity_invalid",
     }
 }
 

@@ -202,7 +202,7 @@ impl Endpoint {
         MavResult::MAV_RESULT_ACCEPTED
     }
 
-    /// SET_MESSAGE_INTERVAL for the three streams.
+    /// SET_MESSAGE_INTERVAL for the IMU, RC, servo and velocity streams.
     fn set_interval(&mut self, id: u32, interval_us: f32) -> MavResult {
         // interval 0 = default rate, −1 = off (MAVLink).
         let period_us = |default_us: u64| -> Option<u64> {
@@ -244,6 +244,14 @@ impl Endpoint {
             ids::SERVO_OUTPUT_RAW => match period_us(self.servo_default_period_us) {
                 Some(p) => {
                     self.servo_period_us = p;
+                    MavResult::MAV_RESULT_ACCEPTED
+                }
+                None => MavResult::MAV_RESULT_DENIED,
+            },
+            // off by default (0 asks for the default: off too)
+            ids::LOCAL_POSITION_NED => match period_us(u64::MAX) {
+                Some(p) => {
+                    self.velocity_period_us = p;
                     MavResult::MAV_RESULT_ACCEPTED
                 }
                 None => MavResult::MAV_RESULT_DENIED,

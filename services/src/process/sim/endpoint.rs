@@ -76,6 +76,8 @@ pub(super) struct Endpoint {
     pub(super) imu_decimation: u32,
     pub(super) rc_period_us: u64,
     pub(super) servo_period_us: u64,
+    /// LOCAL_POSITION_NED: off until asked for (u64::MAX).
+    pub(super) velocity_period_us: u64,
     pub(super) companion_seen: bool,
     pub(super) lockstep: bool,
     /// Simulation time, ns (the lockstep UART budget runs on it).
@@ -143,6 +145,7 @@ impl Endpoint {
             imu_decimation: imu_default_decimation,
             rc_period_us: (1e6 / ap.rc_rate_hz) as u64,
             servo_period_us: (1e6 / ap.servo_output_rate_hz) as u64,
+            velocity_period_us: u64::MAX,
             companion_seen: false,
             lockstep: args.lockstep,
             sim_now_ns: 0,
@@ -355,6 +358,7 @@ impl Endpoint {
                 self.imu_decimation = self.imu_default_decimation;
                 self.rc_period_us = self.rc_default_period_us;
                 self.servo_period_us = self.servo_default_period_us;
+                self.velocity_period_us = u64::MAX;
                 self.companion_seen = false;
             }
             Err(e) => {

@@ -49,6 +49,7 @@ pub(super) struct SimLoop {
     seq: u64,
     next_rc_us: u64,
     next_servo_us: u64,
+    next_velocity_us: u64,
     /// On the heartbeat's clock (see [`SimLoop::send_streams`]).
     next_hb_us: u64,
     last_step_ns: u64,
@@ -105,6 +106,7 @@ impl SimLoop {
             seq: 0,
             next_rc_us: 0,
             next_servo_us: 0,
+            next_velocity_us: 0,
             next_hb_us: 0,
             last_step_ns,
             dt,
@@ -204,7 +206,8 @@ impl SimLoop {
         }
     }
 
-    /// HEARTBEAT, RC_CHANNELS, HIGHRES_IMU and SERVO_OUTPUT_RAW as they fall due.
+    /// HEARTBEAT, RC_CHANNELS, HIGHRES_IMU, SERVO_OUTPUT_RAW and
+    /// LOCAL_POSITION_NED as they fall due.
     fn send_streams(
         &mut self,
         imu: &ImuFields,
@@ -244,6 +247,18 @@ impl SimLoop {
             out[..4].copy_from_slice(applied_pwm);
             ep.send(&messages::servo_output_raw(time_usec as u32, &out), now);
             self.next_servo_us = sim_us + ep.servo_period_us;
+        }
+        if ep.velocity_period_us != u64::MAX && sim_us >= self.next_velocity_us {
+            self.next_velocity_us = sim_us + ep.velocity_period_us;
+            // a dropout stops the stream
+            if let Some(v) = self.sim.velocity_reading() {
+                let p = self.sim.truth().position_ned_m;
+                let f = |x: crate::math::Vec3| [x.x as f32, x.y as f32, x.z as f32];
+                ep.send(
+                    &messages::local_position_ned((time_usec / 1000) as u32, f(p), f(v)),
+                    now,
+                );
+            }
         }
     }
 
