@@ -1,10 +1,11 @@
 //! `quadctl inertia` and `quadctl identify-prop`: Section 3.2 from the
-//! command line. The work is in [`crate::identification`]; this module reads
+//! command line; `quadctl identify-drag`: the observer's drag coefficient
+//! from a flight log. The work is in [`crate::identification`]; this module reads
 //! the record, checks the arguments and formats the result.
 
 use std::fmt::Write as _;
 
-use super::{Axis, CliError, IdentifyPropArgs, InertiaArgs};
+use super::{Axis, CliError, IdentifyDragArgs, IdentifyPropArgs, InertiaArgs};
 use crate::identification::{
     bifilar_inertia, natural_frequency_hz, prop_coefficients, IdentificationError,
 };
@@ -89,6 +90,90 @@ pub fn identify_prop_report(args: &IdentifyPropArgs) -> Result<String, CliError>
     let _ = writeln!(s, "b = {:.5e} N·s²/rad²  (3.16)", p.b);
     let _ = writeln!(s, "κ = {:.5e} N·m·s²/rad²  (3.17)", p.kappa);
     Ok(s)
+}
+
+/// The report of `quadctl identify-drag`: μ of the observer's drag model
+/// from a flight log. The velocity is the autopilot's (LOCAL_POSITION_NED,
+/// logged with the IMU when `link.velocity_stream_hz` > 0), rotated into the
+/// body by the logged estimate; a log of the simulated Pixhawk without it
+/// uses the simulator's true velocity and attitude.
+pub fn identify_drag_report(args: &IdentifyDragArgs) -> Result<String, CliError> {
+    use crate::identification::{drag_coefficient, DragSample};
+    use crate::math::{Quat, Vec3};
+    use ipc_types::{attitude_status, imu_valid};
+    use std::collections::HashMap;
+    let path = super::plot::ulog_path(&args.log)
+        .ok_or_else(|| CliError::Usage(format!("{}: no flight.ulg in it", args.log.display())))?;
+    let log = super::plot::read_ulog(&path)?;
+    let content = |message: String| {
+        CliError::Input(InputError::Content {
+            path: path.clone(),
+            message,
+        })
+    };
+    let rp = crate::report::replay::imu_samples(&log).map_err(content)?;
+    let att = crate::report::replay::attitude_samples(&log).map_err(content)?;
+    let airborne: HashMap<u64, [f64; 4]> = att
+        .iter()
+        .filter(|a| a.status & attitude_status::AIRBORNE != 0)
+        .filter(|a| a.status & attitude_status::VALID != 0)
+        .map(|a| (a.trace.imu_seq, a.q))
+        .collect();
+    let has_velocity = rp.iter().any(|s| s.valid & imu_valid::VELOCITY != 0);
+    let truth: HashMap<u64, ([f64; 4], [f64; 3])> = if has_velocity {
+        HashMap::new()
+    } else {
+        crate::report::replay::truth_samples(&log)
+            .map_err(content)?
+            .iter()
+            .map(|t| (t.sim_time_us, (t.q, t.velocity_m_s)))
+            .collect()
+    };
+    if !has_velocity && truth.is_empty() {
+        return Err(content(
+            "the log has no velocity: fly with link.velocity_stream_hz = 30 (the autopilot's LOCAL_POSITION_NED is then logged with the IMU)".into(),
+        ));
+    }
+    let samples: Vec<DragSample> = rp
+        .iter()
+        .filter(|s| s.valid & imu_valid::ACCEL != 0)
+        .filter_map(|s| {
+            let q_est = airborne.get(&s.trace.imu_seq)?;
+            let (q, v_n) = if has_velocity {
+                (s.valid & imu_valid::VELOCITY != 0).then_some((*q_est, s.velocity_ned_m_s))?
+            } else {
+                *truth.get(&s.trace.sensor_time_us)?
+            };
+            Some(DragSample {
+                accel_b_m_s2: Vec3::from(s.accel_m_s2),
+                velocity_b_m_s: Quat::from_array(q).rotate_inverse(&Vec3::from(v_n)),
+            })
+        })
+        .collect();
+    let fit = drag_coefficient(&samples).map_err(|e| content(e.to_string()))?;
+    let source = if has_velocity {
+        "the autopilot's velocity (LOCAL_POSITION_NED) in the estimated body frame"
+    } else {
+        "the simulator's true velocity and attitude"
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} airborne samples, speeds up to {:.1} m/s, from {source}",
+        fit.samples, fit.max_speed_m_s
+    );
+    let _ = writeln!(
+        s,
+        "μ = {:.3} 1/s (f_B,xy = −μ v_B,xy; R² {:.2}, residual {:.2} m/s² RMS)",
+        fit.drag_per_s, fit.r_squared, fit.residual_rms_m_s2
+    );
+    let _ = writeln!(s, "[observer]\ndrag_per_s = {:.3}", fit.drag_per_s);
+    Ok(s)
+}
+
+pub fn identify_drag(args: &IdentifyDragArgs) -> Result<(), CliError> {
+    print!("{}", identify_drag_report(args)?);
+    Ok(())
 }
 
 pub fn inertia(args: &InertiaArgs) -> Result<(), CliError> {

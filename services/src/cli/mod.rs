@@ -97,6 +97,10 @@ pub enum Command {
         after_help = "Example:\n  quadctl identify-prop --thrust-kg 0.527 --torque-nm 0.08 --rpm 6620"
     )]
     IdentifyProp(IdentifyPropArgs),
+    /// The rotor-drag coefficient μ (observer.drag_per_s) from a flight log
+    /// with held roll or pitch sticks.
+    #[command(after_help = "Example:\n  quadctl identify-drag runs/20261225-081500")]
+    IdentifyDrag(IdentifyDragArgs),
     /// PNGs like Figs. 4.2, 6.2, 6.3, 6.9–6.13 and a latency histogram from a flight log.
     #[command(after_help = "Example:\n  quadctl plot runs/20261212-111518/flight.ulg")]
     Plot(plot::PlotArgs),
@@ -221,6 +225,12 @@ pub struct IdentifyPropArgs {
     pub g: f64,
 }
 
+#[derive(Debug, Clone, Args)]
+pub struct IdentifyDragArgs {
+    /// flight.ulg, or a run folder (runs/<ts>/)
+    pub log: PathBuf,
+}
+
 fn parse_list<const N: usize>(s: &str) -> Result<[f64; N], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     if parts.len() != N {
@@ -280,6 +290,7 @@ pub fn main() -> ExitCode {
         Command::CalibrateMag(a) => calibrate_mag::run(a),
         Command::Inertia(a) => identify::inertia(a),
         Command::IdentifyProp(a) => identify::identify_prop(a),
+        Command::IdentifyDrag(a) => identify::identify_drag(a),
         Command::Plot(a) => plot::plot(a),
         Command::Replay(a) => replay::run(a),
         Command::Export(a) => plot::export(a),
