@@ -1,0 +1,131 @@
+//! `real_autopilot px4`: issue 28's real-autopilot flight as a project
+//! check. Boots PX4 SITL (SIH, ../shared/px4-sitl), calibrates the stack
+//! against it and flies it through `quadctl launch` with a pilot on the
+//! ground-station port; then boots a fresh PX4 and flies PX4 alone in
+//! Stabilized with the same sticks; prints both side by side from SIH's
+//! truth, with issue 28's bounds (reported, never the exit status).
+//!
+//! Exit status: 0 both flights flew (whatever the bounds say), 1 a harness
+//! error (PX4 did not boot, never armed, no truth, the stack did not
+//! start), 2 bad arguments, 130 interrupted. PX4 and the launched stack are
+//! stopped on every path (guards; Ctrl-C sets a flag every wait checks).
+
+mod autopilot;
+mod flight;
+mod link;
+mod metrics;
+mod pilot;
+mod report;
+mod run;
+mod signals;
+mod stack;
+mod vehicle;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+use vehicle::Param;
+
+#[derive(Debug)]
+pub enum HarnessError {
+    /// Bad arguments or files: exit 2.
+    Usage(String),
+    /// The flight could not be flown: exit 1.
+    Harness(String),
+    /// Ctrl-C / SIGTERM: exit 130.
+    Interrupted,
+}
+
+impl std::fmt::Display for HarnessError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            HarnessError::Usage(s) | HarnessError::Harness(s) => f.write_str(s),
+            HarnessError::Interrupted => f.write_str("interrupted"),
+        }
+    }
+}
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "real_autopilot",
+    version,
+    about = "Fly the stack on a real autopilot's SITL and the autopilot alone with the same sticks; \
+             print both side by side from the simulator's truth (issue 28)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    autopilot: AutopilotCmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum AutopilotCmd {
+    /// PX4 SITL with SIH physics (../shared/px4-sitl)
+    #[command(after_help = "Examples:\n  real_autopilot px4 --quick\n  \
+                            real_autopilot px4 --sih SIH_MASS=1.3 --sih SIH_T_MAX=6.5 --json --out runs/px4-heavy")]
+    Px4(RunArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    /// Short version: one 15° roll hold of 2 s (the cargo test)
+    #[arg(long)]
+    pub quick: bool,
+    /// A simulator parameter for both flights, e.g. --sih SIH_MASS=1.3 (repeatable);
+    /// SIH_MASS, SIH_IXX/IYY/IZZ, SIH_T_MAX, SIH_Q_MAX, SIH_L_ROLL and SIH_KDV
+    /// also change the stack's vehicle file
+    #[arg(long = "sih", value_name = "NAME=VALUE", value_parser = vehicle::parse_param)]
+    pub sih: Vec<Param>,
+    /// The stack's vehicle file for this simulator [default: config/px4-sitl.toml]
+    #[arg(long)]
+    pub vehicle: Option<PathBuf>,
+    /// Override one key of the stack's configuration, e.g. --set observer.drag_per_s=0.5 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Output folder (logs, PX4's work folders, the vehicle file flown,
+    /// summary.txt) [default: runs/real-px4-<timestamp>]
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Also write summary.json (machine-readable) to the output folder
+    #[arg(long)]
+    pub json: bool,
+    /// The quadctl binary [default: next to this binary]
+    #[arg(long)]
+    pub quadctl: Option<PathBuf>,
+    /// The PX4 SITL folder (start, stop) [default: $QUAD_PX4_SITL, else
+    /// ../shared/px4-sitl beside the workspace]
+    #[arg(long)]
+    pub sitl: Option<PathBuf>,
+}
+
+/// The workspace root (bench's parent).
+pub fn workspace() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    signals::install();
+    let result = match cli.autopilot {
+        AutopilotCmd::Px4(args) => run::px4(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(HarnessError::Usage(e)) => {
+            eprintln!("real_autopilot: {e}");
+            ExitCode::from(2)
+        }
+        Err(HarnessError::Harness(e)) => {
+            eprintln!("real_autopilot: harness error: {e}");
+            ExitCode::from(1)
+        }
+        Err(HarnessError::Interrupted) => {
+            eprintln!("real_autopilot: interrupted; PX4 and the stack stopped");
+            ExitCode::from(130)
+        }
+    }
+}
