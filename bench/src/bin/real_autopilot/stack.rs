@@ -98,7 +98,17 @@ impl Stack {
         log: &Path,
     ) -> Result<Stack, HarnessError> {
         let (out, err) = log_file(log)?;
-        let child = Command::new(quadctl)
+        let mut cmd = Command::new(quadctl);
+        // SAFETY: prctl in the child before exec, async-signal-safe: the
+        // launcher gets SIGTERM if the harness dies without its guards
+        // (SIGKILL), and stops the pipeline.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                Ok(())
+            });
+        }
+        let child = cmd
             .args(["launch", "--config"])
             .arg(vehicle)
             .arg("--run-dir")

@@ -61,19 +61,16 @@ pub fn parse_param(s: &str) -> Result<Param, String> {
     })
 }
 
+/// TOML keys and values by section.
+pub type Keys = BTreeMap<&'static str, Vec<(&'static str, String)>>;
+
 /// The stack's keys the SIH parameters stand for, by section, and the
 /// parameters that had no key (passed to PX4 only).
-pub fn sih_keys(
-    params: &[Param],
-    base: &Config,
-) -> (
-    BTreeMap<&'static str, Vec<(&'static str, String)>>,
-    Vec<String>,
-) {
+pub fn sih_keys(params: &[Param], base: &Config) -> (Keys, Vec<String>) {
     let get = |n: &str| params.iter().rev().find(|p| p.name == n).map(|p| p.number);
     let v = &base.vehicle;
     let w2 = v.motor_max_rad_s * v.motor_max_rad_s;
-    let mut out: BTreeMap<&str, Vec<(&str, String)>> = BTreeMap::new();
+    let mut out = Keys::new();
     let mut put = |section, key, value: String| out.entry(section).or_default().push((key, value));
     if let Some(m) = get("SIH_MASS") {
         put("vehicle", "mass_kg", format!("{m}"));
