@@ -21,8 +21,15 @@ pub struct Ports {
     pub gcs_bind: SocketAddr,
     /// The autopilot's ground-station port (the harness sends here).
     pub gcs_peer: SocketAddr,
-    /// The simulator's truth (HIL_STATE_QUATERNION) arrives here.
-    pub truth_bind: SocketAddr,
+    pub truth: TruthSource,
+}
+
+/// Where the simulator's rigid-body truth comes from (the judge of the
+/// flight; another simulator adds its own kind).
+#[derive(Debug, Clone, Copy)]
+pub enum TruthSource {
+    /// HIL_STATE_QUATERNION datagrams arriving on this address (PX4 SIH).
+    HilStateQuaternion(SocketAddr),
 }
 
 /// The simulated vehicle's rigid body, as the baseline's throttle needs it.
@@ -137,7 +144,7 @@ impl AutopilotUnderTest for Px4Sitl {
         Ports {
             gcs_bind: a(14550),
             gcs_peer: a(18570),
-            truth_bind: a(19410),
+            truth: TruthSource::HilStateQuaternion(a(19410)),
         }
     }
 

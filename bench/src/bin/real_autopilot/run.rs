@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::autopilot::{AutopilotUnderTest, Px4Sitl};
+use crate::autopilot::{AutopilotUnderTest, Px4Sitl, TruthSource};
 use crate::flight::{self, FlightLinks, FlightRecord, Script};
 use crate::link;
 use crate::pilot::{Pilot, StickLink};
@@ -76,7 +76,9 @@ fn links(ap: &dyn AutopilotUnderTest, epoch: Instant) -> Result<FlightLinks, Har
     let p = ap.ports();
     Ok(FlightLinks {
         gcs: Arc::new(link::ground_station(p.gcs_bind, p.gcs_peer, epoch)?),
-        truth: Arc::new(link::truth(p.truth_bind, epoch)?),
+        truth: Arc::new(match p.truth {
+            TruthSource::HilStateQuaternion(a) => link::truth(a, epoch)?,
+        }),
         epoch,
     })
 }
