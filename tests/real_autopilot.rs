@@ -78,10 +78,23 @@ fn the_stack_and_px4_alone_fly_the_same_stick_on_px4_sitl() {
     let err = hold["error_deg"]
         .as_f64()
         .expect("the stack's hold has truth");
+    // With EKF2's velocity aiding the hold is within 1.2° in every full
+    // run measured (IMU-only it was 4–10° off): 4° leaves room for a
+    // loaded machine without letting the accelerometer-as-gravity bug back.
     assert!(
-        err <= 8.0,
+        err <= 4.0,
         "the stack's 15° roll hold was {err:.1}° off (median {}°): {summary}",
         hold["median_deg"]
+    );
+    // the last launch attempt's run folder (stack-run-1, -2 after a retry)
+    let text: String = (1..=3)
+        .filter_map(|k| {
+            std::fs::read_to_string(out.join(format!("stack-run-{k}")).join("estimator.log")).ok()
+        })
+        .collect();
+    assert!(
+        text.contains("velocity aiding on"),
+        "config/px4-sitl.toml's velocity aiding never engaged:\n{text}"
     );
     let _ = std::fs::remove_dir_all(&out);
 }

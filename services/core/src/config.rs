@@ -244,6 +244,9 @@ pub struct NestedConfig {
     pub integral_limit_rad_s: f64,
     /// Largest rate the outer loop may command, rad/s.
     pub rate_limit_rad_s: f64,
+    /// K and Γ of (6.19) on the yaw axis, as a fraction of `k`/`gamma`
+    /// (the gains are diagonal matrices; 1: the thesis's equal gains).
+    pub yaw_scale: f64,
 }
 
 /// `[mixer]`: inverse of (3.4)–(3.7).

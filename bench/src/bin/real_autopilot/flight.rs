@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use crate::autopilot::AutopilotUnderTest;
 use crate::link::{GcsState, Link, TruthState};
-use crate::metrics::{Axis, HoldTimes, TruthSample};
+use crate::metrics::{Axis, HoldTimes, KillRole, TruthSample};
 use crate::pilot::Pilot;
 use crate::signals::{check, nap, wait_for};
 use crate::HarnessError;
@@ -198,12 +198,15 @@ fn fly_for(l: &FlightLinks, d: Duration) -> Result<Result<(), String>, HarnessEr
 
 /// After arming: take off, settle, fly the holds. A disarm ends the
 /// script (recorded in the note); only an interrupt is an error.
+/// `kill(i)` is called in the middle of hold `i` and names the process it
+/// killed, if any.
 pub fn fly_script(
     l: &FlightLinks,
     pilot: &Pilot,
     script: &Script,
     ap: &dyn AutopilotUnderTest,
     companion: bool,
+    kill: &mut dyn FnMut(usize) -> Option<KillRole>,
     rec: &mut FlightRecord,
 ) -> Result<(), HarnessError> {
     pilot.set(|s| s.altitude_m = Some(script.altitude_m));
@@ -232,13 +235,19 @@ pub fn fly_script(
             return Ok(Err(e));
         }
         rec.hover_s = Some((t0, l.now()));
-        for &(axis, deg) in &script.holds {
+        for (i, &(axis, deg)) in script.holds.iter().enumerate() {
             let onset_s = l.now();
             pilot.set(|s| match axis {
                 Axis::Roll => s.roll_deg = deg,
                 Axis::Pitch => s.pitch_deg = deg,
             });
-            let held = fly_for(l, Duration::from_secs_f64(script.hold_s))?;
+            let half = Duration::from_secs_f64(script.hold_s / 2.0);
+            let mut killed = None;
+            let mut held = fly_for(l, half)?;
+            if held.is_ok() {
+                killed = kill(i).map(|r| (r, l.now()));
+                held = fly_for(l, half)?;
+            }
             let release_s = l.now();
             pilot.set(|s| {
                 s.roll_deg = 0.0;
@@ -254,6 +263,7 @@ pub fn fly_script(
                 onset_s,
                 release_s,
                 end_s: l.now(),
+                kill: killed,
             });
             if let Err(e) = released {
                 return Ok(Err(e));

@@ -97,6 +97,11 @@ pub struct RunArgs {
     /// ../shared/px4-sitl beside the workspace]
     #[arg(long)]
     pub sitl: Option<PathBuf>,
+    /// kill -9 this pipeline process in the middle of a hold of the stack's
+    /// flight (repeatable: the holds take them in turn); the supervisor
+    /// restarts it
+    #[arg(long = "kill", value_enum, value_name = "PROCESS")]
+    pub kill: Vec<metrics::KillRole>,
 }
 
 /// The workspace root (bench's parent).

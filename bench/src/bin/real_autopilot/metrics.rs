@@ -45,6 +45,28 @@ impl Axis {
     }
 }
 
+/// A pipeline process `--kill` can take down in a hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum KillRole {
+    Ingest,
+    Estimator,
+    Controller,
+    Actuator,
+}
+
+impl KillRole {
+    /// The role's name in `quadctl process <role>`.
+    pub fn name(self) -> &'static str {
+        match self {
+            KillRole::Ingest => "ingest",
+            KillRole::Estimator => "estimator",
+            KillRole::Controller => "controller",
+            KillRole::Actuator => "actuator",
+        }
+    }
+}
+
 /// When one hold happened.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct HoldTimes {
@@ -54,6 +76,40 @@ pub struct HoldTimes {
     pub onset_s: f64,
     pub release_s: f64,
     pub end_s: f64,
+    /// A process killed in the hold, and when.
+    pub kill: Option<(KillRole, f64)>,
+}
+
+/// What a kill in a hold did to the vehicle: the largest departure of the
+/// held angle and of the heading from their medians over the second before
+/// the kill, until the release (at most 2 s).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct KillResult {
+    pub role: KillRole,
+    pub tilt_transient_deg: f64,
+    pub heading_transient_deg: f64,
+}
+
+pub fn kill_transient(s: &[TruthSample], h: &HoldTimes) -> Option<KillResult> {
+    let (role, t) = h.kill?;
+    let before: Vec<&TruthSample> = window(s, t - 1.0, t).collect();
+    let angle0 = median(before.iter().map(|x| h.axis.angle(x)).collect())?;
+    let yaw0 = median(before.iter().map(|x| x.yaw_deg).collect())?;
+    let after: Vec<&TruthSample> = window(s, t, h.release_s.min(t + 2.0)).collect();
+    if after.is_empty() {
+        return None;
+    }
+    Some(KillResult {
+        role,
+        tilt_transient_deg: after
+            .iter()
+            .map(|x| (h.axis.angle(x) - angle0).abs())
+            .fold(0.0, f64::max),
+        heading_transient_deg: after
+            .iter()
+            .map(|x| wrap_deg(x.yaw_deg - yaw0).abs())
+            .fold(0.0, f64::max),
+    })
 }
 
 /// What the vehicle did in one hold.
@@ -199,6 +255,7 @@ mod tests {
                 onset_s: 10.0,
                 release_s: 15.0,
                 end_s: 20.0,
+                kill: None,
             },
         )
         .unwrap();
@@ -215,9 +272,34 @@ mod tests {
                 command_deg: 15.0,
                 onset_s: 100.0,
                 release_s: 105.0,
-                end_s: 110.0
+                end_s: 110.0,
+                kill: None,
             }
         )
         .is_none());
+    }
+
+    #[test]
+    fn a_kill_transient_is_the_departure_from_the_second_before() {
+        let s: Vec<TruthSample> = (0..2000)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                let bump = if (12.0..12.3).contains(&t) { 2.5 } else { 0.0 };
+                sample(t, 15.0 + bump, 10.0 - bump)
+            })
+            .collect();
+        let h = HoldTimes {
+            axis: Axis::Roll,
+            command_deg: 15.0,
+            onset_s: 9.0,
+            release_s: 14.0,
+            end_s: 19.0,
+            kill: Some((KillRole::Estimator, 11.9)),
+        };
+        let k = kill_transient(&s, &h).unwrap();
+        assert_eq!(k.role, KillRole::Estimator);
+        assert!((k.tilt_transient_deg - 2.5).abs() < 1e-9, "{k:?}");
+        assert!((k.heading_transient_deg - 2.5).abs() < 1e-9, "{k:?}");
+        assert!(kill_transient(&s, &HoldTimes { kill: None, ..h }).is_none());
     }
 }

@@ -4,7 +4,10 @@
 use serde::Serialize;
 
 use crate::flight::{FlightRecord, Script};
-use crate::metrics::{self, Axis, HoldResult};
+use crate::metrics::{self, Axis, HoldResult, KillResult};
+
+/// Issue 28: a kill -9 in a hold moves the tilt and the heading at most this, degrees.
+pub const KILL_TRANSIENT_MAX: f64 = 3.0;
 
 /// Issue 28 "Done when": the stack's hold error, overshoot, centre and
 /// heading, degrees.
@@ -30,6 +33,8 @@ pub struct FlightSummary {
     pub flipped: bool,
     /// One per hold flown (None: no truth in its windows).
     pub holds: Vec<Option<HoldResult>>,
+    /// The `--kill`s, one per hold that had one.
+    pub kills: Vec<KillResult>,
 }
 
 pub fn summarise(rec: &FlightRecord) -> FlightSummary {
@@ -47,6 +52,11 @@ pub fn summarise(rec: &FlightRecord) -> FlightSummary {
         max_tilt_deg: max_tilt,
         flipped: max_tilt > FLIP_DEG,
         holds: rec.holds.iter().map(|h| metrics::hold(s, h)).collect(),
+        kills: rec
+            .holds
+            .iter()
+            .filter_map(|h| metrics::kill_transient(s, h))
+            .collect(),
     }
 }
 
@@ -188,6 +198,18 @@ pub fn table(
     out += "(median: of the true angle from 1 s after the stick to its release; err: |median − command|; \
             over: past zero within 2 s of the release; centr: median |angle| over the last 1 s of the release \
             window; head: largest heading change from before the stick to the end of the release window)\n";
+    for (i, k) in stack.kills.iter().enumerate() {
+        let ok = k.tilt_transient_deg <= KILL_TRANSIENT_MAX
+            && k.heading_transient_deg <= KILL_TRANSIENT_MAX;
+        out += &format!(
+            "kill -9 {:<10} in hold {}: tilt transient {:.1}°, heading transient {:.1}° (bound {KILL_TRANSIENT_MAX}°: {})\n",
+            k.role.name(),
+            i + 1,
+            k.tilt_transient_deg,
+            k.heading_transient_deg,
+            if ok { "pass" } else { "FAIL" }
+        );
+    }
     let passed = checks.iter().filter(|c| c.passed).count();
     out += &format!(
         "issue 28 bounds: {passed} of {} holds met (reported, not an error)\n",

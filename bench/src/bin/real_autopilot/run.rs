@@ -167,7 +167,31 @@ fn fly_stack(
         e,
         &format!("armed after {} switch cycle(s); climbing", rec.arm_attempts),
     );
-    flight::fly_script(&l, &pilot, &s.script, ap.as_ref(), true, &mut rec)?;
+    let mut kill = |i: usize| {
+        let role = *args.kill.get(i % args.kill.len().max(1))?;
+        match st.kill(role.name()) {
+            Ok(pid) => {
+                say(
+                    e,
+                    &format!("kill -9 {} (pid {pid}) in the hold", role.name()),
+                );
+                Some(role)
+            }
+            Err(why) => {
+                say(e, &format!("could not kill {}: {why}", role.name()));
+                None
+            }
+        }
+    };
+    flight::fly_script(
+        &l,
+        &pilot,
+        &s.script,
+        ap.as_ref(),
+        true,
+        &mut kill,
+        &mut rec,
+    )?;
     if let Some(status) = st.exited() {
         rec.note.get_or_insert(format!(
             "quadctl launch exited during the flight ({status})"
@@ -221,7 +245,15 @@ fn fly_baseline(
         e,
         &format!("armed after {} command(s); climbing", rec.arm_attempts),
     );
-    flight::fly_script(&l, &pilot, &s.script, ap.as_ref(), false, &mut rec)?;
+    flight::fly_script(
+        &l,
+        &pilot,
+        &s.script,
+        ap.as_ref(),
+        false,
+        &mut |_| None,
+        &mut rec,
+    )?;
     flight::collect(&l, &mut rec);
     say(e, "PX4's own flight done; stopping PX4");
     drop(pilot);

@@ -145,6 +145,18 @@ impl Stack {
         }
     }
 
+    /// kill -9 of the pipeline process `role` (`quadctl process <role>`,
+    /// in the launcher's process group): its pid, or why not.
+    pub fn kill(&self, role: &str) -> Result<u32, String> {
+        let group = self.child.as_ref().ok_or("the stack is not running")?.id();
+        let pid = pipeline_pid(group, role).ok_or_else(|| format!("no running {role} process"))?;
+        // SAFETY: a signal to a child of this harness's launcher.
+        if unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) } != 0 {
+            return Err(format!("kill {pid}: {}", std::io::Error::last_os_error()));
+        }
+        Ok(pid)
+    }
+
     /// The launcher's exit status, if it has ended.
     pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
         self.child.as_mut()?.try_wait().ok().flatten()
@@ -180,4 +192,27 @@ impl Drop for Stack {
     fn drop(&mut self) {
         self.stop();
     }
+}
+
+/// The process in group `group` whose command line is `… process <role> …`
+/// (read from /proc: the launcher does not publish its children's pids).
+fn pipeline_pid(group: u32, role: &str) -> Option<u32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        // "pid (comm) state ppid pgrp …": comm may hold spaces, so after ')'
+        let pgrp: u32 = stat
+            .rsplit_once(')')?
+            .1
+            .split_whitespace()
+            .nth(2)?
+            .parse()
+            .ok()?;
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+        let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+        let is_role = args
+            .windows(2)
+            .any(|w| w[0] == b"process" && w[1] == role.as_bytes());
+        (pgrp == group && is_role).then_some(pid)
+    })
 }

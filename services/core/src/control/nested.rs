@@ -6,6 +6,8 @@
 //! and `−Q̂_e`, so no sign choice is needed.
 //!
 //! Beyond the thesis:
+//! - K and Γ are diagonal with the yaw entries `yaw_scale` × k, γ (an
+//!   autopilot's yaw rate loop is far slower than roll and pitch);
 //! - the integral's contribution to ω_d is clamped per axis to
 //!   `integral_limit_rad_s` and held while the torque saturates (per axis,
 //!   when the increment pushes further), while ω_d is rate-limited, or while
@@ -39,6 +41,8 @@ pub struct Nested {
     pub derivative_time_constant_s: f64,
     pub integral_limit_rad_s: f64,
     pub rate_limit_rad_s: f64,
+    /// The yaw entries of K and Γ over `k` and `gamma`.
+    pub yaw_scale: f64,
     pub torque_limit_nm: Vec3,
     /// `−Γ ∫ η̂_e q̂_e dt`, rad/s.
     integral_rad_s: Vec3,
@@ -56,6 +60,7 @@ impl Nested {
             derivative_time_constant_s: 1.0 / (core::f64::consts::TAU * c.derivative_cutoff_hz),
             integral_limit_rad_s: c.integral_limit_rad_s,
             rate_limit_rad_s: c.rate_limit_rad_s,
+            yaw_scale: c.yaw_scale,
             torque_limit_nm: Vec3::from(torque_limit_nm),
             integral_rad_s: Vec3::zeros(),
             derivative: Vec3::zeros(),
@@ -78,7 +83,9 @@ impl Nested {
     #[inline]
     pub fn desired_rate(&self, q_desired: &Quat, q_hat: &Quat, integral: &Vec3) -> (Vec3, bool) {
         let e = attitude_error(q_desired, q_hat);
-        let w = -e.q * (e.eta * self.k) + integral;
+        let mut p = -e.q * (e.eta * self.k);
+        p.z *= self.yaw_scale;
+        let w = p + integral;
         let n = w.norm();
         if n > self.rate_limit_rad_s {
             (w * (self.rate_limit_rad_s / n), true)
@@ -124,7 +131,8 @@ impl Nested {
             if input.output_saturated_last_cycle || rate_limited {
                 limited = true;
             } else {
-                let d = -e.q * (e.eta * self.gamma * i.dt);
+                let mut d = -e.q * (e.eta * self.gamma * i.dt);
+                d.z *= self.yaw_scale;
                 for a in 0..3 {
                     limited |= integrate_axis(
                         &mut self.integral_rad_s[a],
@@ -179,6 +187,27 @@ mod tests {
         // first sample: no derivative, τ = K_p (−η K q − ω)
         let expect = (-q.q * (q.eta * 18.0) - w) * 0.2;
         assert!((out.torque_nm - expect).norm() < 1e-14, "{out:?}");
+    }
+
+    #[test]
+    fn yaw_scale_scales_the_yaw_entries_of_k_and_gamma_only() {
+        let q = Quat::from_euler(0.1, -0.05, 0.2);
+        let one = nested().step(&input(q, Quat::IDENTITY, Vec3::zeros()));
+        let mut n = nested();
+        n.yaw_scale = 0.3;
+        let mut i = input(q, Quat::IDENTITY, Vec3::zeros());
+        i.integrate = true;
+        let s = n.step(&i);
+        let (a, b) = (one.rate_setpoint_rad_s, s.rate_setpoint_rad_s);
+        assert_eq!((a.x, a.y), (b.x, b.y));
+        assert!((b.z - 0.3 * a.z).abs() < 1e-15, "{a:?} {b:?}");
+        let g = n.integral_rad_s();
+        let e = attitude_error(&Quat::IDENTITY, &q);
+        let d = -e.q * (e.eta * n.gamma * 0.001);
+        assert!(
+            (g.x - d.x).abs() < 1e-15 && (g.z - 0.3 * d.z).abs() < 1e-15,
+            "{g:?}"
+        );
     }
 
     #[test]

@@ -50,7 +50,8 @@ pub enum VelocityInput<'a> {
     Fresh(&'a Vec3),
     /// No new measurement this step; the last one is still held.
     Held,
-    /// No velocity stream.
+    /// No velocity stream (or none yet, after an ingest restart): the last
+    /// measurement counts as held until it is `max_age_s` old.
     Unavailable,
     /// A measurement came and was rejected (not finite, out of range).
     Rejected,
@@ -203,9 +204,6 @@ impl VelocityAiding {
             }
             VelocityInput::Held | VelocityInput::Unavailable => {}
         }
-        if matches!(input, VelocityInput::Unavailable) && self.last.is_some() {
-            self.last = None;
-        }
         if self.age_s > self.s.max_age_s || self.last.is_none() {
             if self.active || self.good_s > 0.0 {
                 self.lose(VelocityFault::Stale);
@@ -337,6 +335,27 @@ mod tests {
                 1e-3
             )
             .is_none());
+    }
+
+    #[test]
+    fn a_short_gap_without_the_stream_an_ingest_restart_keeps_it_on() {
+        let mut a = aiding();
+        run(&mut a, Vec3::new(1.0, 0.0, 0.0), 600);
+        a.take_event();
+        for _ in 0..100 {
+            a.feed(VelocityInput::Unavailable, 1e-3);
+        }
+        assert!(a.active(), "0.1 s without the stream");
+        run(&mut a, Vec3::new(1.0, 0.0, 0.0), 100);
+        assert!(a.active());
+        assert_eq!(a.take_event(), None);
+        for _ in 0..250 {
+            a.feed(VelocityInput::Unavailable, 1e-3);
+        }
+        assert_eq!(
+            a.take_event(),
+            Some(AidingEvent::Lost(VelocityFault::Stale))
+        );
     }
 
     #[test]

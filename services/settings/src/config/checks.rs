@@ -366,6 +366,7 @@ fn check_controller(c: &Config, v: &mut Checks) {
         0.1,
         50.0,
     );
+    v.range("controller.nested.yaw_scale", n.yaw_scale, 0.01, 2.0);
 }
 
 /// The checks of `[pwm]`.
