@@ -35,6 +35,9 @@ pub struct WarmStart {
     pub rate_rad_s: [f64; 3],
     /// The autopilot time of the estimate.
     pub sensor_time_us: u64,
+    /// The estimate was velocity-aided: the restart resumes the aiding at
+    /// once.
+    pub aided: bool,
 }
 
 impl WarmStart {
@@ -45,6 +48,7 @@ impl WarmStart {
             gyro_bias_rad_s: a.gyro_bias_rad_s,
             rate_rad_s: a.rate_rad_s,
             sensor_time_us: a.trace.sensor_time_us,
+            aided: a.status & attitude_status::VELOCITY_AIDED != 0,
         };
         (a.status & attitude_status::VALID != 0 && w.finite()).then_some(w)
     }
@@ -59,7 +63,8 @@ impl WarmStart {
             && (norm - 1.0).abs() < 1e-3
     }
 
-    /// `t_us:q0,q1,q2,q3:bx,by,bz:px,py,pz` (what [`parse`](Self::parse) reads).
+    /// `t_us:q0,q1,q2,q3:bx,by,bz:px,py,pz:aided` (what [`parse`](Self::parse)
+    /// reads; aided 0 or 1).
     pub fn to_arg(&self) -> String {
         let j = |v: &[f64]| {
             v.iter()
@@ -68,21 +73,24 @@ impl WarmStart {
                 .join(",")
         };
         format!(
-            "{}:{}:{}:{}",
+            "{}:{}:{}:{}:{}",
             self.sensor_time_us,
             j(&self.q),
             j(&self.gyro_bias_rad_s),
-            j(&self.rate_rad_s)
+            j(&self.rate_rad_s),
+            u8::from(self.aided)
         )
     }
 
     pub fn parse(text: &str) -> Result<Self, String> {
         let bad = |why: &str| {
-            format!("--warm-start {text:?}: {why} (expected t_us:q0,q1,q2,q3:bx,by,bz:px,py,pz)")
+            format!(
+                "--warm-start {text:?}: {why} (expected t_us:q0,q1,q2,q3:bx,by,bz:px,py,pz:aided)"
+            )
         };
         let parts: Vec<&str> = text.split(':').collect();
-        let [t, q, b, r] = parts[..] else {
-            return Err(bad("not four ':'-separated parts"));
+        let [t, q, b, r, aided] = parts[..] else {
+            return Err(bad("not five ':'-separated parts"));
         };
         fn nums<const N: usize>(p: &str) -> Option<[f64; N]> {
             let v: Vec<f64> = p
@@ -96,6 +104,11 @@ impl WarmStart {
             q: nums(q).ok_or_else(|| bad("quaternion not 4 numbers"))?,
             gyro_bias_rad_s: nums(b).ok_or_else(|| bad("bias not 3 numbers"))?,
             rate_rad_s: nums(r).ok_or_else(|| bad("rate not 3 numbers"))?,
+            aided: match aided.trim() {
+                "0" => false,
+                "1" => true,
+                _ => return Err(bad("aided not 0 or 1")),
+            },
         };
         if !w.finite() {
             return Err(bad("not finite, or the quaternion is not a unit one"));
@@ -332,6 +345,9 @@ impl EstimatorStage {
                 let dt = (t_us - w.sensor_time_us) as f64 * 1e-6;
                 let q0 = Quat::from_array(w.q).integrate_body_rate(&Vec3::from(w.rate_rad_s), dt);
                 self.est.reset(&q0, &Vec3::from(w.gyro_bias_rad_s));
+                if w.aided {
+                    self.est.resume_aiding();
+                }
                 self.counters.warm_starts += 1;
             } else {
                 // Section 4.3 starts from a guess; we start from the first
@@ -507,6 +523,7 @@ mod tests {
             gyro_bias_rad_s: [0.01, 0.0, 0.0],
             rate_rad_s: [0.5, 0.0, 0.0],
             sensor_time_us: 10_000_000,
+            aided: true,
         };
         assert_eq!(WarmStart::parse(&w.to_arg()), Ok(w));
         // the accelerometer reads a level vehicle (a banked turn): a cold
@@ -530,10 +547,12 @@ mod tests {
         assert_eq!(s.counters.warm_starts, 0);
         for bad in [
             "",
-            "1:1,0,0:0,0,0:0,0,0",
-            "x:1,0,0,0:0,0,0:0,0,0",
-            "1:2,0,0,0:0,0,0:0,0,0",
-            "1:1,0,0,0:NaN,0,0:0,0,0",
+            "1:1,0,0,0:0,0,0:0,0,0",
+            "1:1,0,0:0,0,0:0,0,0:0",
+            "x:1,0,0,0:0,0,0:0,0,0:0",
+            "1:2,0,0,0:0,0,0:0,0,0:0",
+            "1:1,0,0,0:NaN,0,0:0,0,0:1",
+            "1:1,0,0,0:0,0,0:0,0,0:yes",
         ] {
             let e = WarmStart::parse(bad).unwrap_err();
             assert!(e.contains("--warm-start"), "{e}");

@@ -127,6 +127,15 @@ impl VelocityAiding {
         };
     }
 
+    /// A warm restart of an estimator that was aided: the stream was good a
+    /// moment ago, so its first fresh measurement engages the aiding
+    /// without waiting `recover_s` again.
+    pub fn resume(&mut self) {
+        if self.s.enabled() {
+            self.good_s = self.s.recover_s;
+        }
+    }
+
     /// Whether the velocity is used this step.
     pub fn active(&self) -> bool {
         self.active
@@ -205,7 +214,9 @@ impl VelocityAiding {
             VelocityInput::Held | VelocityInput::Unavailable => {}
         }
         if self.age_s > self.s.max_age_s || self.last.is_none() {
-            if self.active || self.good_s > 0.0 {
+            // before the first measurement (a resumed aiding waits for it)
+            // nothing went stale
+            if self.active || (self.good_s > 0.0 && self.last.is_some()) {
                 self.lose(VelocityFault::Stale);
             }
             return;
@@ -356,6 +367,21 @@ mod tests {
             a.take_event(),
             Some(AidingEvent::Lost(VelocityFault::Stale))
         );
+    }
+
+    #[test]
+    fn a_resumed_aiding_engages_at_the_first_fresh_sample() {
+        let mut a = aiding();
+        a.resume();
+        // the restarted estimator's first samples come before the stream's
+        for _ in 0..30 {
+            a.feed(VelocityInput::Held, 1e-3);
+        }
+        a.feed(VelocityInput::Fresh(&Vec3::new(2.0, 0.0, 0.0)), 1e-3);
+        assert!(a.active());
+        let mut cold = aiding();
+        cold.feed(VelocityInput::Fresh(&Vec3::new(2.0, 0.0, 0.0)), 1e-3);
+        assert!(!cold.active(), "a cold start waits recover_s");
     }
 
     #[test]

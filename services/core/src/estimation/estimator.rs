@@ -667,6 +667,13 @@ impl AttitudeEstimator {
         self.airborne
     }
 
+    /// After a warm [`reset`](Self::reset) from an aided estimate: the
+    /// velocity aiding engages at the stream's next sample
+    /// ([`VelocityAiding::resume`]).
+    pub fn resume_aiding(&mut self) {
+        self.aiding.resume();
+    }
+
     /// Whether the velocity aiding was used in the last step.
     pub fn velocity_aided(&self) -> bool {
         self.aiding.active()
