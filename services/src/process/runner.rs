@@ -153,6 +153,11 @@ pub trait Stage: Sized {
     fn start_args(&mut self, _args: &ProcessArgs) -> Result<(), CliError> {
         Ok(())
     }
+    /// A rare event of the step just run to log once (after its output is
+    /// out; the estimator's velocity aiding engaged or lost).
+    fn notice(&mut self) -> Option<String> {
+        None
+    }
     /// The latest time the stage must run even without input (watchdog,
     /// failsafe); `now_ns` + [`IDLE_WAIT_NS`] when it has none.
     fn wake_by_ns(&self, now_ns: u64) -> u64 {
@@ -390,6 +395,9 @@ pub fn run_stage<S: Stage>(args: &ProcessArgs) -> Result<(), CliError> {
         }
         let out = stage.after_inputs(got, wake_by_ns);
         publish(out, &mut counters);
+        if let Some(n) = stage.notice() {
+            log(S::ROLE, &n);
+        }
         // The step's output is out: now the notifications (off the latency
         // path; `ipc_cost` measures 2.3 µs for an empty drain).
         if input

@@ -1,7 +1,8 @@
 //! Estimator stage: [`ImuSample`] in, [`AttitudeSample`] out — the observer
 //! (4.7)/(4.8) run once per IMU sample with that sample's own dt (from the
-//! autopilot's timestamps), plus the watchdog step that propagates on the
-//! last gyro when a sample misses its deadline.
+//! autopilot's timestamps), plus the watchdog (its deadlines, and the step
+//! that propagates on the last gyro when a sample misses one) and the warm
+//! start of a restarted estimator ([`WarmStart`]).
 
 use ipc_types::{
     attitude_status, imu_valid, AttitudeSample, ControlSample, ImuSample, ParamSample, Trace,
@@ -219,6 +220,8 @@ pub struct EstimatorStage {
     config: Config,
     /// Resumed from at the first usable sample when recent enough.
     warm: Option<WarmStart>,
+    /// The missed-deadline clock of the process ([`after_wake`](Self::after_wake)).
+    watchdog: Watchdog,
     pub counters: EstimatorCounters,
 }
 
@@ -254,6 +257,7 @@ impl EstimatorStage {
             uncalibrated: false,
             config: c.clone(),
             warm: None,
+            watchdog: Watchdog::new(c),
             counters: EstimatorCounters::default(),
         })
     }
@@ -298,7 +302,41 @@ impl EstimatorStage {
     /// The velocity aiding's last change not yet reported (engaged, or lost
     /// and why): the process logs each once and tells the ground station.
     pub fn take_aiding_event(&mut self) -> Option<AidingEvent> {
-        self.est.take_aiding_event()
+        self.est.aiding().take_event()
+    }
+
+    /// `--warm-start` (what [`WarmStart::to_arg`] wrote): resumes from it;
+    /// the log line, or why the text is no estimate.
+    pub fn warm_start_from(&mut self, text: &str) -> Result<String, String> {
+        let w = WarmStart::parse(text)?;
+        self.warm_start(w);
+        Ok(format!(
+            "warm start from the estimate at {} µs",
+            w.sensor_time_us
+        ))
+    }
+
+    /// The watchdog's next deadline (None: none armed).
+    pub fn deadline_ns(&self) -> Option<u64> {
+        self.watchdog.deadline_ns()
+    }
+
+    /// After a wake-up at `now_ns`: a sample came (`got`), or the
+    /// watchdog's deadline passed and its DEGRADED sample is due.
+    pub fn after_wake(
+        &mut self,
+        got: bool,
+        deadline_ns: u64,
+        now_ns: u64,
+    ) -> Option<AttitudeSample> {
+        if got {
+            self.watchdog.arrived(now_ns);
+            return None;
+        }
+        if !self.watchdog.missed(deadline_ns, now_ns) {
+            return None;
+        }
+        self.on_missed_deadline()
     }
 
     /// Resume from `w` at the first usable sample (if it is at most
@@ -346,7 +384,7 @@ impl EstimatorStage {
                 let q0 = Quat::from_array(w.q).integrate_body_rate(&Vec3::from(w.rate_rad_s), dt);
                 self.est.reset(&q0, &Vec3::from(w.gyro_bias_rad_s));
                 if w.aided {
-                    self.est.resume_aiding();
+                    self.est.aiding().resume();
                 }
                 self.counters.warm_starts += 1;
             } else {

@@ -68,6 +68,19 @@ pub enum VelocityFault {
     Invalid,
 }
 
+impl AidingEvent {
+    /// The estimator's log line.
+    pub fn describe(self) -> String {
+        match self {
+            AidingEvent::Engaged => "velocity aiding on: the autopilot's velocity takes the acceleration out of the accelerometer".into(),
+            AidingEvent::Lost(f) => format!(
+                "velocity aiding off ({}): IMU-only, the drag model where observer.drag_per_s is set, until the stream is good again",
+                f.describe()
+            ),
+        }
+    }
+}
+
 impl VelocityFault {
     pub fn describe(self) -> &'static str {
         match self {

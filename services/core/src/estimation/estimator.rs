@@ -10,9 +10,7 @@
 //! yaw-only magnetometer correction and the magnetometer tests.
 
 use crate::config::ObserverConfig;
-use crate::estimation::aiding::{
-    AidingEvent, VelocityAiding, VelocityAidingSettings, VelocityInput,
-};
+use crate::estimation::aiding::{VelocityAiding, VelocityAidingSettings, VelocityInput};
 use crate::estimation::filters::{BodyTurn, LowPass3};
 use crate::estimation::mag_field::{MagFieldSettings, MagFieldTracker, NormDip};
 use crate::estimation::observer::{sat, Corrections, Gains, Observer, ObserverError, E3};
@@ -667,22 +665,10 @@ impl AttitudeEstimator {
         self.airborne
     }
 
-    /// After a warm [`reset`](Self::reset) from an aided estimate: the
-    /// velocity aiding engages at the stream's next sample
-    /// ([`VelocityAiding::resume`]).
-    pub fn resume_aiding(&mut self) {
-        self.aiding.resume();
-    }
-
-    /// Whether the velocity aiding was used in the last step.
-    pub fn velocity_aided(&self) -> bool {
-        self.aiding.active()
-    }
-
-    /// The aiding's last change of state not yet reported (engaged, or
-    /// lost and why): the process says each one once.
-    pub fn take_aiding_event(&mut self) -> Option<AidingEvent> {
-        self.aiding.take_event()
+    /// The velocity aiding: its state, its events to report once
+    /// ([`VelocityAiding::take_event`]), a resume after a warm reset.
+    pub fn aiding(&mut self) -> &mut VelocityAiding {
+        &mut self.aiding
     }
 
     /// v̂_B of the drag model, m/s (zero when it is off).
