@@ -101,6 +101,10 @@ pub mod rc_flags {
     /// The autopilot disarmed on its own or refused to arm
     /// (`services::stages::autopilot_cmd`): an armed stack disarms at once.
     pub const AUTOPILOT_DISARMED: u32 = 1 << 3;
+    /// This ingest has had a HEARTBEAT from the autopilot, so
+    /// AUTOPILOT_ARMED is known (a restarted ingest does not know it until
+    /// the next 1 Hz HEARTBEAT).
+    pub const AUTOPILOT_STATE_KNOWN: u32 = 1 << 4;
 }
 
 /// Switch position of [`RcSample::arm_switch`] / [`RcSample::mode_switch`]
@@ -176,6 +180,11 @@ pub mod control_flags {
     pub const INPUT_INVALID: u32 = 1 << 5;
     /// No valid RC: thrust and references come from the RC-loss policy.
     pub const RC_LOST: u32 = 1 << 6;
+    /// Armed, but the autopilot that passes the motor commands through
+    /// (ArduPilot's RC override with `link.arm_autopilot`) does not report
+    /// itself armed yet: zero thrust and torque, the actuator sends the
+    /// disarmed pulse.
+    pub const AWAITING_AUTOPILOT: u32 = 1 << 7;
 }
 
 /// The controller's command: body torque and collective thrust.

@@ -275,4 +275,15 @@ pub struct PwmConfig {
     pub max_us: u16,
     /// Sent while disarmed (motors stopped).
     pub disarmed_us: u16,
+    /// The ESC and propeller's thrust curve over the pulse fraction s:
+    /// T/T_max = (1 − e)·s + e·s² (ArduPilot's MOT_THST_EXPO, PX4's
+    /// THR_MDL_FAC). 1 (the default) is the thesis's (5.5): the speed
+    /// linear in the pulse, so T = b ϖ² is quadratic in it.
+    #[cfg_attr(feature = "serde", serde(default = "thrust_expo_thesis"))]
+    pub thrust_expo: f64,
+}
+
+/// (5.5)'s thrust curve: T ∝ s².
+pub const fn thrust_expo_thesis() -> f64 {
+    1.0
 }

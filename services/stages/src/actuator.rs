@@ -153,7 +153,9 @@ impl ActuatorStage {
         self.state = safe_state::NOMINAL;
         self.state_since_ns = now_ns;
         let mix = self.mixer.mix(&Vec3::from(c.torque_nm), c.thrust_n, armed);
-        let pwm = self.pwm.to_pwm(&mix.motor_rad_s, armed);
+        // Armed but the autopilot is not yet: the disarmed pulse.
+        let motors_on = armed && c.flags & control_flags::AWAITING_AUTOPILOT == 0;
+        let pwm = self.pwm.to_pwm(&mix.motor_rad_s, motors_on);
         if mix.saturated {
             self.counters.saturated += 1;
         }
@@ -360,6 +362,19 @@ mod tests {
     fn in_range(c: &Config, p: &[u16; 4]) -> bool {
         p.iter()
             .all(|&x| x >= c.pwm.disarmed_us.min(c.pwm.min_us) && x <= c.pwm.max_us)
+    }
+
+    #[test]
+    fn awaiting_the_autopilot_sends_the_disarmed_pulse_while_armed() {
+        let c = Config::default_config();
+        let mut s = ActuatorStage::new(&c);
+        let hover = Vehicle::from_config(&c.vehicle).weight_n();
+        let mut wait = control(0, true, hover);
+        wait.flags |= control_flags::AWAITING_AUTOPILOT;
+        let out = s.process(&wait, 0);
+        assert_eq!(out.pwm_us, [c.pwm.disarmed_us; 4]);
+        let out = s.process(&control(1_000_000, true, hover), 1_000_000);
+        assert!(out.pwm_us.iter().all(|&p| p > c.pwm.min_us), "{out:?}");
     }
 
     #[test]

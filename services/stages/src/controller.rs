@@ -82,6 +82,9 @@ pub struct ControllerStage {
     refused: u32,
     /// Since when (RC time) the autopilot reports armed and the stack is not.
     autopilot_armed_alone_since_us: Option<u64>,
+    /// The motors spin only while the autopilot reports armed: ArduPilot's
+    /// RC passthrough ignores its own arming, so the stack gates it.
+    motors_need_autopilot_armed: bool,
     pub counters: ControllerCounters,
 }
 
@@ -102,6 +105,8 @@ impl ControllerStage {
             params_revision: None,
             refused: 0,
             autopilot_armed_alone_since_us: None,
+            motors_need_autopilot_armed: c.link.arm_autopilot
+                && c.actuator.backend == crate::config::OutputBackend::ArdupilotRcOverride,
             counters: ControllerCounters::default(),
         }
     }
@@ -297,7 +302,20 @@ impl ControllerStage {
                 self.counters.disarms += 1;
             }
         }
-        let thrust = if armed { reference.thrust_n } else { 0.0 };
+        // Only a known disarmed autopilot holds the motors: a restarted
+        // ingest does not know until ArduPilot's next 1 Hz HEARTBEAT, and
+        // holding them that long dropped the vehicle 5 m in a hold.
+        let known = rc_flags::AUTOPILOT_STATE_KNOWN | rc_flags::AUTOPILOT_ARMED;
+        let awaiting = armed
+            && self.motors_need_autopilot_armed
+            && self
+                .last_rc
+                .is_some_and(|r| r.flags & known == rc_flags::AUTOPILOT_STATE_KNOWN);
+        let thrust = if armed && !awaiting {
+            reference.thrust_n
+        } else {
+            0.0
+        };
 
         let mut sample = ControlSample {
             layout_version: LAYOUT_VERSION,
@@ -314,6 +332,12 @@ impl ControllerStage {
         };
         if armed {
             flags |= control_flags::ARMED;
+        }
+        if awaiting {
+            // No torque and no integrator until the autopilot is armed.
+            self.law.reset();
+            sample.flags = flags | control_flags::AWAITING_AUTOPILOT;
+            return sample;
         }
         if degraded {
             flags |= control_flags::INPUT_DEGRADED;

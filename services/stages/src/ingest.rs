@@ -85,15 +85,27 @@ pub struct IngestStage {
     /// `[calibration]` holds this vehicle's values (not all zero/identity):
     /// the IMU samples carry CALIBRATED.
     calibrated: bool,
-    /// The autopilot's latest HEARTBEAT said armed.
+    /// The autopilot's latest HEARTBEAT said armed (`autopilot_known`: one came).
     autopilot_armed: bool,
+    autopilot_known: bool,
     /// `link.target_system/component` (0: any) and the autopilot locked onto.
     target: (u8, u8),
     locked: Option<(u8, u8)>,
     /// Newest published IMU time and its reception (the RC clock check).
     last_imu: Option<(u64, u64)>,
+    /// The autopilot (its HEARTBEAT) is ArduPilot: see [`ARDUPILOT_MAG_PER_GAUSS`].
+    ardupilot: bool,
     pub counters: IngestCounters,
 }
+
+/// ArduPilot's HIGHRES_IMU carries the magnetometer ×10⁶ gauss (its
+/// GCS_MAVLINK::send_highres_imu multiplies the milligauss field by 1000
+/// and labels it gauss); RAW_IMU / SCALED_IMU carry milligauss.
+pub const ARDUPILOT_MAG_PER_GAUSS: f64 = 1e6;
+
+/// A raw HIGHRES_IMU field this large is not gauss (Earth's field is
+/// 0.25–0.65 G): from ArduPilot it is the ×10⁶ field.
+const NOT_GAUSS: f64 = 1e3;
 
 fn finite_within(v: &[f32; 3], limit: f64) -> bool {
     v.iter()
@@ -142,9 +154,11 @@ impl IngestStage {
             rc_seq: 0,
             calibrated: !cal.is_identity(),
             autopilot_armed: false,
+            autopilot_known: false,
             target: (c.link.target_system, c.link.target_component),
             locked: None,
             last_imu: None,
+            ardupilot: false,
             counters: IngestCounters::default(),
         })
     }
@@ -203,8 +217,9 @@ impl IngestStage {
             }
         }
         if f.fields_updated & fields::MAG == fields::MAG {
-            let m = self.mag.apply(&vec3(&f.mag_gauss));
-            if finite_within(&f.mag_gauss, self.mag_limit) && within(&m, self.mag_limit) {
+            let raw = self.mag_gauss(&f.mag_gauss);
+            let m = self.mag.apply(&vec3(&raw));
+            if finite_within(&raw, self.mag_limit) && within(&m, self.mag_limit) {
                 valid |= imu_valid::MAG | imu_valid::MAG_FRESH;
                 s.mag_gauss = m.into();
                 self.last_mag = Some(s.mag_gauss);
@@ -237,6 +252,28 @@ impl IngestStage {
         self.counters.imu_published += 1;
         self.last_imu = Some((f.time_usec, rx_ns));
         Some(s)
+    }
+
+    /// HIGHRES_IMU's magnetometer in gauss: ArduPilot's ×10⁶ field
+    /// scaled back (a reading already in gauss is kept, should a later
+    /// ArduPilot send gauss).
+    pub fn mag_gauss(&self, raw: &[f32; 3]) -> [f32; 3] {
+        let norm = raw
+            .iter()
+            .map(|x| f64::from(*x).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if self.ardupilot && norm > NOT_GAUSS {
+            raw.map(|x| (f64::from(x) / ARDUPILOT_MAG_PER_GAUSS) as f32)
+        } else {
+            *raw
+        }
+    }
+
+    /// The autopilot's kind, from its HEARTBEAT.
+    pub fn autopilot(&mut self, autopilot: mavlink::dialects::common::MavAutopilot) {
+        self.ardupilot =
+            autopilot == mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
     }
 
     /// LOCAL_POSITION_NED's velocity (NED, m/s): travels with the next IMU
@@ -326,6 +363,9 @@ impl IngestStage {
         if count == 0 {
             flags |= rc_flags::FAILSAFE;
         }
+        if self.autopilot_known {
+            flags |= rc_flags::AUTOPILOT_STATE_KNOWN;
+        }
         if self.autopilot_armed {
             flags |= rc_flags::AUTOPILOT_ARMED;
         }
@@ -366,6 +406,7 @@ impl IngestStage {
     /// frames (the controller tells the pilot when it disagrees).
     pub fn heartbeat(&mut self, autopilot_armed: bool) {
         self.autopilot_armed = autopilot_armed;
+        self.autopilot_known = true;
     }
 }
 
@@ -632,6 +673,33 @@ mod tests {
         // the IMU clock at reception (0.5 ms after the last IMU sample).
         assert_eq!(rcs[0].sensor_time_us, t0 + 1000 + 500);
         assert_eq!(st.counters.rc_time_remapped, 1);
+    }
+
+    /// Issue 29: ArduPilot's HIGHRES_IMU field is ×10⁶ gauss.
+    #[test]
+    fn ardupilots_highres_magnetometer_is_scaled_to_gauss() {
+        // ArduPilot applies its own compass calibration: (4.16) the identity
+        let mut c = Config::default_config();
+        c.calibration.mag_scale = [1.0; 3];
+        c.calibration.mag_misalignment_rad = [0.0; 3];
+        c.calibration.mag_offset = [1e-6, 0.0, 0.0];
+        let mut st = IngestStage::new(&c).unwrap();
+        let mut f = fields_at(1_000, [0.0; 3]);
+        f.mag_gauss = [231_000.0, 49_000.0, -530_000.0];
+        f.fields_updated |= fields::MAG;
+        let s = st.imu(&f, 0, 0).unwrap();
+        assert_eq!(s.valid & imu_valid::MAG_FRESH, 0, "not gauss: refused");
+        st.autopilot(mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
+        f.time_usec += 1_000;
+        let s = st.imu(&f, 0, 0).unwrap();
+        assert_ne!(s.valid & imu_valid::MAG_FRESH, 0);
+        let n = s.mag_gauss.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!((n - 0.58).abs() < 0.05, "{:?}", s.mag_gauss);
+        // a field in gauss from ArduPilot stays as it is
+        f.mag_gauss = [0.231, 0.049, -0.53];
+        f.time_usec += 1_000;
+        let s = st.imu(&f, 0, 0).unwrap();
+        assert!((s.mag_gauss[2] + 0.53).abs() < 0.05, "{:?}", s.mag_gauss);
     }
 
     #[test]

@@ -327,6 +327,7 @@ impl IngestSession {
                 self.status.autopilot_heartbeats += 1;
                 self.status.autopilot_armed = messages::heartbeat_armed(&hb);
                 self.stage.heartbeat(self.status.autopilot_armed);
+                self.stage.autopilot(hb.autopilot);
                 self.commands
                     .heartbeat(hb.autopilot, hb.custom_mode, self.status.autopilot_armed);
             }

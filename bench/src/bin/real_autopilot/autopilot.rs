@@ -1,17 +1,19 @@
-//! The autopilot under test: how to boot and stop one, where its truth
-//! and ground-station ports are, what its simulator's parameters mean for
-//! the stack's vehicle file, and how its own attitude control (the
-//! baseline) is flown. Only PX4 SITL (SIH) is implemented; an ArduPilot
-//! SITL is another implementation of [`AutopilotUnderTest`].
+//! The autopilot under test: how to boot and stop one, where its truth,
+//! ground-station and transmitter ports are, what its simulator's
+//! parameters mean for the stack's vehicle file, and how its own attitude
+//! control (the baseline) is flown. PX4 SITL with SIH ([`px4`]) and
+//! ArduPilot Copter SITL ([`ardupilot`]) implement [`AutopilotUnderTest`].
+
+pub mod ardupilot;
+pub mod px4;
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
-use mavlink::dialects::common::{MavCmd, MANUAL_CONTROL_DATA};
-use services::link::messages::{self, px4_mode, MavMessage};
+use services::config::Config;
+use services::link::messages::MavMessage;
 
-use crate::vehicle::Param;
+use crate::vehicle::{Keys, Param};
 use crate::HarnessError;
 
 /// The UDP ports of one autopilot instance, from the harness's side.
@@ -19,9 +21,15 @@ use crate::HarnessError;
 pub struct Ports {
     /// The harness binds this as the ground station (the autopilot sends here).
     pub gcs_bind: SocketAddr,
-    /// The autopilot's ground-station port (the harness sends here).
-    pub gcs_peer: SocketAddr,
+    /// The autopilot's ground-station port (the harness sends here); None:
+    /// answer whoever sent the last datagram (ArduPilot's `udpclient`
+    /// sends from an ephemeral port).
+    pub gcs_peer: Option<SocketAddr>,
     pub truth: TruthSource,
+    /// The simulator's RC receiver (UDP, 8 little-endian u16 pulses per
+    /// datagram), the pilot's transmitter in both flights; None: the
+    /// stack's sticks go as RC_CHANNELS_OVERRIDE to the ground-station port.
+    pub transmitter: Option<SocketAddr>,
 }
 
 /// Where the simulator's rigid-body truth comes from (the judge of the
@@ -30,6 +38,16 @@ pub struct Ports {
 pub enum TruthSource {
     /// HIL_STATE_QUATERNION datagrams arriving on this address (PX4 SIH).
     HilStateQuaternion(SocketAddr),
+    /// SIM_STATE on the ground-station link (ArduPilot SITL, once asked for).
+    SimStateOnGcs,
+}
+
+/// One frame of the baseline pilot's sticks.
+pub enum StickFrame {
+    /// A message to the ground-station port (PX4's MANUAL_CONTROL).
+    Message(MavMessage),
+    /// Channels 1–8 for the transmitter.
+    Channels([u16; 8]),
 }
 
 /// The simulated vehicle's rigid body, as the baseline's throttle needs it.
@@ -43,6 +61,9 @@ pub struct Airframe {
 /// One booted instance; stopped when dropped.
 pub struct Instance {
     stop: Option<Box<dyn FnOnce() + Send>>,
+    /// The stack's `link.url` for this instance, where it is not the
+    /// vehicle file's (ArduPilot: the serial line the harness bridged).
+    pub companion_url: Option<String>,
 }
 
 impl Instance {
@@ -60,15 +81,52 @@ impl Drop for Instance {
 }
 
 pub trait AutopilotUnderTest {
-    /// "px4"
+    /// "px4", "ardupilot"
     fn name(&self) -> &'static str;
+    /// "PX4", "ArduPilot"
+    fn display_name(&self) -> &'static str;
+    /// The issue whose bounds judge the flight (28: PX4, 29: ArduPilot).
+    fn issue(&self) -> u32;
+    /// The stack's vehicle file for it, relative to the workspace.
+    fn default_vehicle(&self) -> &'static str;
     /// The autopilot's own attitude mode that the baseline flies in.
     fn baseline_mode_name(&self) -> &'static str;
     fn ports(&self) -> Ports;
-    /// Boots a fresh instance in `workdir` with these parameters; the
+    /// Messages that turn on what the harness needs (the truth stream),
+    /// sent until the truth arrives.
+    fn stream_requests(&self) -> Vec<MavMessage> {
+        Vec::new()
+    }
+    /// Boots a fresh instance in `workdir` with these parameters (and, for
+    /// the stack's flight, `companion`: its line to the stack); the
     /// returned [`Instance`] stops it when dropped (also when booting failed
     /// half-way, the caller keeps nothing running).
-    fn boot(&self, workdir: &Path, params: &[Param]) -> Result<Instance, HarnessError>;
+    fn boot(
+        &self,
+        workdir: &Path,
+        params: &[Param],
+        companion: bool,
+    ) -> Result<Instance, HarnessError>;
+    /// The stack waits for the autopilot's position (LOCAL_POSITION_NED,
+    /// asked for by [`stream_requests`](Self::stream_requests)) before it arms.
+    fn wait_for_position(&self) -> bool {
+        false
+    }
+    /// Parameters the stack's flight adds (its serial line, the motor
+    /// passthrough).
+    fn stack_params(&self) -> Vec<Param> {
+        Vec::new()
+    }
+    /// The stack's keys these simulator parameters stand for, by section,
+    /// and the parameters that had no key (passed to the autopilot only).
+    fn vehicle_keys(
+        &self,
+        params: &[Param],
+        base: &Config,
+    ) -> Result<(Keys, Vec<String>), HarnessError>;
+    /// Channels 1–8 as the transmitter holds them when the sticks and the
+    /// switches the harness uses leave them alone.
+    fn idle_channels(&self) -> [u16; 8];
     /// The simulated vehicle these parameters give.
     fn airframe(&self, params: &[Param]) -> Airframe;
     /// Parameters the baseline flight adds: full stick = `full_stick_deg`
@@ -91,186 +149,52 @@ pub trait AutopilotUnderTest {
         weight_ratio: f64,
         full_stick_deg: f64,
         airframe: &Airframe,
-    ) -> MavMessage;
+    ) -> StickFrame;
 }
 
-/// PX4 SITL with SIH (../shared/px4-sitl: `start WORKDIR K=V…`, `stop WORKDIR`).
-pub struct Px4Sitl {
-    pub dir: PathBuf,
-}
-
-/// SIH's defaults (../shared/px4-sitl/README.md) where the harness needs
-/// one the vehicle file does not hold (config/px4-sitl.toml holds the rest).
-pub mod sih {
-    pub const MASS: f64 = 1.0;
-    /// Per rotor, N.
-    pub const T_MAX: f64 = 5.0;
-    /// Body drag, N/(m/s).
-    pub const KDV: f64 = 1.0;
-}
-
-/// PX4's Stabilized throttle curve (mc_att_control, MPC_THR_CURVE = 0):
-/// stick −1 → MPC_MANTHR_MIN, 0 → MPC_THR_HOVER, 1 → MPC_THR_MAX.
-const MANTHR_MIN: f64 = 0.08;
-const THR_MAX: f64 = 1.0;
-
-impl Px4Sitl {
-    fn script(&self, name: &str) -> PathBuf {
-        self.dir.join(name)
+/// A guard that runs `stop` (the SITL's stop script) when dropped; made
+/// before the boot, so a start that fails half-way still stops it.
+pub fn stop_guard(stop: impl FnOnce() + Send + 'static) -> Instance {
+    Instance {
+        stop: Some(Box::new(stop)),
+        companion_url: None,
     }
 }
 
-/// The normalised thrust `u` as a Stabilized throttle stick in [0, 1].
-pub fn px4_throttle_stick(u: f64, hover: f64) -> f64 {
-    let t = if u <= hover {
-        -1.0 + (u - MANTHR_MIN) / (hover - MANTHR_MIN).max(1e-3)
-    } else {
-        (u - hover) / (THR_MAX - hover).max(1e-3)
-    };
-    ((t + 1.0) / 2.0).clamp(0.0, 1.0)
+/// Runs a SITL's `start WORKDIR K=V…` with these environment variables.
+pub fn run_start(
+    start: &Path,
+    workdir: &Path,
+    params: &[Param],
+    env: &[(&str, String)],
+    log_name: &str,
+    what: &str,
+) -> Result<(), HarnessError> {
+    let out = std::process::Command::new(start)
+        .arg(workdir)
+        .args(params.iter().map(|p| format!("{}={}", p.name, p.value)))
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
+        .stdin(std::process::Stdio::null())
+        .output()
+        .map_err(|e| HarnessError::Harness(format!("{}: {e}", start.display())))?;
+    crate::signals::check()?;
+    if !out.status.success() {
+        return Err(HarnessError::Harness(format!(
+            "{what} did not boot ({}): {}{}see {}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr),
+            workdir.join(log_name).display()
+        )));
+    }
+    Ok(())
 }
 
-impl AutopilotUnderTest for Px4Sitl {
-    fn name(&self) -> &'static str {
-        "px4"
-    }
-
-    fn baseline_mode_name(&self) -> &'static str {
-        "Stabilized"
-    }
-
-    fn ports(&self) -> Ports {
-        let a = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
-        Ports {
-            gcs_bind: a(14550),
-            gcs_peer: a(18570),
-            truth: TruthSource::HilStateQuaternion(a(19410)),
-        }
-    }
-
-    fn boot(&self, workdir: &Path, params: &[Param]) -> Result<Instance, HarnessError> {
-        std::fs::create_dir_all(workdir)
-            .map_err(|e| HarnessError::Harness(format!("{}: {e}", workdir.display())))?;
-        let stop_script = self.script("stop");
-        let wd = workdir.to_path_buf();
-        // The guard exists before the boot: a start that fails or is
-        // interrupted half-way still has its PX4 stopped.
-        let instance = Instance {
-            stop: Some(Box::new(move || {
-                let _ = Command::new(&stop_script)
-                    .arg(&wd)
-                    .stdout(std::process::Stdio::null())
-                    .stderr(std::process::Stdio::null())
-                    .status();
-            })),
-        };
-        let out = Command::new(self.script("start"))
-            .arg(workdir)
-            .args(params.iter().map(|p| format!("{}={}", p.name, p.value)))
-            .stdin(std::process::Stdio::null())
-            .output()
-            .map_err(|e| {
-                HarnessError::Harness(format!("{}: {e}", self.script("start").display()))
-            })?;
-        crate::signals::check()?;
-        if !out.status.success() {
-            return Err(HarnessError::Harness(format!(
-                "PX4 did not boot ({}): {}{}see {}",
-                out.status,
-                String::from_utf8_lossy(&out.stdout),
-                String::from_utf8_lossy(&out.stderr),
-                workdir.join("px4.log").display()
-            )));
-        }
-        Ok(instance)
-    }
-
-    fn airframe(&self, params: &[Param]) -> Airframe {
-        let get = |n: &str, d: f64| {
-            params
-                .iter()
-                .rev()
-                .find(|p| p.name == n)
-                .map_or(d, |p| p.number)
-        };
-        Airframe {
-            mass_kg: get("SIH_MASS", sih::MASS),
-            thrust_max_n: 4.0 * get("SIH_T_MAX", sih::T_MAX),
-        }
-    }
-
-    fn baseline_params(&self, full_stick_deg: f64, a: &Airframe) -> Vec<Param> {
-        let hover = (a.mass_kg * 9.81 / a.thrust_max_n).clamp(0.1, 0.8);
-        vec![
-            Param::new("MPC_MAN_TILT_MAX", full_stick_deg),
-            Param::new("MPC_THR_HOVER", (hover * 1000.0).round() / 1000.0),
-        ]
-    }
-
-    fn baseline_mode_command(&self) -> MavMessage {
-        // param2 is the main mode itself (PX4: DO_SET_MODE 1, 7)
-        messages::do_set_mode(u32::from(PX4_STABILIZED), 1, 1)
-    }
-
-    fn in_baseline_mode(&self, custom_mode: u32) -> bool {
-        px4_mode::main_mode(custom_mode) == PX4_STABILIZED
-    }
-
-    fn in_companion_mode(&self, custom_mode: u32) -> bool {
-        px4_mode::main_mode(custom_mode) == px4_mode::OFFBOARD
-    }
-
-    fn arm_command(&self, arm: bool) -> MavMessage {
-        let p1 = if arm { 1.0 } else { 0.0 };
-        messages::command_long(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [p1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            1,
-            1,
-        )
-    }
-
-    fn baseline_sticks(
-        &self,
-        roll_deg: f64,
-        pitch_deg: f64,
-        weight_ratio: f64,
-        full_stick_deg: f64,
-        a: &Airframe,
-    ) -> MavMessage {
-        let hover = (a.mass_kg * 9.81 / a.thrust_max_n).clamp(0.1, 0.8);
-        let u = weight_ratio * hover;
-        let z = if weight_ratio <= 0.0 {
-            0.0
-        } else {
-            px4_throttle_stick(u, hover)
-        };
-        let stick = |deg: f64| ((deg / full_stick_deg).clamp(-1.0, 1.0) * 1000.0).round() as i16;
-        MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
-            // x: stick forward = nose down
-            x: stick(-pitch_deg),
-            y: stick(roll_deg),
-            z: (z * 1000.0).round() as i16,
-            r: 0,
-            buttons: 0,
-            target: 1,
-            ..Default::default()
-        })
-    }
-}
-
-/// PX4's main mode Stabilized.
-pub const PX4_STABILIZED: u8 = 7;
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn stabilized_throttle_curve_is_centred_on_the_hover() {
-        assert!((px4_throttle_stick(0.49, 0.49) - 0.5).abs() < 1e-12);
-        assert!((px4_throttle_stick(1.0, 0.49) - 1.0).abs() < 1e-12);
-        assert!(px4_throttle_stick(0.0, 0.49) == 0.0);
-        assert!(px4_throttle_stick(0.55, 0.49) > 0.5);
-    }
+/// Runs a SITL's `stop WORKDIR`, quietly.
+pub fn run_stop(stop: &Path, workdir: &Path) {
+    let _ = std::process::Command::new(stop)
+        .arg(workdir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status();
 }

@@ -9,11 +9,12 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use crate::autopilot::AutopilotUnderTest;
-use crate::link::{GcsState, Link, TruthState};
+use crate::link::{GcsState, Link, Shared, TruthState};
 use crate::metrics::{Axis, HoldTimes, KillRole, TruthSample};
 use crate::pilot::Pilot;
 use crate::signals::{check, nap, wait_for};
 use crate::HarnessError;
+use services::link::messages::MavMessage;
 
 /// The stick script.
 #[derive(Debug, Clone, Serialize)]
@@ -75,7 +76,9 @@ pub struct FlightRecord {
 
 pub struct FlightLinks {
     pub gcs: Arc<Link<GcsState>>,
-    pub truth: Arc<Link<TruthState>>,
+    pub truth: Shared<TruthState>,
+    /// The truth's own link where it has one (PX4's HIL_STATE_QUATERNION).
+    pub _truth_link: Option<Link<()>>,
     pub epoch: Instant,
 }
 
@@ -88,8 +91,9 @@ impl FlightLinks {
     }
 }
 
-/// Waits for the autopilot's HEARTBEAT and the simulator's truth.
-pub fn wait_alive(l: &FlightLinks) -> Result<(), HarnessError> {
+/// Waits for the autopilot's HEARTBEAT and the simulator's truth (asking
+/// for it every second with `requests`).
+pub fn wait_alive(l: &FlightLinks, requests: &[MavMessage]) -> Result<(), HarnessError> {
     let hb = wait_for(Duration::from_secs(10), || {
         (l.gcs.with(|s| s.heartbeats) > 0).then_some(())
     })?;
@@ -98,10 +102,21 @@ pub fn wait_alive(l: &FlightLinks) -> Result<(), HarnessError> {
             "no HEARTBEAT from the autopilot on the ground-station port within 10 s".into(),
         ));
     }
-    let truth = wait_for(Duration::from_secs(10), || {
-        l.truth.with(|t| t.latest()).map(|_| ())
-    })?;
-    truth.ok_or_else(|| HarnessError::Harness("no truth (HIL_STATE_QUATERNION) within 10 s".into()))
+    for _ in 0..10 {
+        for m in requests {
+            l.gcs.send(m);
+        }
+        if wait_for(Duration::from_secs(1), || {
+            l.truth.with(|t| t.latest()).map(|_| ())
+        })?
+        .is_some()
+        {
+            return Ok(());
+        }
+    }
+    Err(HarnessError::Harness(
+        "no truth (HIL_STATE_QUATERNION / SIM_STATE) within 10 s".into(),
+    ))
 }
 
 fn last_refusal(l: &FlightLinks) -> String {
@@ -109,7 +124,12 @@ fn last_refusal(l: &FlightLinks) -> String {
         s.texts
             .iter()
             .rev()
-            .find(|(_, t)| t.contains("Fail") || t.contains("denied") || t.contains("rejected"))
+            .find(|(_, t)| {
+                // PX4: "… Fail…", "denied", "rejected"; ArduPilot: "PreArm: …", "Arm: …"
+                ["Fail", "denied", "rejected", "PreArm", "Arm:"]
+                    .iter()
+                    .any(|w| t.contains(w))
+            })
             .map_or("no refusal reported".into(), |(_, t)| t.clone())
     })
 }

@@ -1,9 +1,9 @@
-//! The harness's two UDP links to the autopilot under test, on std
-//! sockets with the project's MAVLink framing: the ground station (the
-//! pilot's port: HEARTBEAT, STATUSTEXT, COMMAND_ACK in; sticks
-//! and commands out) and the truth port (HIL_STATE_QUATERNION of the
-//! simulator's rigid body). Each has a receiver thread that keeps what the
-//! flight needs in shared state, stamped on the harness's clock.
+//! The harness's UDP links to the autopilot under test, on std sockets
+//! with the project's MAVLink framing: the ground station (the pilot's
+//! port: HEARTBEAT, STATUSTEXT, COMMAND_ACK in, and ArduPilot's SIM_STATE;
+//! sticks and commands out) and PX4's truth port (HIL_STATE_QUATERNION of
+//! the simulator's rigid body). Each has a receiver thread that keeps what
+//! the flight needs in shared state, stamped on the harness's clock.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,14 +36,48 @@ pub struct GcsState {
     pub acks: Vec<(u32, u32)>,
     /// The first time the autopilot reported itself armed.
     pub first_armed_s: Option<f64>,
+    /// LOCAL_POSITION_NED has arrived (the autopilot's EKF has a position:
+    /// its velocity, the stack's aiding, flows).
+    pub position_seen: bool,
+}
+
+/// State a receiver thread keeps and the flight reads.
+pub struct Shared<S>(Arc<Mutex<S>>);
+
+impl<S> Clone for Shared<S> {
+    fn clone(&self) -> Self {
+        Self(self.0.clone())
+    }
+}
+
+impl<S: Default> Default for Shared<S> {
+    fn default() -> Self {
+        Self(Arc::new(Mutex::new(S::default())))
+    }
+}
+
+impl<S> Shared<S> {
+    pub fn with<R>(&self, f: impl FnOnce(&mut S) -> R) -> R {
+        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()))
+    }
+}
+
+/// Where a link sends.
+#[derive(Debug, Clone, Copy)]
+pub enum Peer {
+    /// Nowhere (a receive-only link).
+    None,
+    To(SocketAddr),
+    /// Whoever sent the last datagram.
+    LastSender,
 }
 
 /// One link: a bound socket, its receiver thread, the shared state.
 pub struct Link<S> {
     sock: UdpSocket,
-    peer: Option<SocketAddr>,
+    peer: Arc<Mutex<Option<SocketAddr>>>,
     encoder: Mutex<FrameEncoder>,
-    pub state: Arc<Mutex<S>>,
+    pub state: Shared<S>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -71,26 +105,36 @@ fn bind(addr: SocketAddr, what: &str) -> Result<UdpSocket, HarnessError> {
 impl<S: Send + 'static> Link<S> {
     fn start(
         sock: UdpSocket,
-        peer: Option<SocketAddr>,
-        state: S,
+        peer: Peer,
+        state: Shared<S>,
         epoch: Instant,
         mut on_message: impl FnMut(&mut S, f64, u8, u8, MavMessage) + Send + 'static,
     ) -> Result<Self, HarnessError> {
-        let state = Arc::new(Mutex::new(state));
         let stop = Arc::new(AtomicBool::new(false));
         let rx = sock
             .try_clone()
             .map_err(|e| HarnessError::Harness(format!("socket clone: {e}")))?;
-        let (st, sp) = (state.clone(), stop.clone());
+        let learn = matches!(peer, Peer::LastSender);
+        let peer = Arc::new(Mutex::new(match peer {
+            Peer::To(a) => Some(a),
+            _ => None,
+        }));
+        let (st, sp, pr) = (state.clone(), stop.clone(), peer.clone());
         let thread = std::thread::spawn(move || {
             let mut parser = FrameParser::new();
             let mut buf = [0u8; 2048];
             while !sp.load(Ordering::Relaxed) {
-                let Ok(n) = rx.recv(&mut buf) else { continue };
+                let Ok((n, from)) = rx.recv_from(&mut buf) else {
+                    continue;
+                };
+                if learn {
+                    *pr.lock().unwrap_or_else(|p| p.into_inner()) = Some(from);
+                }
                 let t = epoch.elapsed().as_secs_f64();
-                let mut s = st.lock().unwrap_or_else(|p| p.into_inner());
-                parser.push(&buf[..n], |h, m| {
-                    on_message(&mut s, t, h.system_id, h.component_id, m)
+                st.with(|s| {
+                    parser.push(&buf[..n], |h, m| {
+                        on_message(s, t, h.system_id, h.component_id, m)
+                    })
                 });
             }
         });
@@ -108,34 +152,44 @@ impl<S: Send + 'static> Link<S> {
     /// the autopilot's silence, not here: UDP to localhost only fails when
     /// nobody listens yet).
     pub fn send(&self, msg: &MavMessage) {
-        if let Some(peer) = self.peer {
+        let peer = *self.peer.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(peer) = peer {
             let mut e = self.encoder.lock().unwrap_or_else(|p| p.into_inner());
             let _ = self.sock.send_to(e.encode(msg), peer);
         }
     }
 
     pub fn with<R>(&self, f: impl FnOnce(&mut S) -> R) -> R {
-        f(&mut self.state.lock().unwrap_or_else(|p| p.into_inner()))
+        self.state.with(f)
     }
 }
 
-/// The ground-station link: binds `bind`, sends to `peer`.
+/// The ground-station link: binds `bind`, sends to `peer` (None: to
+/// whoever sent last); SIM_STATE goes into `truth` where given.
 pub fn ground_station(
     bind_addr: SocketAddr,
-    peer: SocketAddr,
+    peer: Option<SocketAddr>,
     epoch: Instant,
+    truth: Option<Shared<TruthState>>,
 ) -> Result<Link<GcsState>, HarnessError> {
     let sock = bind(bind_addr, "ground-station")?;
     Link::start(
         sock,
-        Some(peer),
-        GcsState::default(),
+        peer.map_or(Peer::LastSender, Peer::To),
+        Shared::default(),
         epoch,
-        |s, t, sys, comp, m| {
+        move |s, t, sys, comp, m| {
             if sys != 1 || comp != 1 {
                 return;
             }
             match m {
+                MavMessage::SIM_STATE(d) => {
+                    if let Some(truth) = &truth {
+                        // q1..q4 = w, x, y, z; alt m AMSL; vd m/s down
+                        let q = [d.q1, d.q2, d.q3, d.q4].map(f64::from);
+                        truth.with(|ts| ts.push(t, q, f64::from(d.alt), -f64::from(d.vd)));
+                    }
+                }
                 MavMessage::HEARTBEAT(h) => {
                     s.heartbeats += 1;
                     s.armed = h
@@ -149,6 +203,7 @@ pub fn ground_station(
                 MavMessage::STATUSTEXT(d) => {
                     s.texts.push((t, messages::statustext_str(&d)));
                 }
+                MavMessage::LOCAL_POSITION_NED(_) => s.position_seen = true,
                 MavMessage::COMMAND_ACK(a) => {
                     s.acks.push((a.command as u32, a.result as u32));
                 }
@@ -170,25 +225,41 @@ impl TruthState {
     pub fn latest(&self) -> Option<TruthSample> {
         self.samples.last().copied()
     }
+
+    /// One sample: attitude quaternion (w, x, y, z), altitude m AMSL (the
+    /// first sample's is the ground), climb rate m/s.
+    fn push(&mut self, t: f64, q: [f64; 4], alt_m: f64, climb_m_s: f64) {
+        let ground = *self.ground_alt_m.get_or_insert(alt_m);
+        let [roll_deg, pitch_deg, yaw_deg] = euler_deg(q);
+        self.samples.push(TruthSample {
+            t,
+            roll_deg,
+            pitch_deg,
+            yaw_deg,
+            alt_m: alt_m - ground,
+            climb_m_s,
+        });
+    }
 }
 
-/// The truth link: HIL_STATE_QUATERNION on `bind`.
-pub fn truth(bind_addr: SocketAddr, epoch: Instant) -> Result<Link<TruthState>, HarnessError> {
+/// The truth link: HIL_STATE_QUATERNION on `bind`, into `truth`.
+pub fn truth(
+    bind_addr: SocketAddr,
+    epoch: Instant,
+    truth: Shared<TruthState>,
+) -> Result<Link<()>, HarnessError> {
     let sock = bind(bind_addr, "truth")?;
-    Link::start(sock, None, TruthState::default(), epoch, |s, t, _, _, m| {
-        if let MavMessage::HIL_STATE_QUATERNION(d) = m {
-            let q = d.attitude_quaternion.map(f64::from);
-            let alt = f64::from(d.alt) / 1000.0;
-            let ground = *s.ground_alt_m.get_or_insert(alt);
-            let [roll_deg, pitch_deg, yaw_deg] = euler_deg(q);
-            s.samples.push(TruthSample {
-                t,
-                roll_deg,
-                pitch_deg,
-                yaw_deg,
-                alt_m: alt - ground,
-                climb_m_s: -f64::from(d.vz) / 100.0,
-            });
-        }
-    })
+    Link::start(
+        sock,
+        Peer::None,
+        Shared::default(),
+        epoch,
+        move |_, t, _, _, m| {
+            if let MavMessage::HIL_STATE_QUATERNION(d) = m {
+                let q = d.attitude_quaternion.map(f64::from);
+                let alt = f64::from(d.alt) / 1000.0;
+                truth.with(|s| s.push(t, q, alt, -f64::from(d.vz) / 100.0));
+            }
+        },
+    )
 }

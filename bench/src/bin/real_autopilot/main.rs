@@ -1,16 +1,20 @@
-//! `real_autopilot px4`: issue 28's real-autopilot flight as a project
-//! check. Boots PX4 SITL (SIH, ../shared/px4-sitl), calibrates the stack
-//! against it and flies it through `quadctl launch` with a pilot on the
-//! ground-station port; then boots a fresh PX4 and flies PX4 alone in
-//! Stabilized with the same sticks; prints both side by side from SIH's
-//! truth, with issue 28's bounds (reported, never the exit status).
+//! `real_autopilot px4|ardupilot`: the real-autopilot flight as a project
+//! check (issues 28, 29). Boots the autopilot's SITL (PX4 with SIH,
+//! ../shared/px4-sitl; ArduPilot Copter, ../shared/ardupilot-sitl),
+//! calibrates the stack against it and flies it through `quadctl launch`
+//! with a pilot on the transmitter; then boots a fresh one and flies the
+//! autopilot alone in its own attitude mode (Stabilized, STABILIZE) with
+//! the same sticks; prints both side by side from the simulator's truth,
+//! with the issues' bounds (reported, never the exit status).
 //!
 //! Exit status: 0 both flights flew (whatever the bounds say), 1 a harness
-//! error (PX4 did not boot, never armed, no truth, the stack did not
-//! start), 2 bad arguments, 130 interrupted. PX4 and the launched stack are
-//! stopped on every path (guards; Ctrl-C sets a flag every wait checks).
+//! error (the SITL did not boot, never armed, no truth, the stack did not
+//! start), 2 bad arguments, 130 interrupted. The SITL and the launched
+//! stack are stopped on every path (guards; Ctrl-C sets a flag every wait
+//! checks).
 
 mod autopilot;
+mod bridge;
 mod flight;
 mod link;
 mod metrics;
@@ -65,6 +69,10 @@ enum AutopilotCmd {
     #[command(after_help = "Examples:\n  real_autopilot px4 --quick\n  \
                             real_autopilot px4 --sih SIH_MASS=1.3 --sih SIH_T_MAX=6.5 --json --out runs/px4-heavy")]
     Px4(RunArgs),
+    /// ArduPilot Copter SITL, x frame, motors through RC 9–12 (../shared/ardupilot-sitl)
+    #[command(after_help = "Examples:\n  real_autopilot ardupilot --quick\n  \
+                            real_autopilot ardupilot --model heavy.json --json --out runs/ap-heavy")]
+    Ardupilot(RunArgs),
 }
 
 #[derive(Debug, Clone, Args)]
@@ -72,19 +80,26 @@ pub struct RunArgs {
     /// Short version: one 15° roll hold of 2 s (the cargo test)
     #[arg(long)]
     pub quick: bool,
-    /// A simulator parameter for both flights, e.g. --sih SIH_MASS=1.3 (repeatable);
-    /// SIH_MASS, SIH_IXX/IYY/IZZ, SIH_T_MAX, SIH_Q_MAX, SIH_L_ROLL and SIH_KDV
-    /// also change the stack's vehicle file
-    #[arg(long = "sih", value_name = "NAME=VALUE", value_parser = vehicle::parse_param)]
+    /// An autopilot parameter for both flights, e.g. --sih SIH_MASS=1.3 or
+    /// --param ANGLE_MAX=3000 (repeatable); SIH_MASS, SIH_IXX/IYY/IZZ,
+    /// SIH_T_MAX, SIH_Q_MAX, SIH_L_ROLL and SIH_KDV also change the stack's
+    /// vehicle file
+    #[arg(long = "sih", visible_alias = "param", value_name = "NAME=VALUE", value_parser = vehicle::parse_param)]
     pub sih: Vec<Param>,
-    /// The stack's vehicle file for this simulator [default: config/px4-sitl.toml]
+    /// ArduPilot: a JSON airframe for SITL's x model (mass, diagonal_size,
+    /// hoverThrOut, moment_inertia, …; ArduPilot's SIM_Frame), also
+    /// translated into the stack's vehicle file
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The stack's vehicle file for this simulator [default:
+    /// config/px4-sitl.toml, config/ardupilot-sitl.toml]
     #[arg(long)]
     pub vehicle: Option<PathBuf>,
     /// Override one key of the stack's configuration, e.g. --set observer.drag_per_s=0.5 (repeatable)
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Output folder (logs, PX4's work folders, the vehicle file flown,
-    /// summary.txt) [default: runs/real-px4-<timestamp>]
+    /// Output folder (logs, the SITL's work folders, the vehicle file
+    /// flown, summary.txt) [default: runs/real-<autopilot>-<timestamp>]
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Also write summary.json (machine-readable) to the output folder
@@ -93,8 +108,9 @@ pub struct RunArgs {
     /// The quadctl binary [default: next to this binary]
     #[arg(long)]
     pub quadctl: Option<PathBuf>,
-    /// The PX4 SITL folder (start, stop) [default: $QUAD_PX4_SITL, else
-    /// ../shared/px4-sitl beside the workspace]
+    /// The SITL folder (start, stop) [default: $QUAD_PX4_SITL /
+    /// $QUAD_ARDUPILOT_SITL, else ../shared/px4-sitl / ardupilot-sitl
+    /// beside the workspace]
     #[arg(long)]
     pub sitl: Option<PathBuf>,
     /// kill -9 this pipeline process in the middle of a hold of the stack's
@@ -117,6 +133,7 @@ fn main() -> ExitCode {
     signals::install();
     let result = match cli.autopilot {
         AutopilotCmd::Px4(args) => run::px4(&args),
+        AutopilotCmd::Ardupilot(args) => run::ardupilot(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -129,7 +146,7 @@ fn main() -> ExitCode {
             ExitCode::from(1)
         }
         Err(HarnessError::Interrupted) => {
-            eprintln!("real_autopilot: interrupted; PX4 and the stack stopped");
+            eprintln!("real_autopilot: interrupted; the SITL and the stack stopped");
             ExitCode::from(130)
         }
     }

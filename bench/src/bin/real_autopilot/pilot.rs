@@ -1,9 +1,12 @@
-//! The pilot: a thread on the ground-station port that sends the sticks
-//! at 50 Hz — RC_CHANNELS_OVERRIDE (the transmitter the stack reads
-//! through the autopilot) or the autopilot's own MANUAL_CONTROL (the
-//! baseline) — with a slow altitude loop on the simulator's true height
-//! for the throttle, and a ground-station HEARTBEAT at 1 Hz.
+//! The pilot: a thread that sends the sticks at 50 Hz — to the
+//! simulator's RC receiver where it has one (ArduPilot SITL, both
+//! flights), else RC_CHANNELS_OVERRIDE on the ground-station port (the
+//! transmitter the stack reads through the autopilot) or the autopilot's
+//! own MANUAL_CONTROL (PX4's baseline) — with a slow altitude loop on the
+//! simulator's true height for the throttle, and a ground-station
+//! HEARTBEAT at 1 Hz.
 
+use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -14,8 +17,8 @@ use mavlink::dialects::common::{
 };
 use services::link::messages::MavMessage;
 
-use crate::autopilot::{Airframe, AutopilotUnderTest};
-use crate::link::{GcsState, Link, TruthState};
+use crate::autopilot::{Airframe, AutopilotUnderTest, StickFrame};
+use crate::link::{GcsState, Link, Shared, TruthState};
 use crate::vehicle::RcMap;
 
 /// What the pilot does now.
@@ -73,10 +76,14 @@ pub struct Pilot {
 impl Pilot {
     pub fn start(
         gcs: Arc<Link<GcsState>>,
-        truth: Arc<Link<TruthState>>,
+        truth: Shared<TruthState>,
         link: StickLink,
         autopilot: Arc<dyn AutopilotUnderTest + Send + Sync>,
     ) -> Pilot {
+        let transmitter = autopilot.ports().transmitter.and_then(|to| {
+            let sock = UdpSocket::bind(SocketAddr::from(([127, 0, 0, 1], 0))).ok()?;
+            Some((sock, to))
+        });
         let sticks = Arc::new(Mutex::new(Sticks::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let (st, sp) = (sticks.clone(), stop.clone());
@@ -100,10 +107,14 @@ impl Pilot {
                         0.0
                     }
                 };
-                let msg = match &link {
-                    StickLink::Rc(rc) => {
-                        rc_override(rc.channels(s.roll_deg, s.pitch_deg, ratio, s.arm))
-                    }
+                let frame = match &link {
+                    StickLink::Rc(rc) => StickFrame::Channels(rc.channels(
+                        autopilot.idle_channels(),
+                        s.roll_deg,
+                        s.pitch_deg,
+                        ratio,
+                        s.arm,
+                    )),
                     StickLink::Manual {
                         full_stick_deg,
                         airframe,
@@ -115,7 +126,17 @@ impl Pilot {
                         airframe,
                     ),
                 };
-                gcs.send(&msg);
+                match (frame, &transmitter) {
+                    (StickFrame::Message(m), _) => gcs.send(&m),
+                    (StickFrame::Channels(ch), Some((sock, to))) => {
+                        let mut b = [0u8; 16];
+                        for (i, c) in ch.iter().enumerate() {
+                            b[2 * i..2 * i + 2].copy_from_slice(&c.to_le_bytes());
+                        }
+                        let _ = sock.send_to(&b, to);
+                    }
+                    (StickFrame::Channels(ch), None) => gcs.send(&rc_override(ch)),
+                }
                 next += period;
                 let now = Instant::now();
                 if next > now {

@@ -147,19 +147,33 @@ fn opt_deg(v: Option<f64>) -> String {
 }
 
 /// The table, both flights side by side.
+/// How the table names the two flights.
+pub struct Labels<'a> {
+    /// "PX4", "ArduPilot"
+    pub autopilot: &'a str,
+    /// The stack's actuator backend.
+    pub backend: &'a str,
+    /// The autopilot's own mode of the baseline.
+    pub baseline_mode: &'a str,
+    /// The issue whose bounds these are.
+    pub issue: u32,
+}
+
 pub fn table(
     stack: &FlightSummary,
     baseline: Option<&FlightSummary>,
     script: &Script,
-    baseline_name: &str,
+    labels: &Labels,
     checks: &[BoundCheck],
 ) -> String {
     let mut out = String::new();
+    let alone = format!("{} alone", labels.autopilot);
     out += &format!(
-        "{:<10} | {:<29} | {:<29} | issue 28 bounds\n",
+        "{:<10} | {:<29} | {:<29} | issue {} bounds\n",
         "",
-        "the stack (px4_rates)",
-        format!("PX4 alone ({baseline_name})")
+        format!("the stack ({})", labels.backend),
+        format!("{alone} ({})", labels.baseline_mode),
+        labels.issue
     );
     let head = format!(
         "{:>6} {:>5} {:>5} {:>5} {:>5}",
@@ -193,8 +207,8 @@ pub fn table(
         ),
         None => "not flown".into(),
     };
-    out += &format!("stack:     {}\n", flight_line(Some(stack)));
-    out += &format!("PX4 alone: {}\n", flight_line(baseline));
+    out += &format!("stack: {}\n", flight_line(Some(stack)));
+    out += &format!("{alone}: {}\n", flight_line(baseline));
     out += "(median: of the true angle from 1 s after the stick to its release; err: |median − command|; \
             over: past zero within 2 s of the release; centr: median |angle| over the last 1 s of the release \
             window; head: largest heading change from before the stick to the end of the release window)\n";
@@ -212,7 +226,8 @@ pub fn table(
     }
     let passed = checks.iter().filter(|c| c.passed).count();
     out += &format!(
-        "issue 28 bounds: {passed} of {} holds met (reported, not an error)\n",
+        "issue {} bounds: {passed} of {} holds met (reported, not an error)\n",
+        labels.issue,
         checks.len()
     );
     out

@@ -7,9 +7,11 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::autopilot::{AutopilotUnderTest, Px4Sitl, TruthSource};
+use crate::autopilot::ardupilot::ArdupilotSitl;
+use crate::autopilot::px4::Px4Sitl;
+use crate::autopilot::{AutopilotUnderTest, TruthSource};
 use crate::flight::{self, FlightLinks, FlightRecord, Script};
-use crate::link;
+use crate::link::{self, Shared};
 use crate::pilot::{Pilot, StickLink};
 use crate::report::{self, BoundCheck, FlightSummary};
 use crate::stack::{self, Stack};
@@ -21,13 +23,13 @@ fn say(epoch: Instant, what: &str) {
     let _ = std::io::stdout().flush();
 }
 
-fn out_dir(args: &RunArgs) -> Result<PathBuf, HarnessError> {
+fn out_dir(args: &RunArgs, name: &str) -> Result<PathBuf, HarnessError> {
     let dir = match &args.out {
         Some(d) => d.clone(),
         None => {
             let ts = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string();
             let ts: String = ts.chars().filter(|c| c.is_ascii_digit()).collect();
-            PathBuf::from(format!("runs/real-px4-{}-{}", &ts[..8], &ts[8..14]))
+            PathBuf::from(format!("runs/real-{name}-{}-{}", &ts[..8], &ts[8..14]))
         }
     };
     std::fs::create_dir_all(&dir)
@@ -54,19 +56,19 @@ fn quadctl_path(args: &RunArgs) -> Result<PathBuf, HarnessError> {
     }
 }
 
-/// The PX4 SITL folder (--sitl, else $QUAD_PX4_SITL, else the
-/// workspace's ../shared/px4-sitl), or why it is not usable.
-pub fn sitl_dir(args: &RunArgs) -> Result<PathBuf, HarnessError> {
+/// A SITL folder: --sitl, else $`env`, else the workspace's
+/// ../shared/`shared` (start, stop), or why it is not usable.
+pub fn sitl_dir(args: &RunArgs, env: &str, shared: &str) -> Result<PathBuf, HarnessError> {
     let d = args
         .sitl
         .clone()
-        .or_else(|| std::env::var_os("QUAD_PX4_SITL").map(PathBuf::from))
-        .unwrap_or_else(|| workspace().join("../shared/px4-sitl"));
+        .or_else(|| std::env::var_os(env).map(PathBuf::from))
+        .unwrap_or_else(|| workspace().join("../shared").join(shared));
     if d.join("start").is_file() && d.join("stop").is_file() {
         Ok(d)
     } else {
         Err(HarnessError::Usage(format!(
-            "{}: no PX4 SITL there (start, stop; see ../shared/px4-sitl/README.md) — give --sitl DIR",
+            "{}: no SITL there (start, stop; see ../shared/{shared}/README.md) — give --sitl DIR or set {env}",
             d.display()
         )))
     }
@@ -74,11 +76,15 @@ pub fn sitl_dir(args: &RunArgs) -> Result<PathBuf, HarnessError> {
 
 fn links(ap: &dyn AutopilotUnderTest, epoch: Instant) -> Result<FlightLinks, HarnessError> {
     let p = ap.ports();
+    let truth = Shared::default();
+    let (on_gcs, truth_link) = match p.truth {
+        TruthSource::HilStateQuaternion(a) => (None, Some(link::truth(a, epoch, truth.clone())?)),
+        TruthSource::SimStateOnGcs => (Some(truth.clone()), None),
+    };
     Ok(FlightLinks {
-        gcs: Arc::new(link::ground_station(p.gcs_bind, p.gcs_peer, epoch)?),
-        truth: Arc::new(match p.truth {
-            TruthSource::HilStateQuaternion(a) => link::truth(a, epoch)?,
-        }),
+        gcs: Arc::new(link::ground_station(p.gcs_bind, p.gcs_peer, epoch, on_gcs)?),
+        truth,
+        _truth_link: truth_link,
         epoch,
     })
 }
@@ -112,9 +118,16 @@ fn fly_stack(
 ) -> Result<FlightRecord, HarnessError> {
     let e = s.epoch;
     say(e, &format!("booting {} for the stack's flight", ap.name()));
-    let mut instance = ap.boot(&s.out.join("px4-stack"), &args.sih)?;
+    let mut params = args.sih.clone();
+    params.extend(ap.stack_params());
+    let mut instance = ap.boot(&s.out.join(format!("{}-stack", ap.name())), &params, true)?;
+    let mut sets = args.set.clone();
+    if let Some(url) = &instance.companion_url {
+        say(e, &format!("the stack's serial line: {url}"));
+        sets.push(format!("link.url={url:?}"));
+    }
     let l = links(ap.as_ref(), e)?;
-    flight::wait_alive(&l)?;
+    flight::wait_alive(&l, &ap.stream_requests())?;
     let pilot = Pilot::start(
         l.gcs.clone(),
         l.truth.clone(),
@@ -128,7 +141,7 @@ fn fly_stack(
             &s.quadctl,
             what,
             &s.vehicle_file,
-            &args.set,
+            &sets,
             cal_s,
             &s.out.join("calibrate.log"),
         )?;
@@ -141,7 +154,7 @@ fn fly_stack(
         match Stack::launch(
             &s.quadctl,
             &s.vehicle_file,
-            &args.set,
+            &sets,
             &s.out.join(format!("stack-run-{attempt}")),
             &s.out.join(format!("launch-{attempt}.log")),
         ) {
@@ -157,10 +170,29 @@ fn fly_stack(
             other => break other?,
         }
     };
+    if ap.wait_for_position() {
+        say(
+            e,
+            "waiting for the autopilot's position (LOCAL_POSITION_NED): the velocity aiding needs it",
+        );
+        if signals::wait_for(Duration::from_secs(120), || {
+            l.gcs.with(|g| g.position_seen).then_some(())
+        })?
+        .is_none()
+        {
+            say(
+                e,
+                "no LOCAL_POSITION_NED within 120 s: flying without the aiding",
+            );
+        }
+    }
     let mut rec = FlightRecord::default();
     say(
         e,
-        "arming by the pilot's switch (ch5), cycled until the autopilot accepts",
+        &format!(
+            "arming by the pilot's switch (ch{}), cycled until the autopilot accepts",
+            s.rc.arm_channel()
+        ),
     );
     flight::arm_by_switch(&l, &pilot, &mut rec)?;
     say(
@@ -198,7 +230,10 @@ fn fly_stack(
         ));
     }
     flight::collect(&l, &mut rec);
-    say(e, "stack's flight done; stopping the stack and PX4");
+    say(
+        e,
+        &format!("stack's flight done; stopping the stack and {}", ap.name()),
+    );
     drop(pilot);
     st.stop();
     instance.stop();
@@ -223,9 +258,9 @@ fn fly_baseline(
             ap.baseline_mode_name()
         ),
     );
-    let mut instance = ap.boot(&s.out.join("px4-alone"), &params)?;
+    let mut instance = ap.boot(&s.out.join(format!("{}-alone", ap.name())), &params, false)?;
     let l = links(ap.as_ref(), e)?;
-    flight::wait_alive(&l)?;
+    flight::wait_alive(&l, &ap.stream_requests())?;
     let pilot = Pilot::start(
         l.gcs.clone(),
         l.truth.clone(),
@@ -255,7 +290,7 @@ fn fly_baseline(
         &mut rec,
     )?;
     flight::collect(&l, &mut rec);
-    say(e, "PX4's own flight done; stopping PX4");
+    say(e, &format!("{}'s own flight done; stopping it", ap.name()));
     drop(pilot);
     instance.stop();
     Ok(rec)
@@ -277,19 +312,49 @@ struct Summary<'a> {
 }
 
 pub fn px4(args: &RunArgs) -> Result<(), HarnessError> {
+    if args.model.is_some() {
+        return Err(HarnessError::Usage(
+            "--model is ArduPilot's airframe file; PX4's SIH takes --sih NAME=VALUE".into(),
+        ));
+    }
+    let ap = Px4Sitl {
+        dir: sitl_dir(args, "QUAD_PX4_SITL", "px4-sitl")?,
+    };
+    run(Arc::new(ap), args)
+}
+
+pub fn ardupilot(args: &RunArgs) -> Result<(), HarnessError> {
+    let model = match &args.model {
+        Some(m) => Some(
+            std::fs::canonicalize(m)
+                .map_err(|e| HarnessError::Usage(format!("--model {}: {e}", m.display())))?,
+        ),
+        None => None,
+    };
+    let ap = ArdupilotSitl {
+        dir: sitl_dir(args, "QUAD_ARDUPILOT_SITL", "ardupilot-sitl")?,
+        model,
+    };
+    ap.figures()?;
+    run(Arc::new(ap), args)
+}
+
+fn run(ap: Arc<dyn AutopilotUnderTest + Send + Sync>, args: &RunArgs) -> Result<(), HarnessError> {
     let epoch = Instant::now();
-    let ap: Arc<dyn AutopilotUnderTest + Send + Sync> = Arc::new(Px4Sitl {
-        dir: sitl_dir(args)?,
-    });
     let quadctl = quadctl_path(args)?;
     let vehicle_base = args
         .vehicle
         .clone()
-        .unwrap_or_else(|| workspace().join("config/px4-sitl.toml"));
-    let out = out_dir(args)?;
-    let instance = format!("rapx4-{}", std::process::id());
-    let (vehicle_file, config, untranslated) =
-        vehicle::write_copy(&out, &vehicle_base, &args.sih, &instance, &args.set)?;
+        .unwrap_or_else(|| workspace().join(ap.default_vehicle()));
+    let out = out_dir(args, ap.name())?;
+    let instance = format!("ra{:.3}-{}", ap.name(), std::process::id());
+    let (vehicle_file, config, untranslated) = vehicle::write_copy(
+        &out,
+        &vehicle_base,
+        |base| ap.vehicle_keys(&args.sih, base),
+        &instance,
+        &args.set,
+    )?;
     let rc = RcMap::new(&config)?;
     let full_stick_deg = rc.full_stick_deg();
     let script = Script::new(args.quick);
@@ -311,7 +376,8 @@ pub fn px4(args: &RunArgs) -> Result<(), HarnessError> {
         say(
             epoch,
             &format!(
-                "passed to PX4 only (no key of the stack): {}",
+                "passed to {} only (no key of the stack): {}",
+                ap.name(),
                 untranslated.join(", ")
             ),
         );
@@ -331,15 +397,21 @@ pub fn px4(args: &RunArgs) -> Result<(), HarnessError> {
     let baseline = fly_baseline(&ap, &setup, args);
     let base_rec = baseline.as_ref().ok();
     if let Some(r) = base_rec {
-        write_truth(&out.join("truth-px4-alone.csv"), r);
+        write_truth(&out.join(format!("truth-{}-alone.csv", ap.name())), r);
     }
     let base_sum = base_rec.map(report::summarise);
     let checks = report::bounds(&stack_sum, base_sum.as_ref(), &setup.script);
+    let backend = format!("{:?}", config.actuator.backend);
     let table = report::table(
         &stack_sum,
         base_sum.as_ref(),
         &setup.script,
-        ap.baseline_mode_name(),
+        &report::Labels {
+            autopilot: ap.display_name(),
+            backend: &backend,
+            baseline_mode: ap.baseline_mode_name(),
+            issue: ap.issue(),
+        },
         &checks,
     );
     println!("\n{table}");

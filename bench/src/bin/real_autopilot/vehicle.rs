@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use services::config::{Config, RcChannel};
 
-use crate::autopilot::sih;
+use crate::autopilot::px4::sih;
 use crate::HarnessError;
 
 /// One autopilot parameter, `NAME=VALUE`, its text kept for the autopilot.
@@ -126,13 +126,13 @@ pub fn sih_keys(params: &[Param], base: &Config) -> (Keys, Vec<String>) {
     (out, untranslated)
 }
 
-/// Writes `dir/vehicle.toml` over `base_file` with the SIH keys and the
-/// instance name; returns its path and the effective configuration
+/// Writes `dir/vehicle.toml` over `base_file` with the simulator's keys
+/// (`keys_of` the base configuration) and the instance name; returns its path and the effective configuration
 /// (with `overrides`).
 pub fn write_copy(
     dir: &Path,
     base_file: &Path,
-    params: &[Param],
+    keys_of: impl FnOnce(&Config) -> Result<(Keys, Vec<String>), HarnessError>,
     instance: &str,
     overrides: &[String],
 ) -> Result<(PathBuf, Config, Vec<String>), HarnessError> {
@@ -140,7 +140,7 @@ pub fn write_copy(
     let base_abs = std::fs::canonicalize(base_file)
         .map_err(|e| usage(format!("--vehicle {}: {e}", base_file.display())))?;
     let base = Config::load(&base_abs).map_err(|e| usage(e.to_string()))?;
-    let (keys, untranslated) = sih_keys(params, &base);
+    let (keys, untranslated) = keys_of(&base)?;
     let mut text = format!(
         "# real_autopilot: the vehicle of this flight, {} with the simulator's\n\
          # parameters; `quadctl calibrate gyro|accel` writes its keys here.\n\
@@ -208,6 +208,10 @@ impl RcMap {
         })
     }
 
+    pub fn arm_channel(&self) -> u8 {
+        self.arm_channel
+    }
+
     /// Full stick on roll and pitch, degrees (the shorter side of either).
     pub fn full_stick_deg(&self) -> f64 {
         let travel = |c: &RcChannel| {
@@ -236,21 +240,22 @@ impl RcMap {
         (f64::from(c.min_us) + s * f64::from(c.max_us.saturating_sub(c.min_us))).round() as u16
     }
 
-    /// Channels 1–8 of one RC_CHANNELS_OVERRIDE frame.
+    /// Channels 1–8 of one transmitter frame over `idle` (what the other
+    /// channels hold).
     pub fn channels(
         &self,
+        idle: [u16; 8],
         roll_deg: f64,
         pitch_deg: f64,
         weight_ratio: f64,
         arm: bool,
     ) -> [u16; 8] {
-        let mut ch = [1500u16; 8];
+        let mut ch = idle;
         let mut set = |n: u8, v: u16| {
             if (1..=8).contains(&n) {
                 ch[usize::from(n - 1)] = v;
             }
         };
-        set(6, 1000);
         set(self.roll.channel, self.stick_us(&self.roll, roll_deg));
         set(self.pitch.channel, self.stick_us(&self.pitch, pitch_deg));
         set(self.yaw.channel, self.yaw.trim_us);
@@ -326,10 +331,11 @@ mod tests {
         let c = px4_sitl();
         let rc = RcMap::new(&c).unwrap();
         assert_eq!(rc.full_stick_deg(), 25.0);
-        let ch = rc.channels(15.0, -20.0, 1.0, true);
+        let idle = [1500, 1500, 1500, 1500, 1500, 1000, 1500, 1500];
+        let ch = rc.channels(idle, 15.0, -20.0, 1.0, true);
         assert_eq!((ch[0], ch[1], ch[4], ch[5]), (1800, 1100, 2000, 1000));
         // hover: 9.81 N of 20 N at full throttle → √0.49 of the travel
         assert!((i32::from(ch[2]) - 1700).abs() <= 1, "{ch:?}");
-        assert_eq!(rc.channels(0.0, 0.0, 0.0, false)[2], 1000);
+        assert_eq!(rc.channels(idle, 0.0, 0.0, 0.0, false)[2], 1000);
     }
 }

@@ -1,7 +1,9 @@
 //! The PWM map (5.5): `P_i = P_min + ϖ_i/ϖ_max (P_max − P_min)`, linear in
 //! the motor speed over the ESC range calibrated from the throttle channel
 //! (`pwm.min_us`, `pwm.max_us`), and its inverse (what the simulated
-//! Pixhawk's ESCs do with a pulse).
+//! Pixhawk's ESCs do with a pulse). With `pwm.thrust_expo` e < 1 the pulse
+//! fraction s follows the ESC's thrust curve instead: (ϖ/ϖ_max)² =
+//! (1 − e)·s + e·s² (e = 1 is (5.5)).
 
 use crate::config::PwmConfig;
 use crate::model::Vehicle;
@@ -12,6 +14,8 @@ pub struct PwmMap {
     pub max_us: u16,
     pub disarmed_us: u16,
     pub motor_max_rad_s: f64,
+    /// e of the thrust curve, in [0, 1].
+    pub thrust_expo: f64,
 }
 
 impl PwmMap {
@@ -21,7 +25,28 @@ impl PwmMap {
             max_us: c.max_us.max(c.min_us),
             disarmed_us: c.disarmed_us,
             motor_max_rad_s: vehicle.motor_max_rad_s,
+            thrust_expo: if c.thrust_expo.is_finite() {
+                c.thrust_expo.clamp(0.0, 1.0)
+            } else {
+                1.0
+            },
         }
+    }
+
+    /// The pulse fraction s for a thrust fraction f = (ϖ/ϖ_max)²:
+    /// the root in [0, 1] of (1 − e)·s + e·s² = f.
+    #[inline]
+    fn pulse_fraction(&self, speed_fraction: f64) -> f64 {
+        let e = self.thrust_expo;
+        if e >= 1.0 {
+            return speed_fraction;
+        }
+        let f = speed_fraction * speed_fraction;
+        if e <= 1e-9 {
+            return f;
+        }
+        let a = 1.0 - e;
+        (-a + (a * a + 4.0 * e * f).sqrt()) / (2.0 * e)
     }
 
     /// (5.5) for one motor, rounded and clamped to [min_us, max_us]. A
@@ -31,7 +56,7 @@ impl PwmMap {
         let span = f64::from(self.max_us.saturating_sub(self.min_us));
         let s = motor_rad_s / self.motor_max_rad_s;
         let s = if s.is_finite() {
-            s.clamp(0.0, 1.0)
+            self.pulse_fraction(s.clamp(0.0, 1.0))
         } else {
             0.0
         };
@@ -57,8 +82,14 @@ impl PwmMap {
         if span <= 0.0 {
             return 0.0;
         }
-        let s = (f64::from(pulse_us) - f64::from(self.min_us)) / span;
-        s.clamp(0.0, 1.0) * self.motor_max_rad_s
+        let s = ((f64::from(pulse_us) - f64::from(self.min_us)) / span).clamp(0.0, 1.0);
+        let e = self.thrust_expo;
+        let speed = if e >= 1.0 {
+            s
+        } else {
+            ((1.0 - e) * s + e * s * s).sqrt()
+        };
+        speed * self.motor_max_rad_s
     }
 
     pub fn from_pwm(&self, pulses_us: &[u16; 4]) -> [f64; 4] {
@@ -102,6 +133,30 @@ mod tests {
         assert_eq!(m.motor_speed_rad_s(900), 0.0);
         assert_eq!(m.motor_speed_rad_s(m.disarmed_us), 0.0);
         assert_eq!(m.motor_speed_rad_s(2200), v.motor_max_rad_s);
+    }
+
+    #[test]
+    fn a_thrust_curve_below_one_follows_the_escs_thrust() {
+        let (v, m) = map();
+        // ArduPilot SITL's x model: e = 0.65; hover thrust 0.39 of the
+        // maximum is a pulse fraction of 0.551 (its README: 1591 µs over
+        // 1150–1950)
+        let m = PwmMap {
+            min_us: 1150,
+            max_us: 1950,
+            thrust_expo: 0.65,
+            ..m
+        };
+        let w = 0.39f64.sqrt() * v.motor_max_rad_s;
+        let p = m.pulse_us(w);
+        assert!((i32::from(p) - 1591).abs() <= 1, "{p}");
+        for k in 0..=50 {
+            let w = v.motor_max_rad_s * k as f64 / 50.0;
+            let back = m.motor_speed_rad_s(m.pulse_us(w));
+            assert!((back - w).abs() < 0.01 * v.motor_max_rad_s, "{w} → {back}");
+        }
+        assert_eq!(m.pulse_us(0.0), 1150);
+        assert_eq!(m.pulse_us(v.motor_max_rad_s), 1950);
     }
 
     proptest! {

@@ -378,6 +378,12 @@ fn check_pwm(c: &Config, v: &mut Checks) {
     if !(800..=p.min_us).contains(&p.disarmed_us) {
         v.fail("pwm.disarmed_us", "must be within 800 µs … pwm.min_us");
     }
+    if !(0.0..=1.0).contains(&p.thrust_expo) {
+        v.fail(
+            "pwm.thrust_expo",
+            "must be within 0 (thrust linear in the pulse) … 1 (the thesis's (5.5))",
+        );
+    }
 }
 
 /// The checks of `[actuator]`.

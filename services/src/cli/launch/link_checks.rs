@@ -105,12 +105,11 @@ pub(super) fn check_heartbeat(
     config: &Config,
     session: &mut Session,
     url: &LinkUrl,
-) -> Result<(), CliError> {
+) -> Result<AutopilotInfo, CliError> {
     let timeout = Duration::from_millis(config.link.heartbeat_timeout_ms as u64);
     let started = monotonic_ns();
     let Some(ap) = session.wait_heartbeat(timeout)? else {
-        return report(
-            Outcome::Fail,
+        return fail(
             "heartbeat",
             format!(
                 "no autopilot HEARTBEAT within {:.1} s on {url}: check the wiring (TX↔RX, GND), the baud \
@@ -119,7 +118,8 @@ pub(super) fn check_heartbeat(
             ),
         );
     };
-    check_autopilot(config, &ap, (monotonic_ns() - started) as f64 / 1e9)
+    check_autopilot(config, &ap, (monotonic_ns() - started) as f64 / 1e9)?;
+    Ok(ap)
 }
 
 fn check_device(device: &Path) -> Result<(), String> {
@@ -181,8 +181,13 @@ fn check_autopilot(config: &Config, ap: &AutopilotInfo, after_s: f64) -> Result<
 }
 
 /// Measures the IMU stream before asking, asks (SET_MESSAGE_INTERVAL, as
-/// ingest does), then measures HIGHRES_IMU, RC_CHANNELS and SERVO_OUTPUT_RAW.
-pub fn measure_streams(session: &mut Session, config: &Config) -> Result<StreamReport, CliError> {
+/// ingest does), then measures HIGHRES_IMU (its samples also into
+/// `sensors`), RC_CHANNELS and SERVO_OUTPUT_RAW.
+pub fn measure_streams(
+    session: &mut Session,
+    config: &Config,
+    sensors: &mut super::sensor_checks::SensorReport,
+) -> Result<StreamReport, CliError> {
     let mut r = StreamReport::default();
     let t0 = monotonic_ns();
     let mut before = RateMeter::new(Duration::from_millis(500), t0);
@@ -206,7 +211,10 @@ pub fn measure_streams(session: &mut Session, config: &Config) -> Result<StreamR
     let (mut rc, mut servo) = (0u64, 0u64);
     session.run_for(Duration::from_millis(2000), |_, m, rx| {
         match m {
-            MavMessage::HIGHRES_IMU(d) => after.push(rx, d.time_usec),
+            MavMessage::HIGHRES_IMU(d) => {
+                after.push(rx, d.time_usec);
+                sensors.push(d);
+            }
             MavMessage::RC_CHANNELS(_) => rc += 1,
             MavMessage::SERVO_OUTPUT_RAW(_) => servo += 1,
             _ => {}
@@ -225,10 +233,23 @@ pub fn measure_streams(session: &mut Session, config: &Config) -> Result<StreamR
     Ok(r)
 }
 
+/// How this autopilot's HIGHRES_IMU rate is raised.
+fn imu_rate_hint(autopilot: &AutopilotInfo, rate_hz: f64) -> String {
+    match autopilot.autopilot {
+        mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => format!(
+            "ArduPilot streams HIGHRES_IMU at most at 0.8 of SCHED_LOOP_RATE in whole-millisecond intervals              (333 Hz at the default 400): set pipeline.imu_rate_hz and link.imu_stream_hz to at most that              (config/ardupilot-sitl.toml: 200), or raise SCHED_LOOP_RATE (a different vehicle: every loop              runs faster) for {rate_hz:.0} Hz"
+        ),
+        _ => format!(
+            "PX4 streams HIGHRES_IMU at most at IMU_INTEG_RATE (set it to {rate_hz:.0})"
+        ),
+    }
+}
+
 pub(super) fn check_streams(
     config: &Config,
     url: &LinkUrl,
     s: &StreamReport,
+    autopilot: &AutopilotInfo,
 ) -> Result<(), CliError> {
     let need = 0.9 * config.pipeline.imu_rate_hz;
     let ack = match s.imu_interval_ack {
@@ -246,9 +267,10 @@ pub(super) fn check_streams(
             Outcome::Fail,
             "streams",
             format!(
-                "{what}: the estimator needs {:.0} Hz (pipeline.imu_rate_hz; at least 90 %): PX4 streams HIGHRES_IMU \
-                 at most at IMU_INTEG_RATE (set it to {:.0}), and a UART needs the baud for it (921600: ~1245 frames/s)",
-                config.pipeline.imu_rate_hz, config.pipeline.imu_rate_hz
+                "{what}: the estimator needs {:.0} Hz (pipeline.imu_rate_hz; at least 90 %): {}, and a UART \
+                 needs the baud for it (921600: ~1245 frames/s)",
+                config.pipeline.imu_rate_hz,
+                imu_rate_hint(autopilot, config.pipeline.imu_rate_hz)
             ),
         );
     }

@@ -17,6 +17,7 @@
 
 mod link_checks;
 mod preflight;
+mod sensor_checks;
 mod supervision;
 #[cfg(test)]
 mod tests;

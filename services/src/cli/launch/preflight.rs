@@ -25,9 +25,11 @@ pub fn preflight(config: &Config, config_name: &str) -> Result<(), CliError> {
 
     // ---- the link ----
     let mut session = open_device(config, &url)?;
-    check_heartbeat(config, &mut session, &url)?;
-    let streams = measure_streams(&mut session, config)?;
-    check_streams(config, &url, &streams)?;
+    let autopilot = check_heartbeat(config, &mut session, &url)?;
+    let mut sensors = super::sensor_checks::SensorReport::new(config, autopilot.autopilot);
+    let streams = measure_streams(&mut session, config, &mut sensors)?;
+    check_streams(config, &url, &streams, &autopilot)?;
+    super::sensor_checks::check_sensors(config, autopilot.name(), sensors)?;
     check_timesync(&mut session)?;
     println!("preflight passed");
     Ok(())

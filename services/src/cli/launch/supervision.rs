@@ -59,7 +59,10 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
             next_notice = now + NOTICE_POLL_NS;
             let c = read_status(&status_path(&run_dir, Role::Controller));
             let a = read_status(&status_path(&run_dir, Role::Actuator));
-            for line in notices.update(c.as_ref(), a.as_ref()) {
+            let i = read_status(&status_path(&run_dir, Role::Ingest));
+            let mut lines = notices.update(c.as_ref(), a.as_ref());
+            lines.extend(notices.autopilot_texts(i.as_ref()));
+            for line in lines {
                 println!("[{:7.1} s] {line}", (now - started) as f64 / 1e9);
             }
         }
@@ -153,9 +156,38 @@ pub(super) struct PilotNotices {
     armed: Option<bool>,
     arm_notices: Vec<String>,
     safe_state: Option<u32>,
+    /// The autopilot's STATUSTEXTs (ingest's `autopilot_messages`) told so far.
+    autopilot_texts_seen: usize,
 }
 
 impl PilotNotices {
+    /// The autopilot's own words about arming (ArduPilot's "Arm: …",
+    /// "PreArm: …", PX4's "Arming denied …"), as ingest recorded them.
+    pub(super) fn autopilot_texts(&mut self, ingest: Option<&serde_json::Value>) -> Vec<String> {
+        let Some(all) = ingest
+            .and_then(|i| i.get("autopilot_messages"))
+            .and_then(|v| v.as_array())
+        else {
+            return vec![];
+        };
+        if all.len() < self.autopilot_texts_seen {
+            // a restarted ingest starts its list again
+            self.autopilot_texts_seen = 0;
+        }
+        let new = all[self.autopilot_texts_seen..]
+            .iter()
+            .filter_map(|t| t.as_str())
+            .filter(|t| {
+                ["Arm", "PreArm", "arming", "Disarm"]
+                    .iter()
+                    .any(|w| t.contains(w))
+            })
+            .map(|t| format!("autopilot: {t}"))
+            .collect();
+        self.autopilot_texts_seen = all.len();
+        new
+    }
+
     /// The console lines for what changed since the last status files.
     pub(super) fn update(
         &mut self,

@@ -157,3 +157,33 @@ fn the_console_tells_each_arm_notice_arming_and_failsafe_once() {
         vec!["disarmed".to_string(), "actuator disarmed".to_string()]
     );
 }
+
+/// Issue 29: ArduPilot's own words about a refused arm reach the console.
+#[test]
+fn the_autopilots_arm_refusals_reach_the_console() {
+    let mut n = supervision::PilotNotices::default();
+    let ingest = |texts: &[&str]| serde_json::json!({ "autopilot_messages": texts });
+    assert_eq!(
+        n.autopilot_texts(Some(&ingest(&[
+            "EKF3 IMU0 origin set",
+            "Arm: Gyros inconsistent"
+        ]))),
+        vec!["autopilot: Arm: Gyros inconsistent".to_string()]
+    );
+    // told once
+    assert!(n
+        .autopilot_texts(Some(&ingest(&[
+            "EKF3 IMU0 origin set",
+            "Arm: Gyros inconsistent"
+        ])))
+        .is_empty());
+    assert_eq!(
+        n.autopilot_texts(Some(&ingest(&[
+            "EKF3 IMU0 origin set",
+            "Arm: Gyros inconsistent",
+            "Arming motors"
+        ]))),
+        vec!["autopilot: Arming motors".to_string()]
+    );
+    assert!(n.autopilot_texts(None).is_empty());
+}

@@ -169,6 +169,49 @@ fn an_autopilot_armed_alone_is_reported_after_the_heartbeat_grace() {
     assert_eq!(out.arm_notices, 0);
 }
 
+/// Issue 29: ArduPilot's RC passthrough spins the motors whether ArduPilot
+/// is armed or not; the stack holds them until ArduPilot says armed.
+#[test]
+fn on_the_ardupilot_passthrough_the_motors_wait_for_the_autopilots_arm() {
+    let mut c = Config::default_config();
+    c.actuator.backend = crate::config::OutputBackend::ArdupilotRcOverride;
+    c.link.arm_autopilot = true;
+    let mut s = ControllerStage::new(&c);
+    let known = |mut r: RcSample| {
+        r.flags |= rc_flags::AUTOPILOT_STATE_KNOWN;
+        r
+    };
+    s.on_rc(&known(rc(1000, false, 971)));
+    s.process(&att(1000, Quat::IDENTITY, OK), 0);
+    s.on_rc(&known(rc(1500, true, 971)));
+    s.process(&att(1500, Quat::IDENTITY, OK), 0);
+    s.on_rc(&known(rc(2000, true, 1532)));
+    let out = s.process(&att(2000, Quat::from_euler(0.17, 0.0, 0.0), OK), 0);
+    assert_ne!(out.flags & control_flags::ARMED, 0, "the stack is armed");
+    assert_ne!(out.flags & control_flags::AWAITING_AUTOPILOT, 0);
+    assert_eq!((out.thrust_n, out.torque_nm), (0.0, [0.0; 3]));
+    let mut on = known(rc(3000, true, 1532));
+    on.flags |= rc_flags::AUTOPILOT_ARMED;
+    s.on_rc(&on);
+    let out = s.process(&att(3000, Quat::from_euler(0.17, 0.0, 0.0), OK), 0);
+    assert_eq!(out.flags & control_flags::AWAITING_AUTOPILOT, 0);
+    assert!(out.thrust_n > 10.0 && out.torque_nm[0] < -0.1, "{out:?}");
+    // a restarted ingest does not know yet: the motors go on
+    s.on_rc(&rc(4000, true, 1532));
+    let out = s.process(&att(4000, Quat::from_euler(0.17, 0.0, 0.0), OK), 0);
+    assert!(out.thrust_n > 10.0, "{out:?}");
+    // without link.arm_autopilot the stack does not wait
+    c.link.arm_autopilot = false;
+    let mut s = ControllerStage::new(&c);
+    s.on_rc(&known(rc(1000, false, 971)));
+    s.process(&att(1000, Quat::IDENTITY, OK), 0);
+    s.on_rc(&known(rc(1500, true, 971)));
+    s.process(&att(1500, Quat::IDENTITY, OK), 0);
+    s.on_rc(&known(rc(2000, true, 1532)));
+    let out = s.process(&att(2000, Quat::IDENTITY, OK), 0);
+    assert!(out.thrust_n > 10.0, "{out:?}");
+}
+
 /// A standard transmitter: every channel 1000–2000 µs, trims 1500,
 /// throttle 1000, AETR order, arm switch on channel 5.
 fn standard_config() -> Config {
