@@ -45,7 +45,7 @@ pub enum TruthSource {
 /// One frame of the baseline pilot's sticks.
 pub enum StickFrame {
     /// A message to the ground-station port (PX4's MANUAL_CONTROL).
-    Message(MavMessage),
+    Message(Box<MavMessage>),
     /// Channels 1–8 for the transmitter.
     Channels([u16; 8]),
 }

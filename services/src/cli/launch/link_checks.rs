@@ -159,6 +159,21 @@ fn check_autopilot(config: &Config, ap: &AutopilotInfo, after_s: f64) -> Result<
             A::MAV_AUTOPILOT_ARDUPILOTMEGA
         ) | (OutputBackend::ArdupilotRcOverride, A::MAV_AUTOPILOT_PX4)
     );
+    if config.actuator.backend == OutputBackend::Px4Rates
+        && ap.autopilot == A::MAV_AUTOPILOT_ARDUPILOTMEGA
+    {
+        // Issue 29: over GUIDED_NOGPS the yaw oscillation grew to ±110° in
+        // 10 s and ArduPilot refused the stack's disarm; refused until it flies.
+        return report(
+            Outcome::Fail,
+            "heartbeat",
+            format!(
+                "{what}: actuator.backend = \"px4_rates\" does not drive ArduPilot yet (over GUIDED_NOGPS its \
+                 yaw diverged and ArduPilot refused the disarm): use \"ardupilot_rc_override\" \
+                 (config/ardupilot-sitl.toml, docs/deployment.md section 3)"
+            ),
+        );
+    }
     if !backend_ok {
         return report(
             Outcome::Fail,

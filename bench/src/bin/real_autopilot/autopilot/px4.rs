@@ -176,7 +176,7 @@ impl AutopilotUnderTest for Px4Sitl {
             px4_throttle_stick(u, hover)
         };
         let stick = |deg: f64| ((deg / full_stick_deg).clamp(-1.0, 1.0) * 1000.0).round() as i16;
-        StickFrame::Message(MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+        StickFrame::Message(Box::new(MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
             // x: stick forward = nose down
             x: stick(-pitch_deg),
             y: stick(roll_deg),
@@ -185,7 +185,7 @@ impl AutopilotUnderTest for Px4Sitl {
             buttons: 0,
             target: 1,
             ..Default::default()
-        }))
+        })))
     }
 }
 
