@@ -711,6 +711,150 @@ fn ground_station_sees_the_companion(gcs: &std::net::UdpSocket) {
     assert!(attitudes >= 50, "{attitudes} ATTITUDE in 2 s");
 }
 
+/// Issue 30: pymavlink as the ground station of `quadctl launch` against the
+/// simulated Pixhawk over a pseudo-terminal, signing on. It sees only the
+/// companion (component 191 of system 1, an onboard-controller HEARTBEAT,
+/// every frame signed), ATTITUDE at ≥ 50 Hz and the STATUSTEXT of the arm
+/// refusal (the script's arm switch was on before the stack came up); once
+/// the pilot cycles the switch it reads and sets a gain in flight. The
+/// launch's flight log then holds the change and the autopilot's state.
+#[test]
+fn a_ground_station_hears_the_arm_refusal_and_tunes_a_gain_in_flight() {
+    let dir = scratch("dep-gcs");
+    let name = "dep-gcs";
+    let key = dir.join("gcs.key");
+    let made = run_quadctl(
+        &["gcs-key", "new", "--out", key.to_str().unwrap()],
+        &dir,
+        Duration::from_secs(10),
+    );
+    assert!(made.status.success(), "{made:?}");
+    let shown = run_quadctl(
+        &["gcs-key", "show", key.to_str().unwrap()],
+        &dir,
+        Duration::from_secs(10),
+    );
+    let hex = String::from_utf8_lossy(&shown.stdout)
+        .lines()
+        .find(|l| l.starts_with("key (hex"))
+        .and_then(|l| l.rsplit(' ').next())
+        .expect("the key in hex")
+        .to_string();
+    let Some(py) = common::python_or_skip() else {
+        return;
+    };
+    let port = {
+        let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        s.local_addr().unwrap().port()
+    };
+    let sim = Sim::start(&dir, name, &[]);
+    let gcs = std::fs::File::create(dir.join("gcs.out")).unwrap();
+    let mut check = Group::spawn(
+        Command::new(&py)
+            .arg(workspace().join("tests/gcs_check.py"))
+            .args(["companion", &port.to_string(), &hex])
+            .arg(dir.join("sim.sock"))
+            .stdout(gcs.try_clone().unwrap())
+            .stderr(gcs),
+    );
+    let extra = format!(
+        "[telemetry]\nurl = \"udpout:127.0.0.1:{port}\"\nsigning = \"required\"\nsigning_key_file = \"{}\"\n",
+        key.display()
+    );
+    let cfg = vehicle_config(&dir, name, &sim.url(), &extra);
+    let run = dir.join("run");
+    let out = std::fs::File::create(dir.join("launch.out")).unwrap();
+    let mut launch = Group::spawn(
+        Command::new(quadctl())
+            .args(["launch", "--config"])
+            .arg(&cfg)
+            .arg("--run-dir")
+            .arg(&run)
+            .current_dir(&dir)
+            .stdout(out.try_clone().unwrap())
+            .stderr(out),
+    );
+    let done = check.wait(Duration::from_secs(90));
+    launch.signal_leader(libc::SIGTERM);
+    let stopped = launch.wait(Duration::from_secs(10));
+    let said = std::fs::read_to_string(dir.join("gcs.out")).unwrap_or_default();
+    let console = std::fs::read_to_string(dir.join("launch.out")).unwrap_or_default();
+    assert!(
+        done.is_some(),
+        "gcs_check.py companion hung:\n{said}\n{console}"
+    );
+    assert!(stopped.is_some_and(|s| s.success()), "launch:\n{console}");
+    let v: Value = serde_json::from_str(said.lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("gcs_check.py printed no JSON ({e}):\n{said}"));
+    assert!(v.get("error").is_none(), "{v:#}");
+    let failed: Vec<&String> = v["checks"]
+        .as_object()
+        .expect("checks")
+        .iter()
+        .filter(|(_, ok)| **ok != true)
+        .map(|(k, _)| k)
+        .collect();
+    assert!(failed.is_empty(), "failed: {failed:?}\n{v:#}\n{console}");
+    // The launch console told the pilot too.
+    assert!(
+        console.contains("Arming needs the arm switch off, then on") && console.contains("ARMED"),
+        "{console}"
+    );
+    let log = services::report::ulog::read(&run.join("flight.ulg")).expect("flight.ulg");
+    let new = v["new"].as_f64().unwrap();
+    assert!(
+        log.changed_params
+            .iter()
+            .any(|(_, n, x)| n == "ATT_PD_ALPHA" && (x - new).abs() < 1e-3),
+        "the gain set in flight is in the log: {:?}",
+        log.changed_params
+    );
+    let autopilot = log
+        .topic("autopilot")
+        .expect("the autopilot's state in the log");
+    let armed = autopilot.column("armed").unwrap();
+    assert!(
+        armed.contains(&0.0) && armed.contains(&1.0),
+        "the sim's disarmed and armed HEARTBEATs: {armed:?}"
+    );
+    // The launch log replays what flew (the estimator bit for bit with the
+    // gain change, the controller but for the RC-in-the-same-read race
+    // tests/flight.rs describes) and plots the Fig. 6.x figures.
+    let replay = run_quadctl(
+        &["replay", run.to_str().unwrap(), "--no-plots"],
+        &dir,
+        Duration::from_secs(120),
+    );
+    let said = String::from_utf8_lossy(&replay.stdout).to_string();
+    assert!(replay.status.success(), "{said}{}", text(&replay));
+    let counts = |what: &str| -> (u64, u64) {
+        let line = said.lines().find(|l| l.starts_with(what)).unwrap_or("");
+        let n: Vec<u64> = line
+            .split_whitespace()
+            .filter_map(|w| w.parse().ok())
+            .take(2)
+            .collect();
+        (
+            n.first().copied().unwrap_or(0),
+            n.get(1).copied().unwrap_or(1),
+        )
+    };
+    let (n, m) = counts("estimator:");
+    assert!(n == m && m > 1000, "{said}");
+    assert!(said.contains("1 parameter changes applied"), "{said}");
+    let (n, m) = counts("controller");
+    assert!(m > 1000 && n * 100 >= m * 99, "{said}");
+    let plot = run_quadctl(
+        &["plot", run.to_str().unwrap()],
+        &dir,
+        Duration::from_secs(120),
+    );
+    assert!(plot.status.success(), "{}", text(&plot));
+    for png in ["attitude.png", "estimation.png", "latency.png"] {
+        assert!(run.join(png).is_file(), "{png}: {}", text(&plot));
+    }
+}
+
 // ---------------------------------------------------------------- backends
 
 /// Flies `--lockstep` for `duration_s` with `sets`; returns the run folder.

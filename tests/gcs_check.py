@@ -7,6 +7,11 @@
                              pymavlink's MAVLink 2 signing against telemetry.signing =
                              "required": without the key, with a wrong key, with the key,
                              and a replayed signed frame.
+  gcs_check.py companion <port> <key hex> <sim control socket>
+                             pymavlink as the ground station of `quadctl launch` (signed):
+                             only component 191 of system 1, ATTITUDE at >= 50 Hz, the
+                             STATUSTEXT of an arm refusal, then (the sim's script restarted
+                             through its control socket) a gain read and set in flight.
   gcs_check.py ulog <file>   pyulog reads a log written by the logger.
 
 Prints one JSON object on stdout: {"checks": {name: bool}, ...}, or
@@ -239,6 +244,91 @@ def signing(port, keyhex):
     print(json.dumps({"checks": checks, "good_signatures": m.mav.signing.goodsig_count}))
 
 
+def companion(port, keyhex, sim_socket):
+    try:
+        from pymavlink import mavutil
+    except ImportError as e:
+        fail(f"pymavlink is not installed ({e})")
+    import socket
+    m = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+    )
+    m.setup_signing(bytes.fromhex(keyhex), sign_outgoing=True, link_id=1)
+    checks = {}
+    senders = set()
+    heartbeat_types = set()
+    attitude_times = []
+    texts = []
+    armed = [False]
+
+    def pump(until, timeout):
+        end = time.time() + timeout
+        while time.time() < end:
+            msg = m.recv_match(blocking=True, timeout=0.05)
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            senders.add((msg.get_srcSystem(), msg.get_srcComponent()))
+            t = msg.get_type()
+            if t == "HEARTBEAT":
+                heartbeat_types.add(msg.type)
+                armed[0] = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            elif t == "ATTITUDE":
+                attitude_times.append(time.time())
+            elif t == "STATUSTEXT":
+                texts.append(msg.text)
+            if until(msg):
+                return msg
+        return None
+
+    hb = pump(lambda x: x.get_type() == "HEARTBEAT", 20)
+    checks["heartbeat"] = hb is not None
+    if hb is None:
+        print(json.dumps({"checks": checks}))
+        return
+    m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    # the script's arm switch went on before the stack was up: it refuses
+    # until the switch is cycled, and says so every 5 s
+    refusal = "Arming needs the arm switch off, then on"
+    pump(lambda x: x.get_type() == "STATUSTEXT" and refusal in x.text, 12)
+    checks["arm_refusal_statustext"] = any(refusal in t for t in texts)
+    del attitude_times[:]
+    pump(lambda x: False, 3)
+    span = attitude_times[-1] - attitude_times[0] if len(attitude_times) > 1 else 0
+    rate = (len(attitude_times) - 1) / span if span > 0 else 0
+    checks["attitude_at_50_hz"] = rate >= 49.0
+    # the pilot cycles the switch: the script from its start (off, then on at 2 s)
+    socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM).sendto(
+        b'{"cmd":"skip_script","to_s":0}', sim_socket
+    )
+    pump(lambda x: armed[0], 15)
+    checks["armed"] = armed[0]
+    # in flight: the script's take-off ends at 7 s, the hover lasts to 17 s
+    pump(lambda x: False, 6)
+    real32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+
+    def param(name, value=None):
+        if value is None:
+            m.mav.param_request_read_send(1, 191, name.encode(), -1)
+        else:
+            m.mav.param_set_send(1, 191, name.encode(), value, real32)
+        return pump(lambda x: x.get_type() == "PARAM_VALUE" and x.param_id == name and (
+            value is None or abs(x.param_value - value) < 1e-6), 3)
+
+    r = param("ATT_PD_ALPHA")
+    checks["gain_read"] = r is not None and r.get_signed()
+    old = r.param_value if r else 5.5
+    new = round(old * 1.2, 3)
+    r = param("ATT_PD_ALPHA", new)
+    checks["gain_set_in_flight"] = r is not None and armed[0]
+    r = param("ATT_PD_ALPHA")
+    checks["gain_reads_back"] = r is not None and abs(r.param_value - new) < 1e-6
+    checks["only_component_191_of_system_1"] = senders == {(1, 191)}
+    checks["onboard_controller_heartbeat"] = heartbeat_types == {mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER}
+    checks["every_frame_signed"] = m.mav.signing.goodsig_count > 0 and m.mav.signing.badsig_count == 0
+    print(json.dumps({"checks": checks, "attitude_hz": rate, "old": old, "new": new,
+                      "senders": sorted(senders), "texts": texts[:20]}))
+
+
 def ulog(path):
     try:
         from pyulog import ULog
@@ -275,12 +365,15 @@ def ulog(path):
 
 
 if __name__ == "__main__":
-    if not (len(sys.argv) == 3 and sys.argv[1] in ("gcs", "ulog") or len(sys.argv) == 4 and sys.argv[1] == "signing"):
+    if not (len(sys.argv) == 3 and sys.argv[1] in ("gcs", "ulog") or len(sys.argv) == 4 and sys.argv[1] == "signing"
+            or len(sys.argv) == 5 and sys.argv[1] == "companion"):
         print(__doc__, file=sys.stderr)
         sys.exit(2)
     if sys.argv[1] == "gcs":
         gcs(int(sys.argv[2]))
     elif sys.argv[1] == "signing":
         signing(int(sys.argv[2]), sys.argv[3])
+    elif sys.argv[1] == "companion":
+        companion(int(sys.argv[2]), sys.argv[3], sys.argv[4])
     else:
         ulog(sys.argv[2])

@@ -9,7 +9,13 @@
 //! $QUAD_ARDUPILOT_SITL (.ci/run sets them for its clone) or ../shared/…
 //! beside the workspace; where it is not there (a clone of the repository
 //! alone) the test skips and says so. The two runs take the harness's lock
-//! in turn (they share the ground-station port).
+//! in turn (they share the ground-station port). Issue 30 on the same runs:
+//! a ground station on the vehicle files' telemetry URL sees only the
+//! companion (component 191) with its ATTITUDE at 50 Hz, and pyulog reads
+//! the launch's flight log with the autopilot's state in it.
+
+#[path = "common/pyenv.rs"]
+mod pyenv;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -54,6 +60,10 @@ fn quick_flight(autopilot: &str, env: &str, shared: &str) {
     }
     let out = std::env::temp_dir().join(format!("quad-it-{}-real-{autopilot}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
+    // One run at a time here too: both vehicle files send the companion's
+    // ground-station link to 127.0.0.1:14599, which this test listens on.
+    let _one = ONE_GCS.lock().unwrap_or_else(|e| e.into_inner());
+    let gcs = GroundStation::listen(14599);
     let start = Instant::now();
     let run = Command::new(&exe)
         .args([autopilot, "--quick", "--json", "--out"])
@@ -131,5 +141,156 @@ fn quick_flight(autopilot: &str, env: &str, shared: &str) {
         published > 0 && mag_invalid * 10 < published,
         "{autopilot}: {mag_invalid} of {published} magnetometer samples refused"
     );
+    let last_run = (1..=3)
+        .rev()
+        .map(|k| out.join(format!("stack-run-{k}")))
+        .find(|d| d.join("flight.ulg").is_file())
+        .expect("quadctl launch left no flight.ulg in its run folder");
+    flight_log_reads_back(autopilot, &exe, &last_run.join("flight.ulg"));
+    gcs.stop().check(autopilot);
     let _ = std::fs::remove_dir_all(&out);
+}
+
+static ONE_GCS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Issue 30: what a ground station on the vehicle file's telemetry URL got
+/// while the harness ran: who sent, their HEARTBEATs, the ATTITUDE times.
+#[derive(Default)]
+struct Heard {
+    senders: std::collections::BTreeSet<(u8, u8)>,
+    heartbeat_types: std::collections::BTreeSet<String>,
+    attitude_s: Vec<f64>,
+}
+
+struct GroundStation {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Heard>,
+}
+
+impl GroundStation {
+    fn listen(port: u16) -> Self {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let sock = std::net::UdpSocket::bind(("127.0.0.1", port))
+            .unwrap_or_else(|e| panic!("the ground station's port {port}: {e}"));
+        sock.set_read_timeout(Some(std::time::Duration::from_millis(100)))
+            .unwrap();
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            use mavlink::dialects::common::MavMessage;
+            let mut heard = Heard::default();
+            let mut parser = services::link::frame::FrameParser::new();
+            let t0 = Instant::now();
+            let mut buf = [0u8; 2048];
+            while !flag.load(Ordering::Relaxed) {
+                let Ok(n) = sock.recv(&mut buf) else { continue };
+                let t = t0.elapsed().as_secs_f64();
+                parser.push(&buf[..n], |h, m| {
+                    heard.senders.insert((h.system_id, h.component_id));
+                    match m {
+                        MavMessage::HEARTBEAT(d) => {
+                            heard.heartbeat_types.insert(format!("{:?}", d.mavtype));
+                        }
+                        MavMessage::ATTITUDE(_) => heard.attitude_s.push(t),
+                        _ => {}
+                    }
+                });
+            }
+            heard
+        });
+        Self { stop, thread }
+    }
+
+    fn stop(self) -> Heard {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().expect("the ground station's thread")
+    }
+}
+
+impl Heard {
+    /// Only the companion (component 191 of system 1, an onboard
+    /// controller), its ATTITUDE at ≥ 50 Hz: the median of the whole
+    /// seconds it streamed (the first and last are partial).
+    fn check(&self, autopilot: &str) {
+        let mut bins = std::collections::BTreeMap::<u64, u32>::new();
+        for t in &self.attitude_s {
+            *bins.entry(*t as u64).or_default() += 1;
+        }
+        let mut per_s: Vec<u32> = bins.values().copied().collect();
+        let whole = per_s.len().saturating_sub(2);
+        per_s = per_s.into_iter().skip(1).take(whole).collect();
+        per_s.sort_unstable();
+        let median = per_s.get(per_s.len() / 2).copied().unwrap_or(0);
+        eprintln!(
+            "{autopilot}: the ground station heard {:?}, HEARTBEAT {:?}, ATTITUDE {} in all, median {median}/s over {} s",
+            self.senders,
+            self.heartbeat_types,
+            self.attitude_s.len(),
+            per_s.len()
+        );
+        assert_eq!(
+            self.senders.iter().copied().collect::<Vec<_>>(),
+            vec![(1, 191)],
+            "{autopilot}: the ground station must see the companion alone"
+        );
+        assert_eq!(
+            self.heartbeat_types.iter().cloned().collect::<Vec<_>>(),
+            vec!["MAV_TYPE_ONBOARD_CONTROLLER".to_string()]
+        );
+        assert!(median >= 49, "{autopilot}: ATTITUDE at {median}/s");
+    }
+}
+
+/// Issue 30: the launch's flight log, read by pyulog (an independent
+/// reader): every pipeline topic has rows, and the autopilot's own state
+/// is there as ingest saw it — armed at some point, its COMMAND_ACKs, and
+/// (ArduPilot) its STATUSTEXT as log messages.
+fn flight_log_reads_back(autopilot: &str, exe: &Path, ulg: &Path) {
+    // target/<profile>/real_autopilot → target/
+    let target = exe.parent().and_then(Path::parent).expect("target folder");
+    let py = match pyenv::python_in(target) {
+        Ok(p) => p,
+        Err(why) if std::env::var("QUAD_SKIP_PYTHON").as_deref() == Ok("1") => {
+            eprintln!(
+                "SKIPPED (QUAD_SKIP_PYTHON=1): the pyulog check of {}: {why}",
+                ulg.display()
+            );
+            return;
+        }
+        Err(why) => panic!("{why}\n(set QUAD_SKIP_PYTHON=1 to skip the Python checks)"),
+    };
+    let script = r#"
+import sys, pyulog
+u = pyulog.ULog(sys.argv[1])
+rows = {d.name: len(d.data['timestamp']) for d in u.data_list}
+print('rows', sorted(rows.items()))
+for t in ['imu', 'rc', 'attitude', 'control', 'actuator', 'params', 'autopilot']:
+    assert rows.get(t, 0) > 0, 'no %s rows' % t
+for t in ['imu', 'attitude', 'control', 'actuator']:
+    assert rows[t] > 1000, '%s: only %d rows' % (t, rows[t])
+ap = u.get_dataset('autopilot').data
+assert ap['armed'].max() == 1, 'the autopilot never armed in the log'
+assert (ap['event'] & 2).any(), 'no COMMAND_ACK of the autopilot in the log'
+said = [m.message for m in u.logged_messages if m.message.startswith('autopilot: ')]
+print('autopilot said', said[:8])
+# PX4 sends its STATUSTEXT to the ground station's link, not the onboard one
+assert said or sys.argv[2] == 'px4', 'no autopilot STATUSTEXT in the log'
+"#;
+    let run = Command::new(&py)
+        .arg("-c")
+        .arg(script)
+        .arg(ulg)
+        .arg(autopilot)
+        .output()
+        .expect("run python");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&run.stdout),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    eprintln!("{autopilot}: pyulog on {}:\n{text}", ulg.display());
+    assert!(
+        run.status.success(),
+        "{autopilot}: pyulog on the launch log failed:\n{text}"
+    );
 }

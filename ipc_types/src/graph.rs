@@ -39,7 +39,7 @@ pub const GRAPH: &[Node] = &[
         role: "ingest",
         wakes_on: WakeSource::Link,
         polls: &[Topic::Actuator],
-        writes: &[Topic::Imu, Topic::Rc, Topic::Readback],
+        writes: &[Topic::Imu, Topic::Rc, Topic::Readback, Topic::Autopilot],
     },
     Node {
         role: "estimator",
@@ -76,6 +76,7 @@ pub const GRAPH: &[Node] = &[
             Topic::Actuator,
             Topic::Truth,
             Topic::Params,
+            Topic::Autopilot,
         ],
         writes: &[],
     },

@@ -185,6 +185,10 @@ pub mod control_flags {
     /// itself armed yet: zero thrust and torque, the actuator sends the
     /// disarmed pulse.
     pub const AWAITING_AUTOPILOT: u32 = 1 << 7;
+    /// A (re)started controller held this command until it heard the
+    /// actuator's arm state (its resume gate): zero torque, INPUT_INVALID.
+    /// Recorded so that a replay of the log applies the same gate.
+    pub const RESUME_PENDING: u32 = 1 << 8;
 }
 
 /// The controller's command: body torque and collective thrust.
@@ -393,6 +397,89 @@ pub struct AirborneSample {
 
 /// Commands between two repeats of an unchanged [`AirborneSample`].
 pub const AIRBORNE_REPEAT: u64 = 100;
+
+/// What an [`AutopilotSample`] reports (bits of `event`).
+pub mod autopilot_events {
+    /// The autopilot's HEARTBEAT changed: its type, mode, state or armed flag.
+    pub const HEARTBEAT: u32 = 1;
+    /// A COMMAND_ACK came (`command`, `command_result`).
+    pub const COMMAND_ACK: u32 = 2;
+    /// A STATUSTEXT came (`severity`, `text`).
+    pub const STATUSTEXT: u32 = 4;
+}
+
+/// Longest STATUSTEXT kept: MAVLink's 50 characters, NUL-padded to 52 (the sample is 128 bytes).
+pub const AUTOPILOT_TEXT_LEN: usize = 52;
+
+/// The autopilot's state as ingest sees it, published by ingest when it
+/// changes (a HEARTBEAT with another mode, state or armed flag) and for each
+/// COMMAND_ACK and STATUSTEXT, so the flight log holds what the autopilot
+/// said and did beside what the stack did. Rare: never on the 1 kHz path's
+/// critical hop. History 1: a restarted logger gets the current state.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("quad.AutopilotSample.v1")]
+pub struct AutopilotSample {
+    pub layout_version: u32,
+    /// Why it was published: [`autopilot_events`] bits.
+    pub event: u32,
+    /// Counts ingest's autopilot samples from 1 (a gap: a reader missed one).
+    pub seq: u64,
+    /// The autopilot's time of the latest IMU sample when it came, µs (the
+    /// flight log's clock; 0 before the first IMU sample).
+    pub sensor_time_us: u64,
+    pub rx_ns: u64,
+    pub publish_ns: u64,
+    /// The latest HEARTBEAT: MAV_AUTOPILOT (0 before the first), MAV_TYPE,
+    /// base_mode bits, custom_mode, MAV_STATE, armed (1) or not (0).
+    pub autopilot: u32,
+    pub vehicle_type: u32,
+    pub base_mode: u32,
+    pub custom_mode: u32,
+    pub system_status: u32,
+    pub armed: u32,
+    /// The latest COMMAND_ACK: MAV_CMD and MAV_RESULT (0/0 before the first).
+    pub command: u32,
+    pub command_result: u32,
+    /// The latest STATUSTEXT: MAV_SEVERITY and its text, NUL-padded.
+    pub severity: u32,
+    pub text: [u8; AUTOPILOT_TEXT_LEN],
+}
+
+impl Default for AutopilotSample {
+    fn default() -> Self {
+        Self {
+            layout_version: LAYOUT_VERSION,
+            event: 0,
+            seq: 0,
+            sensor_time_us: 0,
+            rx_ns: 0,
+            publish_ns: 0,
+            autopilot: 0,
+            vehicle_type: 0,
+            base_mode: 0,
+            custom_mode: 0,
+            system_status: 0,
+            armed: 0,
+            command: 0,
+            command_result: 0,
+            severity: 0,
+            text: [0; AUTOPILOT_TEXT_LEN],
+        }
+    }
+}
+
+impl AutopilotSample {
+    /// `text` up to its first NUL (lossy UTF-8).
+    pub fn text_str(&self) -> std::borrow::Cow<'_, str> {
+        let end = self
+            .text
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(self.text.len());
+        String::from_utf8_lossy(&self.text[..end])
+    }
+}
 
 /// The live-tunable parameters (gains, limits, prefilter cutoffs, the
 /// controller kind), published by the telemetry process whenever a ground

@@ -58,10 +58,11 @@ pub enum Topic {
     Readback,
     Params,
     Airborne,
+    Autopilot,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 9] = [
+    pub const ALL: [Topic; 10] = [
         Topic::Imu,
         Topic::Rc,
         Topic::Attitude,
@@ -71,6 +72,7 @@ impl Topic {
         Topic::Readback,
         Topic::Params,
         Topic::Airborne,
+        Topic::Autopilot,
     ];
 
     /// The last segment of the service name.
@@ -85,6 +87,7 @@ impl Topic {
             Topic::Readback => "readback",
             Topic::Params => "params",
             Topic::Airborne => "airborne",
+            Topic::Autopilot => "autopilot",
         }
     }
 
@@ -116,6 +119,9 @@ impl Topic {
             Topic::Params => TopicSettings::new(1, 16),
             // A late estimator gets the current flag.
             Topic::Airborne => TopicSettings::new(1, 4),
+            // Rare (state changes, ACKs, texts); a restarted logger gets the
+            // current state, and a burst of texts at boot fits the queue.
+            Topic::Autopilot => TopicSettings::new(1, 256),
         }
     }
 }
@@ -317,6 +323,29 @@ topic_sample!(
     AirborneSample,
     Topic::Airborne,
     [layout_version, airborne, trace]
+);
+
+topic_sample!(
+    AutopilotSample,
+    Topic::Autopilot,
+    [
+        layout_version,
+        event,
+        seq,
+        sensor_time_us,
+        rx_ns,
+        publish_ns,
+        autopilot,
+        vehicle_type,
+        base_mode,
+        custom_mode,
+        system_status,
+        armed,
+        command,
+        command_result,
+        severity,
+        text
+    ]
 );
 
 topic_sample!(

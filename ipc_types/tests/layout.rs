@@ -116,3 +116,12 @@ fn trace_latency_uses_reception_as_origin() {
     assert_eq!(t.latency_ns(hop::ACTUATOR), Some(20_000));
     assert_eq!(t.latency_ns(99), None);
 }
+
+#[test]
+fn autopilot_sample_layout() {
+    pin!(AutopilotSample, size 128, fp 0x699528a1e934b3fe, [
+        layout_version @ 0, event @ 4, seq @ 8, sensor_time_us @ 16, rx_ns @ 24, publish_ns @ 32,
+        autopilot @ 40, vehicle_type @ 44, base_mode @ 48, custom_mode @ 52, system_status @ 56,
+        armed @ 60, command @ 64, command_result @ 68, severity @ 72, text @ 76,
+    ]);
+}

@@ -236,6 +236,19 @@ pub fn statustext_str(d: &STATUSTEXT_DATA) -> String {
     String::from_utf8_lossy(&bytes[..end]).into_owned()
 }
 
+/// MAV_CMD `n` by its name (its number where this dialect has none).
+pub fn command_name(n: u32) -> String {
+    use num_traits::FromPrimitive;
+    MavCmd::from_u32(n).map_or_else(|| format!("MAV_CMD {n}"), |c| format!("{c:?}"))
+}
+
+/// MAV_RESULT `n` by its name (its number where this dialect has none).
+pub fn result_name(n: u32) -> String {
+    use num_traits::FromPrimitive;
+    mavlink::dialects::common::MavResult::from_u32(n)
+        .map_or_else(|| format!("MAV_RESULT {n}"), |r| format!("{r:?}"))
+}
+
 /// PWM (µs) → actuator control in [−1, 1] for the PX4 pass-through mixer.
 pub fn pwm_to_control(pwm_us: u16, min_us: u16, max_us: u16) -> f32 {
     let span = (max_us.saturating_sub(min_us)).max(1) as f32;

@@ -390,6 +390,15 @@ pub fn replay(rec: &Recording, config: &Config, recorded_params: bool) -> Result
     let (mut next_imu, mut next_rc, mut next_param, mut next_cmd) = (0, 0, 0, 0);
     let mut airborne_from_commands = false;
     let mut last_seq = None;
+    // The live controller's resume gate (it had not heard the actuator yet)
+    // is timing the log records, not math: the replay applies it where it
+    // held the recorded command.
+    let gated: std::collections::HashSet<u64> = rec
+        .control
+        .iter()
+        .filter(|c| c.flags & control_flags::RESUME_PENDING != 0)
+        .map(|c| c.trace.imu_seq)
+        .collect();
     let mut out = Replay {
         attitude: Vec::with_capacity(rec.attitude.len()),
         control: Vec::with_capacity(rec.attitude.len()),
@@ -442,7 +451,11 @@ pub fn replay(rec: &Recording, config: &Config, recorded_params: bool) -> Result
             ctl.on_rc(&rec.rc[next_rc]);
             next_rc += 1;
         }
-        let c = ctl.process(&a, a.trace.rx_ns);
+        let mut c = ctl.process(&a, a.trace.rx_ns);
+        if gated.contains(&a.trace.imu_seq) {
+            c.flags |= control_flags::INPUT_INVALID | control_flags::RESUME_PENDING;
+            c.torque_nm = [0.0; 3];
+        }
         out.control.push(c);
         out.attitude.push(Some(a));
     }

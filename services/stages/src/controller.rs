@@ -469,7 +469,7 @@ impl ResumeGate {
     /// The command as the gate lets it out.
     pub fn apply(&self, out: &mut ControlSample) {
         if self.pending {
-            out.flags |= control_flags::INPUT_INVALID;
+            out.flags |= control_flags::INPUT_INVALID | control_flags::RESUME_PENDING;
             out.torque_nm = [0.0; 3];
         }
     }

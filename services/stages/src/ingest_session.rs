@@ -10,11 +10,14 @@
 //! TIMESYNC gives the autopilot's clock offset; a lossy link that drops
 //! HEARTBEATs while the IMU flows is counted, not reconnected.
 
-use ipc_types::{readback_flags, ActuatorSample, ImuSample, RcSample, ReadbackSample};
+use ipc_types::{
+    readback_flags, ActuatorSample, AutopilotSample, ImuSample, RcSample, ReadbackSample,
+};
 use mavlink::dialects::common::{MavAutopilot, MavMessage, MavResult};
 use serde::Serialize;
 
 use crate::autopilot_cmd::{AutopilotCommandStatus, AutopilotCommands};
+use crate::autopilot_state::{AutopilotState, Stamp};
 use crate::config::{Config, OutputBackend};
 use crate::ingest::{IngestCounters, IngestStage};
 use crate::link::frame::{FrameHeader, ParserStats};
@@ -31,6 +34,8 @@ pub trait IngestPorts {
     fn imu(&mut self, s: &ImuSample) -> bool;
     fn rc(&mut self, s: &RcSample) -> bool;
     fn readback(&mut self, s: &ReadbackSample) -> bool;
+    /// The autopilot's state changed, or it acknowledged or said something.
+    fn autopilot(&mut self, s: &AutopilotSample) -> bool;
     /// A log line of `role` (ingest, or autopilot for its STATUSTEXT).
     fn log(&mut self, role: &str, text: &str);
     /// CLOCK_MONOTONIC now (a published sample's stamp).
@@ -99,6 +104,7 @@ pub struct IngestSession {
     stage: IngestStage,
     readback: ReadbackMonitor,
     commands: AutopilotCommands,
+    autopilot: AutopilotState,
     /// px4_rates: the outputs are the autopilot's own rate controller's,
     /// not ours to compare (no history: no verdict).
     rates_backend: bool,
@@ -123,6 +129,7 @@ impl IngestSession {
             stage: IngestStage::new(config)?,
             readback: ReadbackMonitor::new(config),
             commands: AutopilotCommands::new(config),
+            autopilot: AutopilotState::default(),
             rates_backend: config.actuator.backend == OutputBackend::Px4Rates,
             last_actuator_ns: 0,
             stack_armed: false,
@@ -147,6 +154,7 @@ impl IngestSession {
         self.status.stale_bytes_dropped += stale_bytes as u64;
         self.readback.reset();
         self.stage.reset_link();
+        self.autopilot.reset_link();
         self.status.connected = true;
         self.status.imu_rate_hz = 0.0;
         self.conn = Connection::new(self.heartbeat_timeout_ns, now_ns);
@@ -330,6 +338,10 @@ impl IngestSession {
                 self.stage.autopilot(hb.autopilot);
                 self.commands
                     .heartbeat(hb.autopilot, hb.custom_mode, self.status.autopilot_armed);
+                let at = self.stamp(ports, rx_ns);
+                if let Some(s) = self.autopilot.heartbeat(&hb, at) {
+                    self.publish_autopilot(ports, &s);
+                }
             }
             MavMessage::TIMESYNC(t) if t.tc1 != 0 && t.ts1 as u64 == self.conn.timesync_sent_ns => {
                 // NTP-style: the autopilot's clock read at the midpoint.
@@ -352,6 +364,9 @@ impl IngestSession {
                 }
             }
             MavMessage::STATUSTEXT(d) => {
+                let at = self.stamp(ports, rx_ns);
+                let s = self.autopilot.text(&d, at);
+                self.publish_autopilot(ports, &s);
                 let text = messages::statustext_str(&d);
                 ports.log("autopilot", &text);
                 if self.status.autopilot_messages.len() < 200 {
@@ -359,6 +374,9 @@ impl IngestSession {
                 }
             }
             MavMessage::COMMAND_ACK(a) => {
+                let at = self.stamp(ports, rx_ns);
+                let s = self.autopilot.ack(&a, at);
+                self.publish_autopilot(ports, &s);
                 self.commands.ack(a.command, a.result);
                 if a.result != MavResult::MAV_RESULT_ACCEPTED {
                     ports.log(
@@ -368,6 +386,20 @@ impl IngestSession {
                 }
             }
             _ => {}
+        }
+    }
+
+    fn stamp(&self, ports: &impl IngestPorts, rx_ns: u64) -> Stamp {
+        Stamp {
+            sensor_time_us: self.latest_imu_time_us,
+            rx_ns,
+            now_ns: ports.now_ns(),
+        }
+    }
+
+    fn publish_autopilot(&mut self, ports: &mut impl IngestPorts, s: &AutopilotSample) {
+        if !ports.autopilot(s) {
+            self.status.publish_errors += 1;
         }
     }
 
@@ -448,6 +480,7 @@ mod tests {
     struct Fake {
         sent: Vec<MavMessage>,
         imu: Vec<ImuSample>,
+        autopilot: Vec<AutopilotSample>,
         logs: Vec<String>,
     }
 
@@ -466,6 +499,10 @@ mod tests {
             true
         }
         fn readback(&mut self, _: &ReadbackSample) -> bool {
+            true
+        }
+        fn autopilot(&mut self, s: &AutopilotSample) -> bool {
+            self.autopilot.push(*s);
             true
         }
         fn log(&mut self, role: &str, text: &str) {
@@ -508,10 +545,16 @@ mod tests {
         assert_eq!(s.status.stream_requests, 1);
         // the autopilot's HEARTBEAT keeps it alive, then nothing comes
         let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
-        s.message(&mut p, header(), hb, 500 * MS);
-        assert_eq!(s.status.autopilot_heartbeats, 1);
+        s.message(&mut p, header(), hb.clone(), 500 * MS);
+        s.message(&mut p, header(), hb, 600 * MS);
+        assert_eq!(s.status.autopilot_heartbeats, 2);
+        assert_eq!(
+            p.autopilot.len(),
+            1,
+            "an unchanged HEARTBEAT is logged once"
+        );
         let timeout = c.link.heartbeat_timeout_ms as u64 * MS;
-        let due = s.before_receive(&mut p, 500 * MS + timeout + MS);
+        let due = s.before_receive(&mut p, 600 * MS + timeout + MS);
         assert!(due.reconnect.is_some(), "{due:?}");
         assert!(p.logs.iter().any(|l| l.contains("autopilot silent")));
         s.disconnected(due.reconnect);

@@ -10,6 +10,7 @@
 //! | [`estimator`] | `ImuSample` | `AttitudeSample` |
 //! | [`controller`] | `AttitudeSample`, `RcSample` | `ControlSample` |
 //! | [`actuator`] | `ControlSample` | motor command, `ActuatorSample` |
+//! | [`autopilot_state`] | HEARTBEAT, COMMAND_ACK, STATUSTEXT | `AutopilotSample` (the flight log's autopilot state) |
 //! | [`readback`] | SERVO_OUTPUT_RAW, `ActuatorSample` | `ReadbackSample` |
 //! | [`rate_target`] | `ActuatorSample`, `ControlSample` | SET_ATTITUDE_TARGET body rates + thrust (`px4_rates`) |
 
@@ -20,6 +21,7 @@ pub(crate) use flight_settings::{config, params};
 
 pub mod actuator;
 pub mod autopilot_cmd;
+pub mod autopilot_state;
 pub mod controller;
 pub mod estimator;
 pub mod imu_rate;

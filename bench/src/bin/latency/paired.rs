@@ -1,6 +1,7 @@
 //! The verdict's comparisons in alternating rounds: (f) the bare relay, (a)
-//! the configuration and (c) the sockets, pinned and idle, one after the
-//! other, several times. On this shared VM the machine drifts over tens of
+//! the configuration, (c) the sockets and (a) with the flight log and the
+//! ground-station link beside it, pinned and idle, one after the other,
+//! several times. On this shared VM the machine drifts over tens of
 //! seconds (the same relay measured twice, a minute apart: 11.3 then 7.6 µs
 //! per hop; (a) first and last in one run: 17.8 then 10.9 µs), so a ratio
 //! of two configurations measured minutes apart says more about when they
@@ -17,11 +18,12 @@ use crate::figures::{pass, us};
 use crate::run::{run_variant, RunResult};
 use crate::variant::{Transport, Variant};
 
-/// One round: (f), (a), (c), measured back to back.
+/// One round: (f), (a), (c), (a) with the readers, measured back to back.
 pub struct Round {
     pub relay: RunResult,
     pub pipeline: RunResult,
     pub sockets: RunResult,
+    pub with_readers: RunResult,
 }
 
 /// Round names (a variant's name is static; each round needs its own key:
@@ -38,17 +40,26 @@ pub fn run(base: &Config, rounds: usize, seconds: f64, dir: &Path) -> Vec<Round>
         hog: false,
         tweak: &[],
         name,
+        readers: false,
     };
     NAMES
         .iter()
         .take(rounds)
         .enumerate()
         .map(|(k, &name)| {
-            eprintln!("paired round {} of {rounds}: (f), (a), (c)…", k + 1);
+            eprintln!(
+                "paired round {} of {rounds}: (f), (a), (c), (a) + readers…",
+                k + 1
+            );
+            let readers = Variant {
+                readers: true,
+                ..variant(Transport::Iox, name)
+            };
             Round {
                 relay: run_variant(base, variant(Transport::BareRelay, name), seconds, dir),
                 pipeline: run_variant(base, variant(Transport::Iox, name), seconds, dir),
                 sockets: run_variant(base, variant(Transport::Uds, name), seconds, dir),
+                with_readers: run_variant(base, readers, seconds, dir),
             }
         })
         .collect()
@@ -127,6 +138,42 @@ pub fn section(s: &mut String, rounds: &[Round]) {
     }
 }
 
+/// Per round: (a) with the readers ÷ (a), per hop p99.
+fn readers_ratios(r: &Round) -> [f64; 3] {
+    HOPS.map(|(_, k)| us(&r.with_readers.hops[k], 0.99) / us(&r.pipeline.hops[k], 0.99))
+}
+
+/// What the flight log and the ground-station link cost the pipeline.
+pub fn readers_section(s: &mut String, rounds: &[Round]) {
+    if rounds.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        s,
+        "\n## With the flight log and the ground-station link\n\n(a) alone and (a) with the logger and telemetry processes beside it (as `quadctl launch` starts them: `[processes.logger]` / `[processes.telemetry]` placement and priority), in the same rounds.\n\n| round | (a) per hop p99 µs | (a) + readers per hop p99 µs | ratio | pipeline CPU % (a) / + readers | readers' CPU % of a core |\n|---|---|---|---|---|---|"
+    );
+    for (k, r) in rounds.iter().enumerate() {
+        let p99 = |x: &RunResult| {
+            HOPS.map(|(_, i)| format!("{:.1}", us(&x.hops[i], 0.99)))
+                .join(" / ")
+        };
+        let q = readers_ratios(r);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.2} / {:.2} / {:.2} | {:.1} / {:.1} | {:.1} |",
+            k + 1,
+            p99(&r.pipeline),
+            p99(&r.with_readers),
+            q[0],
+            q[1],
+            q[2],
+            r.pipeline.cpu_pct,
+            r.with_readers.cpu_pct,
+            r.with_readers.readers_cpu_pct.unwrap_or(f64::NAN),
+        );
+    }
+}
+
 /// The verdict's per-hop and ready lines from the rounds' medians.
 pub fn targets(s: &mut String, rounds: &[Round]) {
     let all: Vec<_> = rounds.iter().map(ratios).collect();
@@ -163,6 +210,26 @@ pub fn targets(s: &mut String, rounds: &[Round]) {
             pass(m <= 1.5)
         );
     }
+    for (i, (name, _)) in HOPS.iter().enumerate() {
+        let v: Vec<f64> = rounds.iter().map(|r| readers_ratios(r)[i]).collect();
+        let m = median(v.clone());
+        let _ = writeln!(
+            s,
+            "- per hop p99 with the flight log and ground-station link ≤ 1.10× without, {name} (median of {} paired rounds): {m:.2}× (rounds {}) — {}",
+            rounds.len(),
+            range(&v),
+            pass(m <= 1.10)
+        );
+    }
+    let cpu: Vec<f64> = rounds
+        .iter()
+        .filter_map(|r| r.with_readers.readers_cpu_pct)
+        .collect();
+    let _ = writeln!(
+        s,
+        "- the logger's and telemetry's CPU: {:.1} % of a core (median of the rounds)",
+        median(cpu)
+    );
 }
 
 #[cfg(test)]

@@ -78,6 +78,7 @@ pub fn report(
     per_hop_vs_relay(&mut s, &runs);
     missed_deadlines(&mut s, &runs);
     paired::section(&mut s, paired);
+    paired::readers_section(&mut s, paired);
     targets(&mut s, &runs, &floor.latency);
     wait_strategies(&mut s, results);
     the_link(&mut s);

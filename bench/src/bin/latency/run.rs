@@ -47,6 +47,8 @@ pub struct RunResult {
     /// the late sample was ([`Gaps`]).
     pub gaps: Gaps,
     pub cpu_pct: f64,
+    /// The logger's and telemetry's CPU, % of a core (with `readers` only).
+    pub readers_cpu_pct: Option<f64>,
     pub switches_per_s: f64,
     pub floor: Floor,
     /// The stall detector on the pipeline's core (pinned real-time runs).
@@ -250,6 +252,9 @@ impl Pipeline {
                     Some(TopicSubscriber::open_polled(&n, instance, 512).expect("sub"));
                 node = Some(Box::new(n));
                 spawn_processes(setup, &mut children);
+                if v.readers {
+                    spawn_readers(setup, &mut children);
+                }
             }
             // Consumers first: each stage's input is up before its producer.
             Transport::Uds | Transport::BareRelay => {
@@ -260,8 +265,22 @@ impl Pipeline {
         (Pipeline { children, node }, collector)
     }
 
+    /// The pipeline's processes (the readers are counted apart).
     fn pids(&self) -> Vec<u32> {
-        self.children.0.iter().map(|(_, c)| c.id()).collect()
+        self.pids_where(|name| !READERS.contains(&name))
+    }
+
+    fn reader_pids(&self) -> Vec<u32> {
+        self.pids_where(|name| READERS.contains(&name))
+    }
+
+    fn pids_where(&self, keep: impl Fn(&str) -> bool) -> Vec<u32> {
+        self.children
+            .0
+            .iter()
+            .filter(|(n, _)| keep(n))
+            .map(|(_, c)| c.id())
+            .collect()
     }
 
     /// Stops the processes, then removes what they leave in shared memory.
@@ -281,6 +300,25 @@ fn spawn_processes(setup: &Setup, children: &mut Children) {
             .arg(&setup.cfg_path)
             .arg("--status-file")
             .arg(setup.work.join(format!("{role}.status.json")));
+        spawn(&mut cmd, role, children);
+    }
+}
+
+/// The readers `quadctl launch` starts beside the pipeline.
+const READERS: [&str; 2] = ["logger", "telemetry"];
+
+/// The flight log and the ground-station link, with the configuration's
+/// placement and priority (`[processes.logger]`, `[processes.telemetry]`).
+fn spawn_readers(setup: &Setup, children: &mut Children) {
+    for role in READERS {
+        let mut cmd = Command::new(quadctl());
+        cmd.args(["process", role, "--config"])
+            .arg(&setup.cfg_path)
+            .arg("--status-file")
+            .arg(setup.work.join(format!("{role}.status.json")));
+        if role == "logger" {
+            cmd.arg("--output").arg(setup.work.join("flight.ulg"));
+        }
         spawn(&mut cmd, role, children);
     }
 }
@@ -378,6 +416,8 @@ struct Window {
     wall: f64,
     before: Vec<Option<ProcSample>>,
     after: Vec<Option<ProcSample>>,
+    readers_before: Vec<Option<ProcSample>>,
+    readers_after: Vec<Option<ProcSample>>,
     floor: Floor,
     core_floor: Option<Floor>,
     estimator_missed: Option<u64>,
@@ -406,7 +446,12 @@ fn measure(
     samples.attitudes.clear();
     let missed0 = read_estimator_missed(&setup.estimator_status());
     let pids = pipeline.pids();
-    let before: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
+    let reader_pids = pipeline.reader_pids();
+    let read = |pids: &[u32]| -> Vec<Option<ProcSample>> {
+        pids.iter().map(|p| ProcSample::read(*p)).collect()
+    };
+    let before = read(&pids);
+    let readers_before = read(&reader_pids);
     // Both detectors sample every 0.5 ms (every stall that can cost a 1 kHz
     // deadline is seen, `floor::SAMPLE_NS`), a quarter of the IMU period off
     // its grid, where the source and the pipeline are idle: they neither
@@ -434,7 +479,8 @@ fn measure(
         collector.drain(&mut samples);
     }
     let wall = (monotonic_ns() - t0) as f64 / 1e9;
-    let after: Vec<Option<ProcSample>> = pids.iter().map(|p| ProcSample::read(*p)).collect();
+    let after = read(&pids);
+    let readers_after = read(&reader_pids);
     let floor = detector.stop();
     let core_floor = core_detector.map(StallDetector::stop);
     std::thread::sleep(Duration::from_millis(50));
@@ -446,6 +492,8 @@ fn measure(
         wall,
         before,
         after,
+        readers_before,
+        readers_after,
         floor,
         core_floor,
         estimator_missed: match (missed0, missed1) {
@@ -662,6 +710,8 @@ fn collect(v: Variant, mut w: Window, src_res: SourceResult, watchdog: Watchdog)
         estimator_missed: w.estimator_missed,
         gaps: l.gaps,
         cpu_pct: 100.0 * cpu / w.wall,
+        readers_cpu_pct: (!w.readers_before.is_empty())
+            .then(|| 100.0 * cpu_and_switches(&w.readers_before, &w.readers_after).0 / w.wall),
         switches_per_s: switches / w.wall,
         floor: w.floor,
         core_floor: w.core_floor,

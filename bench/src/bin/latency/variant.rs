@@ -87,6 +87,9 @@ pub struct Variant {
     /// Extra config overrides defining a variant of the pipeline (e.g. (b)).
     pub tweak: &'static [&'static str],
     pub name: &'static str,
+    /// (a) with the flight log and the ground-station link beside it (the
+    /// logger and telemetry processes, as `quadctl launch` starts them).
+    pub readers: bool,
 }
 
 impl Variant {
@@ -113,13 +116,18 @@ impl Variant {
                 format!("-{name}")
             },
             if self.realtime { "-rt" } else { "-os" },
-            if self.hog { "-hog" } else { "-idle" }
-        )
+            if self.hog { "-hog" } else { "-idle" },
+        ) + if self.readers { "-readers" } else { "" }
     }
     pub fn label(&self) -> String {
         format!(
-            "{}{}, {}, {}",
+            "{}{}{}, {}, {}",
             self.transport.label(),
+            if self.readers {
+                " + flight log + ground-station link"
+            } else {
+                ""
+            },
             if self.name.is_empty() {
                 String::new()
             } else {
@@ -142,6 +150,7 @@ impl Variant {
             hog: false,
             tweak: &[],
             name: "long",
+            readers: false,
         }
     }
 }
@@ -171,6 +180,7 @@ pub fn matrix(quick: bool) -> Vec<Variant> {
                     hog,
                     tweak: &[],
                     name: "",
+                    readers: false,
                 });
             }
         }
@@ -195,6 +205,7 @@ pub fn matrix(quick: bool) -> Vec<Variant> {
             hog: false,
             tweak,
             name,
+            readers: false,
         });
     }
     variants

@@ -14,10 +14,10 @@ use crate::runtime::{self, monotonic_ns};
 
 /// Starts the pipeline set and keeps it running until SIGINT/SIGTERM.
 pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
-    let (run_dir, mut sup) = start(args, config)?;
-    // a restarted estimator resumes from the last estimate (one more reader)
     let (node, _) = runtime::node::create(&format!("launch-{}", std::process::id()))
         .map_err(CliError::runtime)?;
+    let (run_dir, mut sup) = start(args, config, &node)?;
+    // a restarted estimator resumes from the last estimate (one more reader)
     let mut warm = WarmStartTracker::open(&node, &config.instance())?;
     let started = monotonic_ns();
     let interval_ns = (args.status_interval_s * 1e9) as u64;
@@ -93,7 +93,11 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
 /// Writes the effective configuration into the run folder and spawns the
 /// four pipeline processes, then the enabled readers, under a new
 /// supervisor.
-fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), CliError> {
+fn start(
+    args: &LaunchArgs,
+    config: &Config,
+    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+) -> Result<(PathBuf, Supervisor), CliError> {
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(format!("launch-{}", crate::runtime::run_stamp()))
     });
@@ -110,13 +114,15 @@ fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), Cl
     .map_err(CliError::runtime)?;
 
     let mut sup = Supervisor::new().map_err(CliError::runtime)?;
-    // The pipeline, then the flight log and the ground-station link as
-    // `quadctl fly` starts them: normal priority off the pipeline's core
-    // ([processes.logger], [processes.telemetry]), restarted with the same
-    // backoff.
+    // The flight log and the ground-station link as `quadctl fly` starts
+    // them (normal priority off the pipeline's core, [processes.logger],
+    // [processes.telemetry], restarted with the same backoff), then the
+    // stages from the actuator up, and ingest (the data) last, once every
+    // reader and stage is subscribed: the log then holds every sample the
+    // stages saw, and its replay reproduces the flight bit for bit.
     let readers = crate::process::launch::readers(&effective, &run_dir);
-    let set = Role::PIPELINE.iter().map(|r| (*r, vec![])).chain(readers);
-    for (role, extra) in set {
+    let n_readers = readers.len();
+    let spawn = |sup: &mut Supervisor, role: Role, extra: Vec<String>| {
         let mut args = vec![
             "--config".to_string(),
             cfg_path.display().to_string(),
@@ -131,8 +137,22 @@ fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), Cl
             restart: true,
             program: None,
         })
-        .map_err(CliError::runtime)?;
+        .map(drop)
+        .map_err(CliError::runtime)
+    };
+    for (role, extra) in readers {
+        spawn(&mut sup, role, extra)?;
     }
+    for role in Role::PIPELINE.iter().rev().filter(|r| **r != Role::Ingest) {
+        spawn(&mut sup, *role, vec![])?;
+    }
+    if !wait_for_subscribers(node, &effective.instance(), n_readers, &mut sup) {
+        println!(
+            "warning: the stages and readers were not all subscribed after {} s; starting ingest anyway (the log may miss the first samples)",
+            WIRING_TIMEOUT.as_secs()
+        );
+    }
+    spawn(&mut sup, Role::Ingest, vec![])?;
     println!(
         "launched instance {:?} on {} ({:?}); logs and status in {}",
         effective.pipeline.instance,
@@ -141,6 +161,38 @@ fn start(args: &LaunchArgs, config: &Config) -> Result<(PathBuf, Supervisor), Cl
         run_dir.display()
     );
     Ok((run_dir, sup))
+}
+
+/// How long the launcher waits for the stages and readers to subscribe
+/// before it starts ingest anyway (the vehicle flies without a full log).
+const WIRING_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Waits until the IMU, attitude and control topics each have their stage
+/// (estimator, controller, actuator: each opens its input last, so its
+/// input means the whole stage is up) and `readers` more subscribers;
+/// false after [`WIRING_TIMEOUT`].
+fn wait_for_subscribers(
+    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    instance: &str,
+    readers: usize,
+    sup: &mut Supervisor,
+) -> bool {
+    use ipc_types::{connections, AttitudeSample, ControlSample, ImuSample};
+    let until = monotonic_ns() + WIRING_TIMEOUT.as_nanos() as u64;
+    let enough = |r: Result<(usize, usize), ipc_types::TopicError>| {
+        r.is_ok_and(|(_, subscribers)| subscribers > readers)
+    };
+    while monotonic_ns() < until && !runtime::signals::stop_requested() {
+        if enough(connections::<ImuSample>(node, instance))
+            && enough(connections::<AttitudeSample>(node, instance))
+            && enough(connections::<ControlSample>(node, instance))
+        {
+            return true;
+        }
+        sup.poll();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    false
 }
 
 /// How often the console looks for new pilot notices (the stages write

@@ -2,7 +2,7 @@
 //! link, samples out on the topics, log lines, the clock.
 
 use iceoryx2::prelude::{ipc, Node};
-use ipc_types::{ImuSample, RcSample, ReadbackSample, TopicPublisher};
+use ipc_types::{AutopilotSample, ImuSample, RcSample, ReadbackSample, TopicPublisher};
 use mavlink::dialects::common::MavMessage;
 
 use crate::config::Config;
@@ -18,16 +18,19 @@ pub struct Outputs {
     pub imu: TopicPublisher<ImuSample>,
     pub rc: TopicPublisher<RcSample>,
     pub readback: TopicPublisher<ReadbackSample>,
+    pub autopilot: TopicPublisher<AutopilotSample>,
 }
 
 impl Outputs {
-    /// The IMU topic wakes the estimator; RC and the read-back are polled.
+    /// The IMU topic wakes the estimator; RC, the read-back and the
+    /// autopilot's state are polled.
     pub fn open(config: &Config, node: &Node<ipc::Service>) -> Result<Self, CliError> {
         let (instance, wake) = (config.instance(), config.pipeline.wake.into());
         Ok(Self {
             imu: TopicPublisher::open_with(node, &instance, wake).map_err(CliError::runtime)?,
             rc: TopicPublisher::open(node, &instance).map_err(CliError::runtime)?,
             readback: TopicPublisher::open(node, &instance).map_err(CliError::runtime)?,
+            autopilot: TopicPublisher::open(node, &instance).map_err(CliError::runtime)?,
         })
     }
 }
@@ -61,13 +64,17 @@ impl IngestPorts for Ports<'_> {
         self.out.imu.publish(s).is_ok()
     }
     // Silent: nobody waits on RC (the controller reads it when the attitude
-    // wakes it) or the read-back (the actuator polls it), and an unread
+    // wakes it), the read-back (the actuator polls it) or the autopilot's
+    // state (the logger polls it), and an unread
     // notification costs each of its readers a drain.
     fn rc(&mut self, s: &RcSample) -> bool {
         self.out.rc.publish_silent(s).is_ok()
     }
     fn readback(&mut self, s: &ReadbackSample) -> bool {
         self.out.readback.publish_silent(s).is_ok()
+    }
+    fn autopilot(&mut self, s: &AutopilotSample) -> bool {
+        self.out.autopilot.publish_silent(s).is_ok()
     }
     fn log(&mut self, role: &str, text: &str) {
         log(role, text);

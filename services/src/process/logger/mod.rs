@@ -2,7 +2,7 @@
 //! ([`crate::report::ulog`]), off the hot path.
 //!
 //! The topics (IMU, RC, attitude, control, actuator, truth when a simulator
-//! publishes it, parameters) are polled at `logger.poll_hz` — shared-memory
+//! publishes it, parameters, the autopilot's state) are polled at `logger.poll_hz` — shared-memory
 //! reads, never a wait on a publisher's event, so the 1 kHz loop pays
 //! nothing for this reader — and encoded into chunks that a writer thread
 //! appends to the file. A slow or full disk never blocks the polling: a
@@ -21,8 +21,8 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use ipc_types::{
-    ActuatorSample, AttitudeSample, ControlSample, ImuSample, ParamSample, RcSample,
-    TopicSubscriber, TruthSample, QUEUE_DEEPEST,
+    ActuatorSample, AttitudeSample, AutopilotSample, ControlSample, ImuSample, ParamSample,
+    RcSample, TopicSubscriber, TruthSample, QUEUE_DEEPEST,
 };
 use serde::Serialize;
 
@@ -55,6 +55,7 @@ pub struct TopicCounts {
     pub actuator: u64,
     pub truth: u64,
     pub params: u64,
+    pub autopilot: u64,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -140,6 +141,7 @@ struct Inputs {
     act_sub: TopicSubscriber<ActuatorSample>,
     truth_sub: TopicSubscriber<TruthSample>,
     params_sub: TopicSubscriber<ParamSample>,
+    autopilot_sub: TopicSubscriber<AutopilotSample>,
     imu: Vec<ImuSample>,
     rc: Vec<RcSample>,
     att: Vec<AttitudeSample>,
@@ -147,6 +149,7 @@ struct Inputs {
     act: Vec<ActuatorSample>,
     truth: Vec<TruthSample>,
     prm: Vec<ParamSample>,
+    autopilot: Vec<AutopilotSample>,
 }
 
 impl Inputs {
@@ -160,6 +163,7 @@ impl Inputs {
         let act_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
         let truth_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
         let params_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
+        let autopilot_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
         // Last: the launcher takes a second IMU subscriber as "the logger is wired".
         let imu_sub = TopicSubscriber::open_polled(node, instance, QUEUE_DEEPEST)?;
         Ok(Self {
@@ -170,6 +174,7 @@ impl Inputs {
             act_sub,
             truth_sub,
             params_sub,
+            autopilot_sub,
             imu: vec![],
             rc: vec![],
             att: vec![],
@@ -177,6 +182,7 @@ impl Inputs {
             act: vec![],
             truth: vec![],
             prm: vec![],
+            autopilot: vec![],
         })
     }
 
@@ -191,6 +197,7 @@ impl Inputs {
         drain(&self.act_sub, &mut self.act, &mut errors);
         drain(&self.truth_sub, &mut self.truth, &mut errors);
         drain(&self.params_sub, &mut self.prm, &mut errors);
+        drain(&self.autopilot_sub, &mut self.autopilot, &mut errors);
         errors
     }
 
@@ -235,6 +242,8 @@ struct Logger {
     pending: Vec<FlightEvent>,
     /// The definitions are written (the first timestamped sample came).
     started: bool,
+    /// The log's start time, µs (the first sample's).
+    started_us: u64,
     now_us: u64,
     last_imu_seq: Option<u64>,
     last_params: Option<ParamSample>,
@@ -267,6 +276,7 @@ impl Logger {
             events: FlightEvents::default(),
             pending: vec![],
             started: false,
+            started_us: 0,
             now_us: 0,
             last_imu_seq: None,
             last_params: None,
@@ -293,6 +303,7 @@ impl Logger {
         if any && !self.started {
             let start_us = if lo <= hi { lo } else { self.now_us };
             self.rows.definitions(start_us, &self.config, self.ver_hw);
+            self.started_us = start_us;
             self.outlet.send(&mut self.rows, true, true);
             self.started = true;
         }
@@ -360,6 +371,15 @@ impl Logger {
             self.rows.params(self.now_us, &p);
             self.param_changes(&p);
             self.last_params = Some(p);
+        }
+        // Before the first IMU sample its time is 0: the log's start then.
+        for s in inputs.autopilot.drain(..) {
+            self.status.rows.autopilot += 1;
+            let t = s.sensor_time_us.max(self.started_us);
+            self.rows.autopilot(&AutopilotSample {
+                sensor_time_us: t,
+                ..s
+            });
         }
         for ev in self.pending.drain(..) {
             self.status.events += 1;
@@ -467,7 +487,35 @@ mod tests {
         });
         r.truth(&TruthSample::default());
         r.params(1000, &crate::params::to_sample(&c, 0, 0));
+        let mut said = AutopilotSample {
+            event: ipc_types::autopilot_events::STATUSTEXT
+                | ipc_types::autopilot_events::COMMAND_ACK,
+            sensor_time_us: 1000,
+            armed: 1,
+            severity: 2,
+            command: 400,
+            command_result: 4,
+            ..AutopilotSample::default()
+        };
+        said.text[..13].copy_from_slice(b"PreArm: Gyros");
+        r.autopilot(&said);
         let log = parse(r.enc.bytes()).unwrap();
+        assert!(
+            log.messages
+                .contains(&(b'2', 1000, "autopilot: PreArm: Gyros".into())),
+            "{:?}",
+            log.messages
+        );
+        assert!(
+            log.messages.iter().any(|m| m.0 == b'4'
+                && m.2 == "autopilot refused MAV_CMD_COMPONENT_ARM_DISARM: MAV_RESULT_FAILED"),
+            "{:?}",
+            log.messages
+        );
+        assert_eq!(
+            log.topic("autopilot").unwrap().column("armed").unwrap(),
+            &[1.0]
+        );
         for (_, f) in formats(true) {
             assert!(
                 log.topic(&f.name).is_some_and(|t| t.len() == 1),

@@ -1,10 +1,10 @@
 //! What the log holds: the message ids, the ULog formats of every logged
-//! topic (ours and, optionally, PX4's names) and the encoder that turns
-//! samples into their rows.
+//! topic (ours, the autopilot's state as ingest sees it, and optionally
+//! PX4's names) and the encoder that turns samples into their rows.
 
 use ipc_types::{
-    control_flags, hop, ActuatorSample, AttitudeSample, ControlSample, ImuSample, ParamSample,
-    RcSample, TruthSample,
+    autopilot_events, control_flags, hop, ActuatorSample, AttitudeSample, AutopilotSample,
+    ControlSample, ImuSample, ParamSample, RcSample, TruthSample, AUTOPILOT_TEXT_LEN,
 };
 
 use crate::config::Config;
@@ -26,6 +26,7 @@ pub mod ids {
     pub const ACTUATOR_OUTPUTS: u16 = 9;
     pub const VEHICLE_ANGULAR_VELOCITY: u16 = 10;
     pub const VEHICLE_STATUS: u16 = 11;
+    pub const AUTOPILOT: u16 = 12;
 }
 
 /// The formats, with their ids. Ours carry every field of the sample
@@ -33,6 +34,7 @@ pub mod ids {
 /// field names) that Flight Review and PlotJuggler's PX4 layouts know.
 pub fn formats(px4: bool) -> Vec<(u16, Format)> {
     let mut f = stack_formats();
+    f.push(autopilot_format());
     if px4 {
         f.extend(px4_formats());
     }
@@ -173,6 +175,31 @@ fn stack_formats() -> Vec<(u16, Format)> {
             ),
         ),
     ]
+}
+
+/// The autopilot's state as ingest saw it ([`AutopilotSample`]).
+fn autopilot_format() -> (u16, Format) {
+    (
+        ids::AUTOPILOT,
+        Format::new(
+            "autopilot",
+            &[
+                (T::U64, 0, "seq"),
+                (T::U64, 0, "rx_ns"),
+                (T::U32, 0, "event"),
+                (T::U32, 0, "autopilot"),
+                (T::U32, 0, "vehicle_type"),
+                (T::U32, 0, "base_mode"),
+                (T::U32, 0, "custom_mode"),
+                (T::U32, 0, "system_status"),
+                (T::U32, 0, "armed"),
+                (T::U32, 0, "command"),
+                (T::U32, 0, "command_result"),
+                (T::U32, 0, "severity"),
+                (T::Char, AUTOPILOT_TEXT_LEN, "text"),
+            ],
+        ),
+    )
 }
 
 /// PX4-named topics (floats, PX4's field names) for Flight Review and
@@ -466,6 +493,46 @@ impl RowEncoder {
                 p.observer_mag_cutoff_hz,
             ]);
         e.end_row();
+    }
+
+    /// The autopilot's state; its STATUSTEXT also as a ULog message at its
+    /// own severity (MAV_SEVERITY and ULog's levels are both syslog's), and
+    /// a command it did not accept as a warning.
+    pub fn autopilot(&mut self, s: &AutopilotSample) {
+        let t = s.sensor_time_us;
+        let e = &mut self.enc;
+        e.begin_row(ids::AUTOPILOT);
+        e.u64(t).u64(s.seq).u64(s.rx_ns).u32(s.event);
+        for v in [
+            s.autopilot,
+            s.vehicle_type,
+            s.base_mode,
+            s.custom_mode,
+            s.system_status,
+            s.armed,
+            s.command,
+            s.command_result,
+            s.severity,
+        ] {
+            e.u32(v);
+        }
+        for b in s.text {
+            e.u8(b);
+        }
+        e.end_row();
+        if s.event & autopilot_events::STATUSTEXT != 0 {
+            let level = b'0' + s.severity.min(7) as u8;
+            e.logging(level, t, &format!("autopilot: {}", s.text_str()));
+        }
+        // MAV_RESULT_ACCEPTED = 0, MAV_RESULT_IN_PROGRESS = 5
+        if s.event & autopilot_events::COMMAND_ACK != 0 && !matches!(s.command_result, 0 | 5) {
+            let text = format!(
+                "autopilot refused {}: {}",
+                crate::link::messages::command_name(s.command),
+                crate::link::messages::result_name(s.command_result)
+            );
+            e.logging(b'4', t, &text);
+        }
     }
 
     pub fn event(&mut self, ev: &FlightEvent) {
