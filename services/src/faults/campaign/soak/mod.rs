@@ -91,7 +91,10 @@ impl UlogCheck {
                 .all(|(k, n)| c.rows.get(k).copied().unwrap_or(0) == *n)
             && c.truncated_bytes == 0
             && self.pyulog_error.is_none()
-            && self.pyulog_rows.as_ref().is_none_or(|p| *p == c.rows)
+            && self
+                .pyulog_rows
+                .as_ref()
+                .is_none_or(|p| *p == with_rows(&c.rows))
             && self
                 .killed
                 .iter()
@@ -166,7 +169,7 @@ impl SoakReport {
                     u.bytes_lost,
                     match (&u.pyulog_rows, &u.pyulog_error) {
                         (_, Some(e)) => format!("FAILED: {e}"),
-                        (Some(p), _) if *p == c.rows => format!("the same {} rows", p.values().sum::<u64>()),
+                        (Some(p), _) if *p == with_rows(&c.rows) => format!("the same {} rows", p.values().sum::<u64>()),
                         (Some(p), _) => format!("DIFFERENT: {p:?}"),
                         _ => "not run (--pyulog PYTHON)".into(),
                     }
@@ -362,6 +365,16 @@ fn check_ulog(dir: &std::path::Path, pyulog: Option<&std::path::Path>) -> UlogCh
         bytes_lost: status["bytes_lost"].as_u64().unwrap_or(0),
         killed,
     }
+}
+
+/// The topics that have rows: pyulog lists no topic without data (the
+/// autopilot's state is often empty in a replacement logger's file: its
+/// history sample comes with the next change).
+fn with_rows(rows: &BTreeMap<String, u64>) -> BTreeMap<String, u64> {
+    rows.iter()
+        .filter(|(_, n)| **n > 0)
+        .map(|(k, n)| (k.clone(), *n))
+        .collect()
 }
 
 fn killed_log(path: &std::path::Path, pyulog: Option<&std::path::Path>) -> KilledLog {
