@@ -453,8 +453,7 @@ pub fn replay(rec: &Recording, config: &Config, recorded_params: bool) -> Result
         }
         let mut c = ctl.process(&a, a.trace.rx_ns);
         if gated.contains(&a.trace.imu_seq) {
-            c.flags |= control_flags::INPUT_INVALID | control_flags::RESUME_PENDING;
-            c.torque_nm = [0.0; 3];
+            crate::stages::controller::ResumeGate::hold(&mut c);
         }
         out.control.push(c);
         out.attitude.push(Some(a));

@@ -29,37 +29,19 @@ impl AutopilotState {
     /// A HEARTBEAT: a sample when its type, mode, state or armed flag
     /// changed (or it is the first since the link opened).
     pub fn heartbeat(&mut self, hb: &HEARTBEAT_DATA, at: Stamp) -> Option<AutopilotSample> {
-        let armed = crate::link::messages::heartbeat_armed(hb) as u32;
-        let l = &self.last;
-        let fields = (
-            hb.autopilot as u32,
-            hb.mavtype as u32,
-            hb.base_mode.bits() as u32,
-            hb.custom_mode,
-            hb.system_status as u32,
-            armed,
-        );
-        let before = (
-            l.autopilot,
-            l.vehicle_type,
-            l.base_mode,
-            l.custom_mode,
-            l.system_status,
-            l.armed,
-        );
-        if self.seen && fields == before {
+        let mut next = self.last;
+        next.autopilot = hb.autopilot as u32;
+        next.vehicle_type = hb.mavtype as u32;
+        next.base_mode = hb.base_mode.bits() as u32;
+        next.custom_mode = hb.custom_mode;
+        next.system_status = hb.system_status as u32;
+        next.armed = crate::link::messages::heartbeat_armed(hb) as u32;
+        // Only the HEARTBEAT's fields differ between the two.
+        if self.seen && next == self.last {
             return None;
         }
         self.seen = true;
-        let l = &mut self.last;
-        (
-            l.autopilot,
-            l.vehicle_type,
-            l.base_mode,
-            l.custom_mode,
-            l.system_status,
-            l.armed,
-        ) = fields;
+        self.last = next;
         Some(self.sample(autopilot_events::HEARTBEAT, at))
     }
 

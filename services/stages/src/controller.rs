@@ -469,9 +469,15 @@ impl ResumeGate {
     /// The command as the gate lets it out.
     pub fn apply(&self, out: &mut ControlSample) {
         if self.pending {
-            out.flags |= control_flags::INPUT_INVALID | control_flags::RESUME_PENDING;
-            out.torque_nm = [0.0; 3];
+            Self::hold(out);
         }
+    }
+
+    /// A command the gate holds: zero torque, marked invalid and
+    /// `RESUME_PENDING` (the replay of a log holds the same commands).
+    pub fn hold(out: &mut ControlSample) {
+        out.flags |= control_flags::INPUT_INVALID | control_flags::RESUME_PENDING;
+        out.torque_nm = [0.0; 3];
     }
 }
 

@@ -90,9 +90,9 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
     Ok(())
 }
 
-/// Writes the effective configuration into the run folder and spawns the
-/// four pipeline processes, then the enabled readers, under a new
-/// supervisor.
+/// Writes the effective configuration into the run folder and spawns, under
+/// a new supervisor, the enabled readers, the stages from the actuator up
+/// and, once they are all subscribed, ingest.
 fn start(
     args: &LaunchArgs,
     config: &Config,

@@ -65,8 +65,8 @@ impl IngestPorts for Ports<'_> {
     }
     // Silent: nobody waits on RC (the controller reads it when the attitude
     // wakes it), the read-back (the actuator polls it) or the autopilot's
-    // state (the logger polls it), and an unread
-    // notification costs each of its readers a drain.
+    // state (the logger polls it), and an unread notification costs each of
+    // its readers a drain.
     fn rc(&mut self, s: &RcSample) -> bool {
         self.out.rc.publish_silent(s).is_ok()
     }

@@ -2,9 +2,9 @@
 //! ([`crate::report::ulog`]), off the hot path.
 //!
 //! The topics (IMU, RC, attitude, control, actuator, truth when a simulator
-//! publishes it, parameters, the autopilot's state) are polled at `logger.poll_hz` — shared-memory
-//! reads, never a wait on a publisher's event, so the 1 kHz loop pays
-//! nothing for this reader — and encoded into chunks that a writer thread
+//! publishes it, parameters, the autopilot's state) are polled at
+//! `logger.poll_hz` — shared-memory reads, never a wait on a publisher's
+//! event, so the 1 kHz loop pays nothing for this reader — and encoded into chunks that a writer thread
 //! appends to the file. A slow or full disk never blocks the polling: a
 //! chunk that does not fit the writer's queue, or that the disk refuses, is
 //! dropped, counted (`bytes_lost` in the status file, which the telemetry

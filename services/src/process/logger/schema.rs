@@ -524,8 +524,14 @@ impl RowEncoder {
             let level = b'0' + s.severity.min(7) as u8;
             e.logging(level, t, &format!("autopilot: {}", s.text_str()));
         }
-        // MAV_RESULT_ACCEPTED = 0, MAV_RESULT_IN_PROGRESS = 5
-        if s.event & autopilot_events::COMMAND_ACK != 0 && !matches!(s.command_result, 0 | 5) {
+        use mavlink::dialects::common::MavResult;
+        let taken = [
+            MavResult::MAV_RESULT_ACCEPTED,
+            MavResult::MAV_RESULT_IN_PROGRESS,
+        ];
+        if s.event & autopilot_events::COMMAND_ACK != 0
+            && !taken.iter().any(|r| *r as u32 == s.command_result)
+        {
             let text = format!(
                 "autopilot refused {}: {}",
                 crate::link::messages::command_name(s.command),
