@@ -138,8 +138,16 @@ pub trait AutopilotUnderTest {
     fn in_baseline_mode(&self, custom_mode: u32) -> bool;
     /// Whether a HEARTBEAT's custom_mode is the companion's mode (PX4 OFFBOARD).
     fn in_companion_mode(&self, custom_mode: u32) -> bool;
-    /// The arm command from the ground station.
-    fn arm_command(&self, arm: bool) -> MavMessage;
+    /// The arm command from the ground station (both autopilots: system 1,
+    /// component 1).
+    fn arm_command(&self, arm: bool) -> MavMessage {
+        services::link::messages::command_long(
+            mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            1,
+            1,
+        )
+    }
     /// The baseline's sticks: roll and pitch in degrees (FRD: pitch up
     /// positive), thrust as a fraction of the weight.
     fn baseline_sticks(

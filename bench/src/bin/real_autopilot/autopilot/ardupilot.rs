@@ -7,7 +7,6 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
-use mavlink::dialects::common::MavCmd;
 use services::config::Config;
 use services::link::messages::{self, MavMessage};
 
@@ -325,16 +324,6 @@ impl AutopilotUnderTest for ArdupilotSitl {
     fn in_companion_mode(&self, custom_mode: u32) -> bool {
         // the passthrough flies in any mode; the harness keeps STABILIZE
         custom_mode == STABILIZE
-    }
-
-    fn arm_command(&self, arm: bool) -> MavMessage {
-        let p1 = if arm { 1.0 } else { 0.0 };
-        messages::command_long(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [p1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            1,
-            1,
-        )
     }
 
     fn baseline_sticks(

@@ -4,7 +4,7 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
-use mavlink::dialects::common::{MavCmd, MANUAL_CONTROL_DATA};
+use mavlink::dialects::common::MANUAL_CONTROL_DATA;
 use services::config::Config;
 use services::link::messages::{self, px4_mode, MavMessage};
 
@@ -148,16 +148,6 @@ impl AutopilotUnderTest for Px4Sitl {
 
     fn in_companion_mode(&self, custom_mode: u32) -> bool {
         px4_mode::main_mode(custom_mode) == px4_mode::OFFBOARD
-    }
-
-    fn arm_command(&self, arm: bool) -> MavMessage {
-        let p1 = if arm { 1.0 } else { 0.0 };
-        messages::command_long(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [p1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            1,
-            1,
-        )
     }
 
     fn baseline_sticks(
