@@ -18,8 +18,8 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{instance, only_run, quadctl, run_quadctl, scratch, wait_file};
+use flight_settings::config::Config;
 use serde_json::Value;
-use services::config::Config;
 
 /// A process started in its own process group; the group (the process and
 /// whatever it spawned) gets SIGTERM, then SIGKILL, when the guard drops.
@@ -315,7 +315,7 @@ fn preflight_passes_and_negotiates_the_imu_rate_up_from_the_default() {
         &["autopilot.imu_default_rate_hz=50.0"],
     );
     // Root (or LimitRTPRIO) shows the real-time probe passing.
-    let prio = if services::runtime::rt::realtime_permitted(80) {
+    let prio = if flight_runtime::rt::realtime_permitted(80) {
         "80"
     } else {
         "0"
@@ -368,7 +368,7 @@ fn preflight_fails_without_device_heartbeat_cores_calibration_or_link() {
     assert_fails(&preflight(&dir, &cfg, &[]), "device", "No such file");
 
     // A device nobody answers on: a pseudo-terminal whose other side is silent.
-    let silent = services::link::pty::Pty::open().unwrap();
+    let silent = flight_link::pty::Pty::open().unwrap();
     let url = format!("serial:{}:921600", silent.path().display());
     let cfg = vehicle_config(&dir, name, &url, "");
     let start = Instant::now();
@@ -671,7 +671,7 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
     }
     assert!(!t.contains("restarted"), "no process crashed:\n{t}");
     // The flight log of the launch: every pipeline topic, read back whole.
-    let log = services::report::ulog::read(&run.join("flight.ulg")).expect("flight.ulg");
+    let log = flight_report::ulog::read(&run.join("flight.ulg")).expect("flight.ulg");
     for topic in ["imu", "attitude", "control", "actuator"] {
         let n = log.topic(topic).map_or(0, |v| v.len());
         assert!(n > 1000, "{topic}: {n} rows in the launch's flight log");
@@ -684,7 +684,7 @@ fn launch_supervises_the_pipeline_through_a_link_outage_and_an_unplug() {
 /// ATTITUDE at its configured 50 Hz (≥ 25 Hz counted here: a loaded host).
 fn ground_station_sees_the_companion(gcs: &std::net::UdpSocket) {
     use mavlink::dialects::common::{MavMessage, MavType};
-    let mut parser = services::link::frame::FrameParser::new();
+    let mut parser = flight_link::frame::FrameParser::new();
     let mut senders = std::collections::BTreeSet::new();
     let (mut heartbeats, mut attitudes) = (vec![], 0);
     let mut buf = [0u8; 2048];
@@ -800,7 +800,7 @@ fn a_ground_station_hears_the_arm_refusal_and_tunes_a_gain_in_flight() {
         console.contains("Arming needs the arm switch off, then on") && console.contains("ARMED"),
         "{console}"
     );
-    let log = services::report::ulog::read(&run.join("flight.ulg")).expect("flight.ulg");
+    let log = flight_report::ulog::read(&run.join("flight.ulg")).expect("flight.ulg");
     let new = v["new"].as_f64().unwrap();
     assert!(
         log.changed_params
@@ -945,8 +945,8 @@ fn both_output_backends_fly_against_the_sim() {
 
 #[test]
 fn ardupilot_takes_rc_override_only_from_sysid_mygcs() {
-    use services::link::frame::{FrameEncoder, FrameParser};
-    use services::link::{messages, Link};
+    use flight_link::frame::{FrameEncoder, FrameParser};
+    use flight_link::{messages, Link};
     let dir = scratch("dep-mygcs");
     let sim = Sim::start(
         &dir,
@@ -1242,7 +1242,7 @@ fn calibrate_rc_and_esc_record_table_5_1_from_the_sticks() {
     assert!(o.status.success(), "{}", text(&o));
     let c = Config::load(&cfg).unwrap();
     let r = &c.rc;
-    let got = |ch: &services::config::RcChannel| (ch.min_us, ch.trim_us, ch.max_us);
+    let got = |ch: &flight_settings::config::RcChannel| (ch.min_us, ch.trim_us, ch.max_us);
     assert_eq!(got(&r.pitch), (955, 1500, 2045), "{}", text(&o));
     assert_eq!(got(&r.roll), (968, 1513, 2062));
     assert_eq!(got(&r.throttle), (971, 971, 2062));

@@ -12,14 +12,14 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use common::{check, quadctl, scratch};
-use services::faults::{campaign, checks, crafted, Options, Report};
-use services::process::supervisor::Role;
+use flight_faults::{campaign, checks, crafted, Options, Report};
+use flight_processes::supervisor::Role;
 
 fn options(name: &str) -> Options {
     Options::ci(quadctl(), scratch(name))
 }
 
-fn row(r: &Report, fault: &str) -> services::faults::Row {
+fn row(r: &Report, fault: &str) -> flight_faults::Row {
     r.rows()
         .into_iter()
         .find(|x| x.fault == fault)
@@ -112,9 +112,8 @@ fn a_wait_on_a_deadline_already_due_returns_at_once() {
     // blocks until the next sample: the estimator's watchdog and the
     // actuator's failsafe wait on deadlines that can be due.
     use ipc_types::{ControlSample, TopicSubscriber};
-    let (node, _) =
-        services::runtime::node::create(&format!("it-zero-wait-{}", std::process::id()))
-            .expect("node");
+    let (node, _) = flight_runtime::node::create(&format!("it-zero-wait-{}", std::process::id()))
+        .expect("node");
     let inst = common::instance("zero-wait");
     let _bells = ipc_types::doorbell::BellsGuard::new(&inst);
     let sub = TopicSubscriber::<ControlSample>::open(&node, &inst).expect("subscriber");
@@ -157,7 +156,7 @@ fn a_wait_on_a_deadline_already_due_returns_at_once() {
 
 #[test]
 fn the_supervisor_backs_off_a_crash_loop_and_starts_over_after_a_healthy_run() {
-    use services::process::supervisor::{ChildSpec, EventKind, Supervisor};
+    use flight_processes::supervisor::{ChildSpec, EventKind, Supervisor};
     let dir = scratch("faults-backoff");
     let mut sup = Supervisor::new().expect("supervisor");
     let spec = |role, script: &str| ChildSpec {
@@ -179,7 +178,7 @@ fn the_supervisor_backs_off_a_crash_loop_and_starts_over_after_a_healthy_run() {
     let start = Instant::now();
     while start.elapsed() < Duration::from_millis(4000) {
         sup.poll();
-        polls.push(services::runtime::monotonic_ns());
+        polls.push(ipc_types::monotonic_ns());
         std::thread::sleep(Duration::from_millis(2));
     }
     sup.stop_all(Duration::from_millis(500));

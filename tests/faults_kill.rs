@@ -16,8 +16,8 @@ mod common;
 use std::sync::Mutex;
 
 use common::{check, python_or_skip, quadctl, scratch};
-use services::faults::stall::{StallDetector, DEFAULT_THRESHOLD_NS};
-use services::faults::{campaign, checks, Options, Report};
+use flight_faults::stall::{StallDetector, DEFAULT_THRESHOLD_NS};
+use flight_faults::{campaign, checks, Options, Report};
 
 static REAL_TIME: Mutex<()> = Mutex::new(());
 

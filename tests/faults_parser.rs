@@ -5,13 +5,13 @@
 //! valid bits and a strictly increasing time — every byte accounted for,
 //! and every frame left intact is still delivered whatever surrounds it.
 
+use flight_faults::campaign::bogus_imu;
+use flight_link::frame::{FrameEncoder, FrameParser};
+use flight_link::messages::{self, fields, ImuFields, MavMessage};
+use flight_settings::config::Config;
+use flight_stages::ingest::IngestStage;
 use proptest::prelude::*;
 use proptest::test_runner::{Config as PtConfig, RngAlgorithm, TestRng, TestRunner};
-use services::config::Config;
-use services::faults::campaign::bogus_imu;
-use services::link::frame::{FrameEncoder, FrameParser};
-use services::link::messages::{self, fields, ImuFields, MavMessage};
-use services::stages::ingest::IngestStage;
 
 /// One piece of the byte stream.
 #[derive(Debug, Clone)]

@@ -320,7 +320,7 @@ fn check_replay(run: &std::path::Path) {
     for f in ["replay.ulg", "replay.png"] {
         assert!(run.join("k1").join(f).is_file(), "{f} missing: {other}");
     }
-    let log = services::report::ulog::read(&run.join("k1/replay.ulg")).unwrap();
+    let log = flight_report::ulog::read(&run.join("k1/replay.ulg")).unwrap();
     assert_eq!(log.topic("attitude").unwrap().len() as u64, m);
 }
 

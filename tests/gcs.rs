@@ -15,14 +15,14 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::*;
+use flight_report::ulog;
+use flight_settings::config::Config;
 use ipc_types::*;
 use rand::{Rng, SeedableRng};
 use serde_json::Value;
-use services::config::Config;
-use services::report::ulog;
 
 fn node(tag: &str) -> iceoryx2::node::Node<iceoryx2::prelude::ipc::Service> {
-    services::runtime::node::create(&format!("gcs-test-{tag}-{}", std::process::id()))
+    flight_runtime::node::create(&format!("gcs-test-{tag}-{}", std::process::id()))
         .expect("node")
         .0
 }
@@ -114,7 +114,7 @@ fn stop(g: &mut Guard) -> std::process::ExitStatus {
 /// A vehicle at rest rolled by 10°: what the IMU of (4.9)/(4.10) reads.
 fn tilted_imu(seq: u64) -> ImuSample {
     let c = Config::default_config();
-    let q = services::math::Quat::from_euler(10f64.to_radians(), 0.0, 0.0);
+    let q = flight_core::math::Quat::from_euler(10f64.to_radians(), 0.0, 0.0);
     let g = nalgebra::Vector3::new(0.0, 0.0, c.vehicle.gravity_m_s2);
     let a = -q.rotate_inverse(&g);
     let m = q.rotate_inverse(&nalgebra::Vector3::from(c.observer.mag_ref));
@@ -124,7 +124,7 @@ fn tilted_imu(seq: u64) -> ImuSample {
         trace: Trace {
             imu_seq: seq,
             sensor_time_us: 1_000_000 + 1000 * seq,
-            rx_ns: services::runtime::monotonic_ns(),
+            rx_ns: ipc_types::monotonic_ns(),
             ..Trace::default()
         },
         gyro_rad_s: [0.0; 3],
@@ -366,7 +366,7 @@ fn published() -> Published {
         ctl: vec![],
         act: vec![],
         truth: vec![],
-        params: vec![services::params::to_sample(&c, 0, 1)],
+        params: vec![flight_settings::params::to_sample(&c, 0, 1)],
     };
     for k in 0..N {
         p.imu.push(ImuSample {
@@ -391,7 +391,7 @@ fn published() -> Published {
                 ..RcSample::default()
             });
         }
-        let q = services::math::Quat::from_euler(u(0.5), u(0.5), u(3.0));
+        let q = flight_core::math::Quat::from_euler(u(0.5), u(0.5), u(3.0));
         p.att.push(AttitudeSample {
             layout_version: LAYOUT_VERSION,
             status: attitude_status::VALID,
@@ -429,8 +429,9 @@ fn published() -> Published {
             ..TruthSample::default()
         });
     }
-    let tuned = services::params::set(&c, "ATT_PD_ALPHA", 9.0).unwrap();
-    p.params.push(services::params::to_sample(&tuned, 1, 2));
+    let tuned = flight_settings::params::set(&c, "ATT_PD_ALPHA", 9.0).unwrap();
+    p.params
+        .push(flight_settings::params::to_sample(&tuned, 1, 2));
     p
 }
 
@@ -758,7 +759,7 @@ fn fly_starts_the_logger_and_telemetry_and_its_log_plots() {
     let run = only_run(&dir);
 
     // the ground station got MAVLink from the flight
-    let mut parser = services::link::frame::FrameParser::new();
+    let mut parser = flight_link::frame::FrameParser::new();
     let mut kinds = std::collections::BTreeSet::new();
     let mut buf = [0u8; 2048];
     while let Ok(n) = gcs.recv(&mut buf) {

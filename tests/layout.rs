@@ -1,6 +1,6 @@
 //! The layout rules of the README's "What is where", checked on the source
-//! (issue 15): the modules of `services` depend on each other without a
-//! cycle, the thesis math (`flight_core`) keeps to its math dependencies, the
+//! (issues 15, 31): no two files of a crate depend on each other in a
+//! circle, no crate holds more than a quarter of the Rust lines, the thesis math (`flight_core`) keeps to its math dependencies, the
 //! stage processes stay the runner plus their stage, and no source file or
 //! function grows past the sizes the README allows.
 //!
@@ -35,20 +35,9 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
 
 /// The source folders of the workspace's crates (not tests, examples, fuzz).
 fn source_files() -> Vec<PathBuf> {
-    let r = repo();
     let mut files = vec![];
-    for dir in [
-        "ipc_types/src",
-        "services/core/src",
-        "services/link/src",
-        "services/sim/src",
-        "services/settings/src",
-        "services/runtime/src",
-        "services/stages/src",
-        "services/src",
-        "bench/src",
-    ] {
-        rust_files(&r.join(dir), &mut files);
+    for member in members() {
+        rust_files(&member.join("src"), &mut files);
     }
     files.retain(|p| {
         let name = p.file_name().unwrap().to_string_lossy();
@@ -270,7 +259,7 @@ fn no_source_file_or_function_is_over_the_readme_sizes() {
 
 #[test]
 fn each_stage_process_is_the_runner_plus_its_stage() {
-    let r = repo().join("services/src/process");
+    let r = repo().join("services/processes/src");
     for f in [
         "estimator.rs",
         "controller.rs",
@@ -290,93 +279,296 @@ fn each_stage_process_is_the_runner_plus_its_stage() {
     }
 }
 
-/// The top-level modules of `services/src` and the ones each names through
-/// `crate::` outside its tests.
-fn services_module_graph() -> BTreeMap<String, BTreeSet<String>> {
-    let root = repo().join("services/src");
-    let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-    let mut files = vec![];
-    rust_files(&root, &mut files);
-    for p in files {
-        let relp = p.strip_prefix(&root).unwrap();
-        let top = relp
-            .iter()
-            .next()
-            .unwrap()
-            .to_string_lossy()
-            .trim_end_matches(".rs")
-            .to_string();
-        if top == "bin" || top == "lib" {
-            continue;
+/// The workspace's member folders, from the root manifest.
+fn members() -> Vec<PathBuf> {
+    let text = std::fs::read_to_string(repo().join("Cargo.toml")).unwrap();
+    let manifest: toml::Table = text.parse().unwrap();
+    manifest["workspace"]["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| repo().join(m.as_str().unwrap()))
+        .collect()
+}
+
+/// One crate root (a library or a binary) and the folder its modules are in.
+struct CrateRoot {
+    file: PathBuf,
+    dir: PathBuf,
+}
+
+/// The crate roots of one member: `src/lib.rs`, `src/main.rs`,
+/// `src/bin/*.rs`, `src/bin/*/main.rs`.
+fn crate_roots(member: &Path) -> Vec<CrateRoot> {
+    let src = member.join("src");
+    let mut roots = vec![];
+    for f in ["lib.rs", "main.rs"] {
+        if src.join(f).exists() {
+            roots.push(CrateRoot {
+                file: src.join(f),
+                dir: src.clone(),
+            });
         }
-        let src = std::fs::read_to_string(&p).unwrap();
-        let code = code_only(&non_test_lines(&src).join("\n"));
-        let deps = graph.entry(top.clone()).or_default();
-        let mut rest = code.as_str();
-        while let Some(i) = rest.find("crate::") {
-            rest = &rest[i + "crate::".len()..];
-            let name: String = rest
-                .chars()
-                .take_while(|c| c.is_alphanumeric() || *c == '_')
-                .collect();
-            if !name.is_empty() && name != top {
-                deps.insert(name);
+    }
+    if let Ok(bins) = std::fs::read_dir(src.join("bin")) {
+        for e in bins.flatten() {
+            let p = e.path();
+            if p.is_dir() && p.join("main.rs").exists() {
+                roots.push(CrateRoot {
+                    file: p.join("main.rs"),
+                    dir: p,
+                });
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                roots.push(CrateRoot {
+                    file: p.clone(),
+                    dir: src.join("bin"),
+                });
             }
         }
     }
-    // keep only edges between the crate's own modules (not re-exported crates)
-    let own: BTreeSet<String> = graph.keys().cloned().collect();
-    for deps in graph.values_mut() {
-        deps.retain(|d| own.contains(d));
+    roots
+}
+
+/// A module path inside its crate (`[]` is the root).
+type ModPath = Vec<String>;
+
+/// The module files of one crate root (test files left out): path → file.
+fn module_files(root: &CrateRoot) -> BTreeMap<ModPath, PathBuf> {
+    let mut out = BTreeMap::new();
+    out.insert(vec![], root.file.clone());
+    fn walk(file: &Path, dir: &Path, at: &ModPath, out: &mut BTreeMap<ModPath, PathBuf>) {
+        let src = std::fs::read_to_string(file).unwrap();
+        let code = code_only(&non_test_lines(&src).join("\n"));
+        for line in code.lines() {
+            let l = line.trim();
+            let l = l
+                .strip_prefix("pub(crate) ")
+                .or_else(|| l.strip_prefix("pub "))
+                .unwrap_or(l);
+            let Some(name) = l.strip_prefix("mod ").and_then(|r| r.strip_suffix(';')) else {
+                continue;
+            };
+            let name = name.trim().to_string();
+            let (f, sub) = if dir.join(format!("{name}.rs")).exists() {
+                (dir.join(format!("{name}.rs")), dir.join(&name))
+            } else if dir.join(&name).join("mod.rs").exists() {
+                (dir.join(&name).join("mod.rs"), dir.join(&name))
+            } else {
+                continue;
+            };
+            if name == "tests" || name.ends_with("_tests") {
+                continue;
+            }
+            let mut p = at.clone();
+            p.push(name);
+            out.insert(p.clone(), f.clone());
+            walk(&f, &sub, &p, out);
+        }
+    }
+    let dir = root.dir.clone();
+    walk(&root.file, &dir, &vec![], &mut out);
+    out
+}
+
+/// The paths a piece of code names after `prefix` (`crate::`, `super::`,
+/// a child module's `name::`), with `{a, b::c}` groups spread out.
+fn named_paths(code: &str, prefix: &str) -> Vec<Vec<String>> {
+    fn ident(c: char) -> bool {
+        c.is_alphanumeric() || c == '_'
+    }
+    fn path_at(chars: &[char], mut i: usize, base: Vec<String>, out: &mut Vec<Vec<String>>) {
+        let mut p = base;
+        loop {
+            let start = i;
+            while i < chars.len() && ident(chars[i]) {
+                i += 1;
+            }
+            if i > start {
+                p.push(chars[start..i].iter().collect());
+            }
+            if chars.get(i) == Some(&':') && chars.get(i + 1) == Some(&':') {
+                i += 2;
+                if chars.get(i) == Some(&'{') {
+                    // a group: each comma-separated entry continues the path
+                    i += 1;
+                    let mut depth = 0;
+                    let mut entry_start = i;
+                    while i < chars.len() {
+                        match chars[i] {
+                            '{' => depth += 1,
+                            '}' if depth == 0 => break,
+                            '}' => depth -= 1,
+                            ',' if depth == 0 => {
+                                let e: String = chars[entry_start..i].iter().collect();
+                                path_at(&e.trim().chars().collect::<Vec<_>>(), 0, p.clone(), out);
+                                entry_start = i + 1;
+                            }
+                            _ => {}
+                        }
+                        i += 1;
+                    }
+                    let e: String = chars[entry_start..i.min(chars.len())].iter().collect();
+                    path_at(&e.trim().chars().collect::<Vec<_>>(), 0, p.clone(), out);
+                    return;
+                }
+                continue;
+            }
+            break;
+        }
+        out.push(p);
+    }
+    let chars: Vec<char> = code.chars().collect();
+    let pre: Vec<char> = prefix.chars().collect();
+    let mut out = vec![];
+    let mut i = 0;
+    while i + pre.len() <= chars.len() {
+        let before_ok = i == 0 || !(ident(chars[i - 1]) || chars[i - 1] == ':');
+        if before_ok && chars[i..i + pre.len()] == pre[..] {
+            path_at(&chars, i + pre.len(), vec![], &mut out);
+            i += pre.len();
+        } else {
+            i += 1;
+        }
+    }
+    out
+}
+
+/// The module files of one crate and, for each, the module files it names
+/// (outside its tests): through `crate::`, `super::` and its own children.
+fn file_graph(root: &CrateRoot) -> BTreeMap<ModPath, BTreeSet<ModPath>> {
+    let modules = module_files(root);
+    // the longest module prefix of a path
+    let resolve = |p: &[String]| -> ModPath {
+        (0..=p.len())
+            .rev()
+            .map(|n| p[..n].to_vec())
+            .find(|m| modules.contains_key(m))
+            .unwrap_or_default()
+    };
+    let mut graph = BTreeMap::new();
+    for (at, file) in &modules {
+        let src = std::fs::read_to_string(file).unwrap();
+        let code = code_only(&non_test_lines(&src).join("\n"));
+        let mut deps = BTreeSet::new();
+        for p in named_paths(&code, "crate::") {
+            deps.insert(resolve(&p));
+        }
+        for p in named_paths(&code, "super::") {
+            // `super::super::x`: each leading `super` goes up one module
+            let ups = 1 + p.iter().take_while(|s| *s == "super").count();
+            if ups <= at.len() {
+                let mut full = at[..at.len() - ups].to_vec();
+                full.extend(p.iter().skip(ups - 1).cloned());
+                deps.insert(resolve(&full));
+            }
+        }
+        for (child, _) in modules.range(at.clone()..) {
+            if child.len() == at.len() + 1 && child.starts_with(at) {
+                let name = child.last().unwrap();
+                let direct = !named_paths(&code, &format!("{name}::")).is_empty();
+                let by_self = named_paths(&code, "self::")
+                    .iter()
+                    .any(|p| p.first() == Some(name));
+                if direct || by_self {
+                    deps.insert(child.clone());
+                }
+            }
+        }
+        deps.remove(at);
+        graph.insert(at.clone(), deps);
     }
     graph
 }
 
-#[test]
-fn the_modules_of_services_depend_on_each_other_without_a_cycle() {
-    let graph = services_module_graph();
-    assert!(graph.contains_key("process") && graph.contains_key("cli"));
-    // depth-first search for a back edge
-    fn visit(
-        m: &str,
-        graph: &BTreeMap<String, BTreeSet<String>>,
-        path: &mut Vec<String>,
-        done: &mut BTreeSet<String>,
-    ) -> Option<Vec<String>> {
-        if let Some(i) = path.iter().position(|p| p == m) {
-            let mut cycle = path[i..].to_vec();
-            cycle.push(m.to_string());
-            return Some(cycle);
-        }
-        if done.contains(m) {
-            return None;
-        }
-        path.push(m.to_string());
-        for d in graph.get(m).into_iter().flatten() {
-            if let Some(c) = visit(d, graph, path, done) {
-                return Some(c);
+/// The circles of a graph: each set of nodes that reach each other (its
+/// strongly connected components of more than one node), smallest node first.
+fn find_cycles<T: Ord + Clone>(graph: &BTreeMap<T, BTreeSet<T>>) -> Vec<Vec<T>> {
+    let reach = |from: &T| -> BTreeSet<T> {
+        let mut seen = BTreeSet::new();
+        let mut todo: Vec<T> = graph.get(from).into_iter().flatten().cloned().collect();
+        while let Some(n) = todo.pop() {
+            if seen.insert(n.clone()) {
+                todo.extend(graph.get(&n).into_iter().flatten().cloned());
             }
         }
-        path.pop();
-        done.insert(m.to_string());
-        None
+        seen
+    };
+    let reached: BTreeMap<&T, BTreeSet<T>> = graph.keys().map(|k| (k, reach(k))).collect();
+    let mut placed = BTreeSet::new();
+    let mut out = vec![];
+    for k in graph.keys() {
+        if placed.contains(k) || !reached[k].contains(k) {
+            continue;
+        }
+        let circle: Vec<T> = reached[k]
+            .iter()
+            .filter(|o| reached.get(o).is_some_and(|r| r.contains(k)))
+            .cloned()
+            .collect();
+        placed.extend(circle.iter().cloned());
+        out.push(circle);
     }
-    let mut done = BTreeSet::new();
-    for m in graph.keys() {
-        if let Some(cycle) = visit(m, &graph, &mut vec![], &mut done) {
-            panic!(
-                "module cycle in services: {} (graph: {graph:?})",
-                cycle.join(" → ")
-            );
+    out
+}
+
+#[test]
+fn the_module_checker_sees_groups_parents_and_children() {
+    let code = "use crate::a::{b::C, d};\nuse super::super::e;\nlet x = f::g();";
+    assert_eq!(
+        named_paths(code, "crate::"),
+        vec![vec!["a", "b", "C"], vec!["a", "d"]]
+    );
+    assert_eq!(named_paths(code, "super::"), vec![vec!["super", "e"]]);
+    assert_eq!(named_paths(code, "f::"), vec![vec!["g"]]);
+    assert!(named_paths("xf::g()", "f::").is_empty());
+    let graph: BTreeMap<u8, BTreeSet<u8>> =
+        [(1, [2].into()), (2, [3].into()), (3, [1].into())].into();
+    assert_eq!(find_cycles(&graph), vec![vec![1, 2, 3]]);
+    let tree: BTreeMap<u8, BTreeSet<u8>> = [(1, [2, 3].into()), (2, [3].into())].into();
+    assert!(find_cycles(&tree).is_empty());
+}
+
+#[test]
+fn no_two_files_of_a_crate_depend_on_each_other_in_a_circle() {
+    let mut cycles = vec![];
+    let mut crates = 0;
+    for member in members() {
+        for root in crate_roots(&member) {
+            crates += 1;
+            let graph = file_graph(&root);
+            let modules = module_files(&root);
+            for c in find_cycles(&graph) {
+                let files: Vec<String> = c.iter().map(|m| rel(&modules[m])).collect();
+                cycles.push(files.join(" ↔ "));
+            }
         }
     }
-    // the command line is on top: nothing below it reaches back into it
-    for (m, deps) in &graph {
-        assert!(
-            m == "cli" || !deps.contains("cli"),
-            "{m} depends on cli ({deps:?})"
-        );
+    assert!(crates > 10, "only {crates} crate roots found");
+    assert!(cycles.is_empty(), "module cycles:\n{}", cycles.join("\n"));
+}
+
+#[test]
+fn no_crate_holds_more_than_a_quarter_of_the_rust_lines() {
+    let lines = |dir: &Path| -> usize {
+        let mut files = vec![];
+        rust_files(dir, &mut files);
+        files
+            .iter()
+            .map(|f| std::fs::read_to_string(f).unwrap().lines().count())
+            .sum()
+    };
+    let mut total = 0;
+    for dir in ["ipc_types", "services", "bench", "tests", "fuzz"] {
+        total += lines(&repo().join(dir));
     }
+    let mut over = vec![];
+    for member in members() {
+        let n = lines(&member.join("src"));
+        if n * 4 > total {
+            over.push(format!("{}: {n} of {total} lines", rel(&member)));
+        }
+    }
+    assert!(over.is_empty(), "over 25 %: {over:?}");
 }
 
 #[test]

@@ -179,7 +179,7 @@ impl GroundStation {
         let thread = std::thread::spawn(move || {
             use mavlink::dialects::common::MavMessage;
             let mut heard = Heard::default();
-            let mut parser = services::link::frame::FrameParser::new();
+            let mut parser = flight_link::frame::FrameParser::new();
             let t0 = Instant::now();
             let mut buf = [0u8; 2048];
             while !flag.load(Ordering::Relaxed) {

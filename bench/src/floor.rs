@@ -10,9 +10,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
+use flight_runtime::ticker::sleep_until;
 use hdrhistogram::Histogram;
-use services::runtime::monotonic_ns;
-use services::runtime::ticker::sleep_until;
+use ipc_types::monotonic_ns;
 
 /// A wake-up later than this is a machine stall: a FIFO thread alone on
 /// its core is woken within 60 µs at p99 here, so 0.4 ms late is the core
@@ -87,7 +87,7 @@ impl StallDetector {
         let stop = Arc::new(AtomicBool::new(false));
         let s = stop.clone();
         let handle = std::thread::spawn(move || {
-            let _ = services::runtime::rt::apply(&services::config::ProcessPlacement {
+            let _ = flight_runtime::rt::apply(&flight_settings::config::ProcessPlacement {
                 core: core.map_or(-1, |c| c as i32),
                 priority,
             });

@@ -14,11 +14,11 @@ use std::path::PathBuf;
 use std::sync::atomic::{fence, AtomicU32, Ordering};
 use std::time::Duration;
 
+use flight_link::frame::{FrameEncoder, FrameParser};
+use flight_link::messages::{self, MavMessage};
+use flight_settings::config::Config;
+use ipc_types::monotonic_ns;
 use ipc_types::{hop, ActuatorSample, AttitudeSample, ControlSample, ImuSample, Trace};
-use services::config::Config;
-use services::link::frame::{FrameEncoder, FrameParser};
-use services::link::messages::{self, MavMessage};
-use services::runtime::{self, monotonic_ns};
 
 use crate::variants::{as_bytes, link, reporter, send_to, Sockets};
 
@@ -104,7 +104,7 @@ impl<T: Copy> Slot<T> {
                 continue;
             }
             futex(seq, libc::FUTEX_WAIT, s);
-            if runtime::signals::stop_requested() {
+            if flight_runtime::signals::stop_requested() {
                 return None;
             }
         }
@@ -148,7 +148,7 @@ pub fn relay_ingest(pty: &str, tag: &str) {
     let mut parser = FrameParser::new();
     let mut buf = [0u8; 4096];
     let mut seq = 0u64;
-    while !runtime::signals::stop_requested() {
+    while !flight_runtime::signals::stop_requested() {
         let n = l.recv(&mut buf, Duration::from_millis(100)).unwrap_or(0);
         if n == 0 {
             continue;

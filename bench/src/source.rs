@@ -8,13 +8,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
+use flight_link::frame::{FrameEncoder, FrameParser};
+use flight_link::messages::{self, fields, ImuFields, MavMessage};
+use flight_link::pty::Pty;
+use flight_link::wait_readable;
+use flight_runtime::ticker::Ticker;
 use hdrhistogram::Histogram;
-use services::link::frame::{FrameEncoder, FrameParser};
-use services::link::messages::{self, fields, ImuFields, MavMessage};
-use services::link::pty::Pty;
-use services::link::wait_readable;
-use services::runtime::monotonic_ns;
-use services::runtime::ticker::Ticker;
+use ipc_types::monotonic_ns;
 
 /// What the source measured.
 pub struct SourceResult {

@@ -1,5 +1,5 @@
 //! The two baselines the harness compares iceoryx2 against, running the
-//! very same stage code ([`services::stages`]) on the same samples:
+//! very same stage code ([`flight_stages`]) on the same samples:
 //! - (c) the four-stage pipeline as four processes connected by UNIX
 //!   domain datagram sockets (what a user would otherwise write);
 //! - (d) the four stages as plain function calls in one process (the lower
@@ -14,16 +14,16 @@ use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use flight_link::frame::{FrameEncoder, FrameParser};
+use flight_link::messages::{self, MavMessage};
+use flight_link::{Link, LinkUrl};
+use flight_settings::config::Config;
+use flight_stages::actuator::{ActuatorStage, MotorCommand};
+use flight_stages::controller::ControllerStage;
+use flight_stages::estimator::EstimatorStage;
+use flight_stages::ingest::IngestStage;
+use ipc_types::monotonic_ns;
 use ipc_types::{hop, ActuatorSample, AttitudeSample, ControlSample, ImuSample, RcSample};
-use services::config::Config;
-use services::link::frame::{FrameEncoder, FrameParser};
-use services::link::messages::{self, MavMessage};
-use services::link::{Link, LinkUrl};
-use services::runtime::{self, monotonic_ns};
-use services::stages::actuator::{ActuatorStage, MotorCommand};
-use services::stages::controller::ControllerStage;
-use services::stages::estimator::EstimatorStage;
-use services::stages::ingest::IngestStage;
 
 /// The samples are plain numbers (`#[repr(C)]`, no padding-sensitive
 /// invariants, every bit pattern valid), so they travel as their bytes.
@@ -95,7 +95,7 @@ pub fn uds_ingest(c: &Config, pty: &str, s: &Sockets) {
     let out = bind(&s.path("ingest"));
     let mut parser = FrameParser::new();
     let mut buf = [0u8; 4096];
-    while !runtime::signals::stop_requested() {
+    while !flight_runtime::signals::stop_requested() {
         let n = l.recv(&mut buf, Duration::from_millis(100)).unwrap_or(0);
         if n == 0 {
             continue;
@@ -127,7 +127,7 @@ pub fn uds_estimator(c: &Config, s: &Sockets) {
     sock.set_read_timeout(Some(Duration::from_millis(100)))
         .expect("timeout");
     let mut buf = [0u8; 512];
-    while !runtime::signals::stop_requested() {
+    while !flight_runtime::signals::stop_requested() {
         let Ok(n) = sock.recv(&mut buf) else { continue };
         let Some(imu) = from_bytes::<ImuSample>(&buf[..n]) else {
             continue;
@@ -146,7 +146,7 @@ pub fn uds_controller(c: &Config, s: &Sockets) {
     sock.set_read_timeout(Some(Duration::from_millis(100)))
         .expect("timeout");
     let mut buf = [0u8; 512];
-    while !runtime::signals::stop_requested() {
+    while !flight_runtime::signals::stop_requested() {
         let Ok(n) = sock.recv(&mut buf) else { continue };
         if let Some(rc) = from_bytes::<RcSample>(&buf[..n]) {
             stage.on_rc(&rc);
@@ -168,7 +168,7 @@ pub fn uds_actuator(c: &Config, pty: &str, s: &Sockets) {
     let report = reporter();
     let mut enc = FrameEncoder::new(1, 191);
     let mut buf = [0u8; 512];
-    while !runtime::signals::stop_requested() {
+    while !flight_runtime::signals::stop_requested() {
         let Ok(n) = sock.recv(&mut buf) else { continue };
         let Some(ctl) = from_bytes::<ControlSample>(&buf[..n]) else {
             continue;
@@ -197,7 +197,7 @@ pub fn inproc(c: &Config, pty: &str, s: &Sockets) {
     let mut buf = [0u8; 4096];
     let mut results: Vec<ActuatorSample> = Vec::with_capacity(16);
     let mut commands: Vec<MotorCommand> = Vec::with_capacity(16);
-    while !runtime::signals::stop_requested() {
+    while !flight_runtime::signals::stop_requested() {
         let n = l.recv(&mut buf, Duration::from_millis(100)).unwrap_or(0);
         if n == 0 {
             continue;

@@ -11,11 +11,11 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use services::config::Config;
-use services::faults::campaign::bogus_imu;
-use services::link::frame::FrameParser;
-use services::link::messages::{self, MavMessage};
-use services::stages::ingest::IngestStage;
+use flight_settings::config::Config;
+use flight_faults::campaign::bogus_imu;
+use flight_link::frame::FrameParser;
+use flight_link::messages::{self, MavMessage};
+use flight_stages::ingest::IngestStage;
 
 /// Parsed once: TOML parsing would dominate every run.
 fn config() -> &'static Config {

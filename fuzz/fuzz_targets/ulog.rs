@@ -1,9 +1,9 @@
 //! Fuzz target: arbitrary bytes through the ulog reader; the contract it
-//! checks lives in services::faults::readers::check_ulog (tests/readers.rs
+//! checks lives in flight_faults::readers::check_ulog (tests/readers.rs
 //! replays fuzz/corpus/ulog/ through the same check on stable).
 
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| services::faults::readers::check_ulog(data));
+fuzz_target!(|data: &[u8]| flight_faults::readers::check_ulog(data));

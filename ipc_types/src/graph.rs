@@ -1,6 +1,6 @@
 //! The pipeline's graph as data: which process wakes on what, which topics
 //! it reads (waited on or polled) and which it writes. The stage runner's
-//! stages are checked against it (`services::process::tests`), the README's
+//! stages are checked against it (`flight_processes::tests`), the README's
 //! pipeline drawing is this table, and a process that starts reading a new
 //! topic changes it here.
 

@@ -11,9 +11,10 @@ pub mod subscriber;
 pub mod topics;
 
 pub use samples::*;
+pub use subscriber::{TopicSubscriber, Wake, QUIET_POLLS};
 pub use topics::{
     connections, service_name, validate_instance, Topic, TopicError, TopicPublisher, TopicSample,
-    TopicSettings, TopicSubscriber, Wake, WakeMode, QUEUE_DEEPEST, QUIET_POLLS,
+    TopicSettings, WakeMode, QUEUE_DEEPEST,
 };
 
 /// Nanoseconds of `CLOCK_MONOTONIC`: the clock every trace field uses. All

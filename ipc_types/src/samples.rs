@@ -99,7 +99,7 @@ pub mod rc_flags {
     /// (MAV_MODE_FLAG_SAFETY_ARMED): the controller warns when it is not.
     pub const AUTOPILOT_ARMED: u32 = 1 << 2;
     /// The autopilot disarmed on its own or refused to arm
-    /// (`services::stages::autopilot_cmd`): an armed stack disarms at once.
+    /// (`flight_stages::autopilot_cmd`): an armed stack disarms at once.
     pub const AUTOPILOT_DISARMED: u32 = 1 << 3;
     /// This ingest has had a HEARTBEAT from the autopilot, so
     /// AUTOPILOT_ARMED is known (a restarted ingest does not know it until
@@ -485,7 +485,7 @@ impl AutopilotSample {
 /// controller kind), published by the telemetry process whenever a ground
 /// station changes one; the controller and the estimator apply each new
 /// sample within one cycle. History 1: a restarted stage gets the current
-/// values. The names the ground station sees are in `services::params`.
+/// values. The names the ground station sees are in `flight_settings::params`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("quad.ParamSample.v1")]

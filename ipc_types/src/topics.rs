@@ -19,7 +19,6 @@ use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 
 use crate::doorbell::Doorbell;
 use crate::samples::*;
-pub use crate::subscriber::{TopicSubscriber, Wake, QUIET_POLLS};
 
 /// How a subscriber is woken when a sample is published.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

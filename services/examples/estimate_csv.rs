@@ -13,9 +13,9 @@
 
 use std::path::PathBuf;
 
+use flight_core::estimation::ObserverSettings;
+use flight_settings::config::Config;
 use services::broad;
-use services::config::Config;
-use services::estimation::ObserverSettings;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);

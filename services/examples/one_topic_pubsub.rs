@@ -9,8 +9,8 @@
 
 use std::time::Duration;
 
+use flight_runtime::node;
 use ipc_types::{monotonic_ns, ImuSample, TopicPublisher, TopicSubscriber, LAYOUT_VERSION};
-use services::runtime::node;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n: u64 = match std::env::args().nth(1).map(|s| s.parse()) {

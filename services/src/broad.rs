@@ -9,11 +9,11 @@
 
 use std::path::Path;
 
-use crate::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
-use crate::estimation::initial::initial_attitude;
-use crate::estimation::observer::ObserverError;
-use crate::io::{read_columns, InputError};
-use crate::math::{Quat, Vec3};
+use flight_core::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
+use flight_core::estimation::initial::initial_attitude;
+use flight_core::estimation::observer::ObserverError;
+use flight_core::math::{Quat, Vec3};
+use flight_report::recording::{read_columns, InputError};
 
 /// What to do when no folder of BROAD trials is given.
 pub const DATASET_MISSING: &str =

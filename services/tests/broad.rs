@@ -7,9 +7,9 @@
 
 use std::path::PathBuf;
 
+use flight_core::estimation::ObserverSettings;
+use flight_settings::config::Config;
 use services::broad::{self, Scores};
-use services::config::Config;
-use services::estimation::ObserverSettings;
 
 /// A cut trial kept in the repository.
 fn data(name: &str) -> PathBuf {

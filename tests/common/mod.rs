@@ -114,7 +114,7 @@ pub fn wait_file(path: &Path, timeout: Duration) -> String {
 
 /// Prints a fault campaign's table and fails, naming every missed target,
 /// unless it ran trials and met them all.
-pub fn check(r: &services::faults::Report, what: &str) {
+pub fn check(r: &flight_faults::Report, what: &str) {
     let table = r.to_table();
     eprintln!("{what}\n{table}");
     assert!(

@@ -10,10 +10,10 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::Parser;
+use flight_core::estimation::{AttitudeEstimator, MagInput, ObserverSettings};
+use flight_core::math::Vec3;
+use flight_settings::config::Config;
 use services::broad::{self, Recording, Scores};
-use services::config::Config;
-use services::estimation::{AttitudeEstimator, MagInput, ObserverSettings};
-use services::math::Vec3;
 
 /// Reference total RMSE (deg) from the dataset README: VQF, Madgwick, Mahony.
 const REFERENCE: [(&str, f64, f64, f64); 10] = [

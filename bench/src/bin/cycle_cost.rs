@@ -12,11 +12,11 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use clap::Parser;
-use services::config::{Config, ControllerKind};
-use services::control::{AttitudeController, ControlInput, Mixer, PwmMap};
-use services::estimation::estimator::AttitudeEstimator;
-use services::math::{Quat, Vec3};
-use services::model::Vehicle;
+use flight_core::control::{AttitudeController, ControlInput, Mixer, PwmMap};
+use flight_core::estimation::estimator::AttitudeEstimator;
+use flight_core::math::{Quat, Vec3};
+use flight_core::model::Vehicle;
+use flight_settings::config::{Config, ControllerKind};
 
 #[derive(Parser)]
 struct Args {

@@ -12,10 +12,10 @@ use bench::relay::{remove_slots, Slot};
 use bench::source::histogram;
 use clap::Parser;
 use hdrhistogram::Histogram;
+use ipc_types::monotonic_ns;
 use ipc_types::{
     AttitudeSample, ImuSample, ParamSample, TopicPublisher, TopicSubscriber, WakeMode,
 };
-use services::runtime::{self, monotonic_ns};
 
 #[derive(Parser)]
 struct Args {
@@ -43,15 +43,15 @@ fn time(n: usize, cold: bool, mut op: impl FnMut()) -> Histogram<u64> {
 
 fn main() {
     let args = Args::parse();
-    services::logging::init();
-    runtime::node::quiet_iceoryx_log();
-    let _ = runtime::rt::apply(&services::config::ProcessPlacement {
+    flight_processes::logging::init();
+    flight_runtime::node::quiet_iceoryx_log();
+    let _ = flight_runtime::rt::apply(&flight_settings::config::ProcessPlacement {
         core: args.core,
         priority: 0,
     });
     let instance = format!("ipccost{}", std::process::id());
-    let (node, _) =
-        runtime::node::create(&format!("ipc-cost-{}", std::process::id())).expect("iceoryx2 node");
+    let (node, _) = flight_runtime::node::create(&format!("ipc-cost-{}", std::process::id()))
+        .expect("iceoryx2 node");
     let n = args.iterations;
     let mut rows: Vec<(String, Histogram<u64>, Histogram<u64>)> = vec![];
     let mut row = |name: &str, op: &mut dyn FnMut()| {

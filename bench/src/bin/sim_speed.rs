@@ -11,11 +11,11 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use services::config::Config;
-use services::link::frame::{FrameEncoder, FrameParser};
-use services::link::messages::{self, MavMessage};
-use services::link::{Link, LinkUrl};
-use services::sim::Simulator;
+use flight_link::frame::{FrameEncoder, FrameParser};
+use flight_link::messages::{self, MavMessage};
+use flight_link::{Link, LinkUrl};
+use flight_settings::config::Config;
+use flight_sim::Simulator;
 
 #[derive(Parser)]
 struct Args {
@@ -216,7 +216,7 @@ fn main() {
     // The companion shares the sim's core (they strictly alternate in
     // lockstep; a cross-core wake-up costs ~30 µs on this VM).
     // Like the pipeline it stands for, it runs SCHED_FIFO (where permitted).
-    let applied = services::runtime::rt::apply(&Config::default_config().processes.sim);
+    let applied = flight_runtime::rt::apply(&Config::default_config().processes.sim);
     for w in applied.warnings {
         println!("  note: {w}");
     }

@@ -2,15 +2,11 @@
 //! real-time priority ([`rt`]), clean shutdown on SIGINT/SIGTERM
 //! ([`signals`]) and periodic loops on absolute deadlines ([`ticker`]).
 
-pub(crate) use flight_settings::config;
-
 pub mod node;
 pub mod rt;
 pub mod sdnotify;
 pub mod signals;
 pub mod ticker;
-
-pub use ipc_types::monotonic_ns;
 
 /// The name of a run folder: UTC now as `20261212-072016`.
 pub fn run_stamp() -> String {

@@ -2,7 +2,7 @@
 //! refuses (no CAP_SYS_NICE, a core that does not exist) the process runs
 //! without and says so: a warning, never a failure.
 
-use crate::config::ProcessPlacement;
+use flight_settings::config::ProcessPlacement;
 
 /// What [`apply`] achieved.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]

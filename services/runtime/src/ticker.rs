@@ -2,7 +2,7 @@
 //! tick is due at `start + k·period`, so a late wake-up does not shift every
 //! later one (no drift). Sleeping uses `clock_nanosleep(TIMER_ABSTIME)`.
 
-use super::monotonic_ns;
+use ipc_types::monotonic_ns;
 
 pub struct Ticker {
     period_ns: u64,

@@ -10,5 +10,3 @@ pub mod params;
 
 // The crates whose sections the configuration holds, by the paths the
 // modules use.
-pub(crate) use flight_link as link;
-pub(crate) use flight_sim as sim;

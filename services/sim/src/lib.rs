@@ -54,7 +54,7 @@ use sensors::{Imu, Magnetometer};
 use transmitter::VirtualPilot;
 
 /// The sections of the configuration the simulated Pixhawk is built from
-/// (`services::config::Config` implements it; the tests' own reader too).
+/// (`flight_settings::config::Config` implements it; the tests' own reader too).
 pub trait SimParams {
     /// `[sim]`: plant, sensors, script, faults.
     fn sim(&self) -> &SimConfig;

@@ -1,4 +1,4 @@
 //! The actuator process (same as `quadctl process actuator`).
 fn main() -> std::process::ExitCode {
-    services::process::main_as("actuator")
+    flight_processes::main_as("actuator")
 }

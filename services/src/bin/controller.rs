@@ -1,4 +1,4 @@
 //! The controller process (same as `quadctl process controller`).
 fn main() -> std::process::ExitCode {
-    services::process::main_as("controller")
+    flight_processes::main_as("controller")
 }

@@ -1,4 +1,4 @@
 //! The estimator process (same as `quadctl process estimator`).
 fn main() -> std::process::ExitCode {
-    services::process::main_as("estimator")
+    flight_processes::main_as("estimator")
 }

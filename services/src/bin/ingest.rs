@@ -1,4 +1,4 @@
 //! The ingest process (same as `quadctl process ingest`).
 fn main() -> std::process::ExitCode {
-    services::process::main_as("ingest")
+    flight_processes::main_as("ingest")
 }

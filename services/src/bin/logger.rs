@@ -1,4 +1,4 @@
 //! The logger process (same as `quadctl process logger`).
 fn main() -> std::process::ExitCode {
-    services::process::main_as("logger")
+    flight_processes::main_as("logger")
 }

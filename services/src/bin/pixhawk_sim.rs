@@ -1,4 +1,4 @@
 //! The sim process (same as `quadctl process sim`).
 fn main() -> std::process::ExitCode {
-    services::process::main_as("sim")
+    flight_processes::main_as("sim")
 }

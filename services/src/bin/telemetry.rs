@@ -1,4 +1,4 @@
 //! The telemetry process (same as `quadctl process telemetry`).
 fn main() -> std::process::ExitCode {
-    services::process::main_as("telemetry")
+    flight_processes::main_as("telemetry")
 }

@@ -28,13 +28,15 @@ use clap::Args;
 use mavlink::dialects::common::MavMessage;
 
 use super::link_session::{self, Session};
-use super::CliError;
-use crate::config::Config;
-use crate::estimation::calibration::{AccelBiasCalibration, GyroBiasCalibration, MIN_MAG_SAMPLES};
-use crate::estimation::fit_magnetometer;
-use crate::link::messages::{self, fields};
-use crate::math::Vec3;
-use crate::runtime::monotonic_ns;
+use flight_core::estimation::calibration::{
+    AccelBiasCalibration, GyroBiasCalibration, MIN_MAG_SAMPLES,
+};
+use flight_core::estimation::fit_magnetometer;
+use flight_core::math::Vec3;
+use flight_link::messages::{self, fields};
+use flight_processes::error::CliError;
+use flight_settings::config::Config;
+use ipc_types::monotonic_ns;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Sensor {
@@ -186,7 +188,7 @@ pub fn mag_coverage(samples: &[Vec3]) -> Result<(), String> {
     let cov = samples
         .iter()
         .map(|m| (m - mean) * (m - mean).transpose())
-        .fold(crate::math::Mat3::zeros(), |a, c| a + c)
+        .fold(flight_core::math::Mat3::zeros(), |a, c| a + c)
         / n;
     let narrowest = cov.symmetric_eigenvalues().min().max(0.0).sqrt();
     // NaN (no samples) fails too
@@ -451,7 +453,7 @@ pub fn run(args: &CalibrateArgs) -> Result<(), CliError> {
     let (target, base) = output_target(args.output.as_deref(), args.config.as_deref())?;
     let url = link_session::link_url(&config)?;
     link_session::require_pipeline_stopped(&config.instance())?;
-    crate::runtime::signals::install();
+    flight_runtime::signals::install();
     let mut session = Session::open(&url, &config).map_err(|e| CliError::Usage(e.to_string()))?;
     let hb = Duration::from_millis(config.link.heartbeat_timeout_ms as u64);
     let ap = session.wait_heartbeat(hb)?.ok_or_else(|| {
@@ -555,7 +557,7 @@ fn mag(
     let mut samples: Vec<Vec3> = Vec::with_capacity(want);
     let started = monotonic_ns();
     let mut next_progress = started + 2_000_000_000;
-    let mut progress = crate::progress::Progress::new("magnetometer samples", want);
+    let mut progress = flight_report::progress::Progress::new("magnetometer samples", want);
     progress.start("turn the vehicle");
     session.run_for(Duration::from_secs_f64(timeout_s), |_, m, rx| {
         if let MavMessage::HIGHRES_IMU(d) = m {

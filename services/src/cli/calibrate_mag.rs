@@ -3,13 +3,26 @@
 //! `[calibration]` keys for ingest's correction (4.17).
 
 use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use clap::Args;
 use std::path::Path;
 
-use super::{CalibrateMagArgs, CliError};
-use crate::config::Config;
-use crate::estimation::{fit_magnetometer, MagCalibration};
-use crate::io::read_columns;
-use crate::math::Vec3;
+use flight_core::estimation::{fit_magnetometer, MagCalibration};
+use flight_core::math::Vec3;
+use flight_processes::error::CliError;
+use flight_report::recording::read_columns;
+use flight_settings::config::Config;
+
+#[derive(Debug, Args)]
+pub struct CalibrateMagArgs {
+    /// CSV with columns mx,my,mz (≥ 1000 samples rotated through all axes)
+    #[arg(long)]
+    pub input: PathBuf,
+    /// ‖m_I‖, in the recording's unit [default: ‖m_I‖ of Section 4.3]
+    #[arg(long)]
+    pub field_norm: Option<f64>,
+}
 
 pub fn run(args: &CalibrateMagArgs) -> Result<(), CliError> {
     let field_norm = match args.field_norm {
@@ -63,8 +76,8 @@ pub fn report(cal: &MagCalibration, field_norm: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimation::distortion_matrix;
-    use crate::math::Quat;
+    use flight_core::estimation::distortion_matrix;
+    use flight_core::math::Quat;
     use std::path::PathBuf;
 
     fn dir() -> PathBuf {

@@ -5,14 +5,78 @@
 //! a slower magnetometer (held, not fresh).
 
 use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use clap::Args;
 use std::io::Write as _;
 use std::path::Path;
 
-use super::{CliError, EstimateArgs};
-use crate::config::{Config, ObserverConfig};
-use crate::estimation::{initial_attitude, AttitudeEstimator, MagInput};
-use crate::io::{read_columns, InputError};
-use crate::math::{Quat, Vec3};
+use flight_core::estimation::{initial_attitude, AttitudeEstimator, MagInput};
+use flight_core::math::{Quat, Vec3};
+use flight_processes::error::CliError;
+use flight_report::recording::{read_columns, InputError};
+use flight_settings::config::{Config, ObserverConfig};
+
+#[derive(Debug, Args)]
+pub struct EstimateArgs {
+    /// CSV with header t_s,gx,gy,gz,ax,ay,az,mx,my,mz (rad/s, m/s², any mag unit); .csv.gz read directly
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Output CSV: t_s,qw,qx,qy,qz,roll_deg,pitch_deg,yaw_deg,bx,by,bz
+    #[arg(long)]
+    pub output: PathBuf,
+    /// m_I in the earth (NED) frame, any unit [default: the value of Section 4.3]
+    #[arg(long, value_name = "N,E,D", value_parser = parse_vec3)]
+    pub mag_ref: Option<[f64; 3]>,
+    /// Initial roll,pitch,yaw in degrees [default: from the first accelerometer + magnetometer sample]
+    #[arg(long, value_name = "R,P,Y", value_parser = parse_vec3, allow_hyphen_values = true)]
+    pub initial_euler_deg: Option<[f64; 3]>,
+    /// Observer gains k1,k2,k3,k4 [default: (4.18)]
+    #[arg(long, value_name = "K1,K2,K3,K4", value_parser = parse_vec4)]
+    pub gains: Option<[f64; 4]>,
+    /// k_b of (4.8)
+    #[arg(long)]
+    pub kb: Option<f64>,
+    /// Δ of sat_Δ (4.4), rad/s
+    #[arg(long)]
+    pub delta: Option<f64>,
+    /// Accelerometer prefilter cutoff, Hz [default 40]
+    #[arg(long)]
+    pub accel_cutoff_hz: Option<f64>,
+    /// Magnetometer prefilter cutoff, Hz [default 10]
+    #[arg(long)]
+    pub mag_cutoff_hz: Option<f64>,
+    /// Configuration file whose [observer] section gives the defaults (without one: config/thesis.toml, the thesis observer)
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+fn parse_list<const N: usize>(s: &str) -> Result<[f64; N], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(format!(
+            "expected {N} comma-separated numbers, got {}",
+            parts.len()
+        ));
+    }
+    let mut out = [0.0; N];
+    for (o, p) in out.iter_mut().zip(parts) {
+        *o = p
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{p:?} is not a finite number"))?;
+    }
+    Ok(out)
+}
+
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    parse_list::<3>(s)
+}
+
+fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
+    parse_list::<4>(s)
+}
 
 const COLUMNS: [&str; 10] = ["t_s", "gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz"];
 

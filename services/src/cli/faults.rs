@@ -9,10 +9,10 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::CliError;
-use crate::config::Config;
-use crate::faults::campaign::{self, Part};
-use crate::faults::Options;
+use flight_faults::campaign::{self, Part};
+use flight_faults::Options;
+use flight_processes::error::CliError;
+use flight_settings::config::Config;
 
 #[derive(Debug, Clone, Args)]
 pub struct FaultsArgs {
@@ -71,7 +71,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
         return Err(CliError::Usage(problems.join("\n")));
     }
     let exe = std::env::current_exe().map_err(CliError::runtime)?;
-    let dir = args.runs_dir.join(crate::runtime::run_stamp());
+    let dir = args.runs_dir.join(flight_runtime::run_stamp());
     let o = Options {
         exe,
         dir: dir.clone(),
@@ -90,7 +90,7 @@ pub fn run(args: &FaultsArgs) -> Result<(), CliError> {
     } else {
         args.only.clone()
     };
-    let report = crate::faults::run(&o, &parts).map_err(CliError::runtime)?;
+    let report = flight_faults::run(&o, &parts).map_err(CliError::runtime)?;
     let table = report.to_table();
     if args.verbose {
         for t in &report.trials {
@@ -135,7 +135,7 @@ fn soak(
     start: std::time::Instant,
 ) -> Result<(), CliError> {
     let det =
-        crate::faults::stall::StallDetector::start(crate::faults::stall::DEFAULT_THRESHOLD_NS);
+        flight_faults::stall::StallDetector::start(flight_faults::stall::DEFAULT_THRESHOLD_NS);
     let r = campaign::soak_flight(o, seconds, &det, args.pyulog.as_deref())
         .map_err(CliError::runtime)?;
     let json = serde_json::to_string_pretty(&r).map_err(CliError::runtime)?;

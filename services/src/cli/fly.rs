@@ -16,15 +16,15 @@ use ipc_types::{
     ActuatorSample, AttitudeSample, ControlSample, TopicSubscriber, TruthSample, QUEUE_DEEPEST,
 };
 
-use super::CliError;
-use crate::config::{Config, ControllerKind, SimTransport};
-use crate::process::common::read_status;
-use crate::process::launch::{FlightStart, LaunchError};
-use crate::process::supervisor::{wait_until_wired, Role, Supervisor, Wiring};
-use crate::report::plots;
-use crate::report::summary::{self, FlightRecord, LatencyHistograms, Summary};
-use crate::runtime::{self, monotonic_ns};
-use crate::sim::Simulator;
+use flight_processes::common::read_status;
+use flight_processes::error::CliError;
+use flight_processes::launch::{FlightStart, LaunchError};
+use flight_processes::supervisor::{wait_until_wired, Role, Supervisor, Wiring};
+use flight_report::plots;
+use flight_report::summary::{self, FlightRecord, LatencyHistograms, Summary};
+use flight_settings::config::{Config, ControllerKind, SimTransport};
+use flight_sim::Simulator;
+use ipc_types::monotonic_ns;
 
 #[derive(Debug, Clone, Args)]
 pub struct FlyArgs {
@@ -112,8 +112,8 @@ impl Outcome {
         let max_tilt_deg = truth
             .iter()
             .map(|t| {
-                let q = crate::math::Quat::from_array(t.q);
-                let z = q.rotate(&crate::math::Vec3::z());
+                let q = flight_core::math::Quat::from_array(t.q);
+                let z = q.rotate(&flight_core::math::Vec3::z());
                 z.z.clamp(-1.0, 1.0).acos().to_degrees()
             })
             .fold(0.0, f64::max);
@@ -140,10 +140,10 @@ pub fn flight_config(args: &FlyArgs) -> Result<Config, CliError> {
     if let Some(c) = args.controller {
         config.controller.kind = c.into();
     }
-    if config.actuator.backend == crate::config::OutputBackend::Px4Rates {
+    if config.actuator.backend == flight_settings::config::OutputBackend::Px4Rates {
         // Only the nested law's outer loop (6.19) runs here (the summary
         // names what flies).
-        config.controller.kind = crate::config::ControllerKind::Nested;
+        config.controller.kind = flight_settings::config::ControllerKind::Nested;
     }
     if let Some(t) = args.transport {
         config.autopilot.transport = match t {
@@ -183,7 +183,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         .map_err(CliError::runtime)?
         .script()
         .clone();
-    let run_dir = unique_dir(&args.runs_dir.join(crate::runtime::run_stamp()))?;
+    let run_dir = unique_dir(&args.runs_dir.join(flight_runtime::run_stamp()))?;
     let cfg_path = run_dir.join("config.toml");
     std::fs::write(
         &cfg_path,
@@ -199,7 +199,7 @@ pub fn fly(args: &FlyArgs, progress: bool) -> Result<FlightResult, CliError> {
         duration_s: args.duration_s,
         dedicated_binaries: args.dedicated_binaries,
     };
-    runtime::signals::install();
+    flight_runtime::signals::install();
     let mut flight = LiveFlight::start(&start, &config, &order)?;
     if progress {
         eprintln!(
@@ -292,7 +292,7 @@ impl LiveFlight {
             .map_err(launch_err)?;
         // Collect everything from the start.
         let instance = &config.pipeline.instance;
-        let (node, _) = runtime::node::create(&format!("fly-{}", std::process::id()))
+        let (node, _) = flight_runtime::node::create(&format!("fly-{}", std::process::id()))
             .map_err(CliError::runtime)?;
         let truth_sub = TopicSubscriber::open_polled(&node, instance, QUEUE_DEEPEST)
             .map_err(CliError::runtime)?;
@@ -307,7 +307,7 @@ impl LiveFlight {
             .map_err(launch_err)?;
         // The flight log and the ground-station link read the topics; they
         // start with the pipeline so they see the flight from its first sample.
-        let readers = crate::process::launch::readers(config, &start.dir);
+        let readers = flight_processes::launch::readers(config, &start.dir);
         for (role, extra) in &readers {
             start
                 .start_reader(&mut sup, *role, extra.clone())
@@ -344,14 +344,14 @@ impl LiveFlight {
 
     /// Records every sample until the sim ends (or a stop is requested),
     /// with a live status line when `progress`.
-    fn collect(&mut self, progress: bool, script: &crate::sim::Script) {
+    fn collect(&mut self, progress: bool, script: &flight_sim::Script) {
         let mut next_status = monotonic_ns();
         let tty = std::io::stderr().is_terminal();
         let started = monotonic_ns();
         // Polled on a 5 ms tick, not woken per sample: a woken collector
         // would cost the actuator a notification and the shared cores a
         // wake-up every cycle (the queues hold 4 s of real-time flight).
-        let mut ticker = runtime::ticker::Ticker::new(COLLECT_PERIOD_NS);
+        let mut ticker = flight_runtime::ticker::Ticker::new(COLLECT_PERIOD_NS);
         loop {
             ticker.wait();
             self.drain();
@@ -361,7 +361,7 @@ impl LiveFlight {
                 self.lat.record(a);
             }
             self.sup.poll();
-            if self.sup.finished(Role::Sim) || runtime::signals::stop_requested() {
+            if self.sup.finished(Role::Sim) || flight_runtime::signals::stop_requested() {
                 break;
             }
             let now = monotonic_ns();
@@ -387,7 +387,7 @@ impl LiveFlight {
         for e in &self.sup.events {
             if !matches!(
                 e.what,
-                crate::process::supervisor::EventKind::Started { .. }
+                flight_processes::supervisor::EventKind::Started { .. }
             ) {
                 notes.push(format!("{} {:?}", e.role.name(), e.what));
             }
@@ -474,7 +474,7 @@ fn drain<T: ipc_types::TopicSample>(sub: &TopicSubscriber<T>, out: &mut Vec<T>) 
 fn status_line(
     rec: &FlightRecord,
     lat: &LatencyHistograms,
-    script: &crate::sim::Script,
+    script: &flight_sim::Script,
     wall_ns: u64,
 ) -> String {
     let t = rec.truth.last();
@@ -588,9 +588,9 @@ pub fn compare(args: &FlyArgs) -> Result<(), CliError> {
     let controllers = [ControllerArg::Pd, ControllerArg::Pid, ControllerArg::Nested];
     // On a terminal the bar (controller, elapsed, ETA) replaces each
     // flight's live status line; elsewhere both print plain lines.
-    let bar = crate::progress::interactive();
+    let bar = flight_report::progress::interactive();
     let mut progress =
-        (!args.quiet).then(|| crate::progress::Progress::new("compare", controllers.len()));
+        (!args.quiet).then(|| flight_report::progress::Progress::new("compare", controllers.len()));
     for c in controllers {
         let mut a = args.clone();
         a.controller = Some(c);

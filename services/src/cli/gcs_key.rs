@@ -6,8 +6,8 @@ use std::path::PathBuf;
 
 use clap::Subcommand;
 
-use super::CliError;
-use crate::link::signing;
+use flight_link::signing;
+use flight_processes::error::CliError;
 
 #[derive(Debug, Subcommand)]
 pub enum GcsKeyCommand {

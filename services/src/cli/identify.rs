@@ -1,15 +1,72 @@
 //! `quadctl inertia` and `quadctl identify-prop`: Section 3.2 from the
 //! command line; `quadctl identify-drag`: the observer's drag coefficient
-//! from a flight log. The work is in [`crate::identification`]; this module reads
+//! from a flight log. The work is in [`flight_core::identification`]; this module reads
 //! the record, checks the arguments and formats the result.
 
 use std::fmt::Write as _;
+use std::path::PathBuf;
 
-use super::{Axis, CliError, IdentifyDragArgs, IdentifyPropArgs, InertiaArgs};
-use crate::identification::{
+use clap::Args;
+
+use flight_core::identification::{
     bifilar_inertia, natural_frequency_hz, prop_coefficients, IdentificationError,
 };
-use crate::io::{read_columns, InputError};
+use flight_processes::error::CliError;
+use flight_report::recording::{read_columns, InputError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Axis {
+    Roll,
+    Pitch,
+    Yaw,
+}
+
+#[derive(Debug, Args)]
+// negative numbers reach the range check, which names the flag
+#[command(allow_negative_numbers = true)]
+pub struct InertiaArgs {
+    /// CSV with columns t_s and angle (any unit: only its frequency matters)
+    #[arg(long)]
+    pub input: PathBuf,
+    #[arg(long, value_enum)]
+    pub axis: Axis,
+    /// Distance between the strings, m
+    #[arg(long)]
+    pub d: f64,
+    /// Length of the strings, m
+    #[arg(long)]
+    pub l: f64,
+    /// Mass of the suspended body, kg
+    #[arg(long)]
+    pub m: f64,
+    /// Gravity, m/s²
+    #[arg(long, default_value_t = 9.81)]
+    pub g: f64,
+}
+
+#[derive(Debug, Args)]
+// negative numbers reach the range check, which names the flag
+#[command(allow_negative_numbers = true)]
+pub struct IdentifyPropArgs {
+    /// Steady-state thrust in kilogram-force (Table 3.1: 0.527)
+    #[arg(long)]
+    pub thrust_kg: f64,
+    /// Reactive torque, N·m (Table 3.1: 0.08)
+    #[arg(long)]
+    pub torque_nm: f64,
+    /// Propeller speed, rpm (Table 3.1: 6620)
+    #[arg(long)]
+    pub rpm: f64,
+    /// Gravity used to turn kgf into N
+    #[arg(long, default_value_t = 9.81)]
+    pub g: f64,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct IdentifyDragArgs {
+    /// flight.ulg, or a run folder (runs/<ts>/)
+    pub log: PathBuf,
+}
 
 /// A command-line number that must be finite and > 0.
 fn positive_arg(flag: &str, x: f64) -> Result<f64, CliError> {
@@ -98,8 +155,8 @@ pub fn identify_prop_report(args: &IdentifyPropArgs) -> Result<String, CliError>
 /// body by the logged estimate; a log of the simulated Pixhawk without it
 /// uses the simulator's true velocity and attitude.
 pub fn identify_drag_report(args: &IdentifyDragArgs) -> Result<String, CliError> {
-    use crate::identification::{drag_coefficient, DragSample};
-    use crate::math::{Quat, Vec3};
+    use flight_core::identification::{drag_coefficient, DragSample};
+    use flight_core::math::{Quat, Vec3};
     use ipc_types::{attitude_status, imu_valid};
     use std::collections::HashMap;
     let path = super::plot::ulog_path(&args.log)
@@ -111,8 +168,8 @@ pub fn identify_drag_report(args: &IdentifyDragArgs) -> Result<String, CliError>
             message,
         })
     };
-    let rp = crate::report::replay::imu_samples(&log).map_err(content)?;
-    let att = crate::report::replay::attitude_samples(&log).map_err(content)?;
+    let rp = flight_report::replay::imu_samples(&log).map_err(content)?;
+    let att = flight_report::replay::attitude_samples(&log).map_err(content)?;
     let airborne: HashMap<u64, [f64; 4]> = att
         .iter()
         .filter(|a| a.status & attitude_status::AIRBORNE != 0)
@@ -123,7 +180,7 @@ pub fn identify_drag_report(args: &IdentifyDragArgs) -> Result<String, CliError>
     let truth: HashMap<u64, ([f64; 4], [f64; 3])> = if has_velocity {
         HashMap::new()
     } else {
-        crate::report::replay::truth_samples(&log)
+        flight_report::replay::truth_samples(&log)
             .map_err(content)?
             .iter()
             .map(|t| (t.sim_time_us, (t.q, t.velocity_m_s)))

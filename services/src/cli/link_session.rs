@@ -10,12 +10,12 @@ use std::time::Duration;
 
 use mavlink::dialects::common::{MavAutopilot, MavCmd, MavMessage, MavResult};
 
-use super::CliError;
-use crate::config::Config;
-use crate::link::frame::{FrameEncoder, FrameHeader, FrameParser};
-use crate::link::messages::{self, ids};
-use crate::link::{Link, LinkUrl};
-use crate::runtime::monotonic_ns;
+use flight_link::frame::{FrameEncoder, FrameHeader, FrameParser};
+use flight_link::messages::{self, ids};
+use flight_link::{Link, LinkUrl};
+use flight_processes::error::CliError;
+use flight_settings::config::Config;
+use ipc_types::monotonic_ns;
 
 /// The link URL of a configuration, refusing the launcher-only `sim`.
 pub fn link_url(config: &Config) -> Result<LinkUrl, CliError> {
@@ -30,7 +30,7 @@ pub fn link_url(config: &Config) -> Result<LinkUrl, CliError> {
         .link
         .url
         .parse()
-        .map_err(|e: crate::link::LinkError| CliError::Usage(format!("link.url: {e}")))
+        .map_err(|e: flight_link::LinkError| CliError::Usage(format!("link.url: {e}")))
 }
 
 /// The autopilot as its first HEARTBEAT describes it.
@@ -64,7 +64,7 @@ pub struct Session {
 }
 
 impl Session {
-    pub fn open(url: &LinkUrl, config: &Config) -> Result<Session, crate::link::LinkError> {
+    pub fn open(url: &LinkUrl, config: &Config) -> Result<Session, flight_link::LinkError> {
         let link = Link::open(url)?;
         if matches!(url, LinkUrl::Serial { .. }) {
             // Bytes the device buffered before we came are stale (old
@@ -125,7 +125,7 @@ impl Session {
                 self.send(&messages::heartbeat_companion())
                     .map_err(|e| CliError::context("link", e))?;
             }
-            if now >= until || crate::runtime::signals::stop_requested() {
+            if now >= until || flight_runtime::signals::stop_requested() {
                 return Ok(false);
             }
             let wait = Duration::from_nanos(
@@ -195,7 +195,7 @@ pub struct InstanceUse {
 /// running, or the stale remains of a crashed one).
 pub fn instance_in_use(instance: &str) -> InstanceUse {
     use iceoryx2::prelude::*;
-    crate::runtime::node::quiet_iceoryx_log();
+    flight_runtime::node::quiet_iceoryx_log();
     let prefix = format!("{instance}/");
     let mut u = InstanceUse::default();
     let _ = ipc::Service::list(Config::global_config(), |details| {

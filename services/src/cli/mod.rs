@@ -1,12 +1,9 @@
 //! `quadctl`: the command line of the stack. Each subcommand lives in its own
 //! module; this one only parses and dispatches.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
-
-pub use crate::error::CliError;
 
 mod calibrate;
 mod calibrate_mag;
@@ -62,7 +59,7 @@ pub enum Command {
     Compare(sweep::CompareArgs),
     /// Run the simulated Pixhawk alone (prints its link; connect your own tools or the pipeline).
     #[command(after_help = "Example:\n  quadctl sim --lockstep")]
-    Sim(crate::process::sim::SimArgs),
+    Sim(flight_processes::sim::SimArgs),
     /// On the companion computer: preflight checks, then the pipeline against the real autopilot.
     #[command(after_help = "Example:\n  quadctl launch --config /etc/quadrotor/companion.toml")]
     Launch(launch::LaunchArgs),
@@ -78,29 +75,29 @@ pub enum Command {
     Faults(faults::FaultsArgs),
     /// Run one process of the stack (the launcher starts these).
     #[command(subcommand, hide = true)]
-    Process(crate::process::ProcessCommand),
+    Process(flight_processes::ProcessCommand),
     /// Run the nonlinear observer (4.7)/(4.8) over an IMU recording.
     #[command(
         after_help = "Example:\n  quadctl estimate --input imu.csv.gz --output attitude.csv"
     )]
-    Estimate(EstimateArgs),
+    Estimate(estimate::EstimateArgs),
     /// Fit the magnetometer model (4.11) to a recording, (4.13)–(4.16).
     #[command(after_help = "Example:\n  quadctl calibrate-mag --input mag.csv")]
-    CalibrateMag(CalibrateMagArgs),
+    CalibrateMag(calibrate_mag::CalibrateMagArgs),
     /// Moment of inertia from a bifilar-pendulum oscillation record, (3.18).
     #[command(
         after_help = "Example:\n  quadctl inertia --input pendulum.csv --axis roll --d 0.285 --l 0.540 --m 1.3913"
     )]
-    Inertia(InertiaArgs),
+    Inertia(identify::InertiaArgs),
     /// Thrust and torque coefficients from propeller data, (3.16)/(3.17).
     #[command(
         after_help = "Example:\n  quadctl identify-prop --thrust-kg 0.527 --torque-nm 0.08 --rpm 6620"
     )]
-    IdentifyProp(IdentifyPropArgs),
+    IdentifyProp(identify::IdentifyPropArgs),
     /// The rotor-drag coefficient μ (observer.drag_per_s) from a flight log
     /// with held roll or pitch sticks.
     #[command(after_help = "Example:\n  quadctl identify-drag runs/20261225-081500")]
-    IdentifyDrag(IdentifyDragArgs),
+    IdentifyDrag(identify::IdentifyDragArgs),
     /// PNGs like Figs. 4.2, 6.2, 6.3, 6.9–6.13 and a latency histogram from a flight log.
     #[command(after_help = "Example:\n  quadctl plot runs/20261212-111518/flight.ulg")]
     Plot(plot::PlotArgs),
@@ -133,134 +130,9 @@ pub struct CompletionsArgs {
     pub shell: clap_complete::Shell,
 }
 
-#[derive(Debug, Args)]
-pub struct EstimateArgs {
-    /// CSV with header t_s,gx,gy,gz,ax,ay,az,mx,my,mz (rad/s, m/s², any mag unit); .csv.gz read directly
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output CSV: t_s,qw,qx,qy,qz,roll_deg,pitch_deg,yaw_deg,bx,by,bz
-    #[arg(long)]
-    pub output: PathBuf,
-    /// m_I in the earth (NED) frame, any unit [default: the value of Section 4.3]
-    #[arg(long, value_name = "N,E,D", value_parser = parse_vec3)]
-    pub mag_ref: Option<[f64; 3]>,
-    /// Initial roll,pitch,yaw in degrees [default: from the first accelerometer + magnetometer sample]
-    #[arg(long, value_name = "R,P,Y", value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub initial_euler_deg: Option<[f64; 3]>,
-    /// Observer gains k1,k2,k3,k4 [default: (4.18)]
-    #[arg(long, value_name = "K1,K2,K3,K4", value_parser = parse_vec4)]
-    pub gains: Option<[f64; 4]>,
-    /// k_b of (4.8)
-    #[arg(long)]
-    pub kb: Option<f64>,
-    /// Δ of sat_Δ (4.4), rad/s
-    #[arg(long)]
-    pub delta: Option<f64>,
-    /// Accelerometer prefilter cutoff, Hz [default 40]
-    #[arg(long)]
-    pub accel_cutoff_hz: Option<f64>,
-    /// Magnetometer prefilter cutoff, Hz [default 10]
-    #[arg(long)]
-    pub mag_cutoff_hz: Option<f64>,
-    /// Configuration file whose [observer] section gives the defaults (without one: config/thesis.toml, the thesis observer)
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-}
-
-#[derive(Debug, Args)]
-pub struct CalibrateMagArgs {
-    /// CSV with columns mx,my,mz (≥ 1000 samples rotated through all axes)
-    #[arg(long)]
-    pub input: PathBuf,
-    /// ‖m_I‖, in the recording's unit [default: ‖m_I‖ of Section 4.3]
-    #[arg(long)]
-    pub field_norm: Option<f64>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Axis {
-    Roll,
-    Pitch,
-    Yaw,
-}
-
-#[derive(Debug, Args)]
-// negative numbers reach the range check, which names the flag
-#[command(allow_negative_numbers = true)]
-pub struct InertiaArgs {
-    /// CSV with columns t_s and angle (any unit: only its frequency matters)
-    #[arg(long)]
-    pub input: PathBuf,
-    #[arg(long, value_enum)]
-    pub axis: Axis,
-    /// Distance between the strings, m
-    #[arg(long)]
-    pub d: f64,
-    /// Length of the strings, m
-    #[arg(long)]
-    pub l: f64,
-    /// Mass of the suspended body, kg
-    #[arg(long)]
-    pub m: f64,
-    /// Gravity, m/s²
-    #[arg(long, default_value_t = 9.81)]
-    pub g: f64,
-}
-
-#[derive(Debug, Args)]
-// negative numbers reach the range check, which names the flag
-#[command(allow_negative_numbers = true)]
-pub struct IdentifyPropArgs {
-    /// Steady-state thrust in kilogram-force (Table 3.1: 0.527)
-    #[arg(long)]
-    pub thrust_kg: f64,
-    /// Reactive torque, N·m (Table 3.1: 0.08)
-    #[arg(long)]
-    pub torque_nm: f64,
-    /// Propeller speed, rpm (Table 3.1: 6620)
-    #[arg(long)]
-    pub rpm: f64,
-    /// Gravity used to turn kgf into N
-    #[arg(long, default_value_t = 9.81)]
-    pub g: f64,
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct IdentifyDragArgs {
-    /// flight.ulg, or a run folder (runs/<ts>/)
-    pub log: PathBuf,
-}
-
-fn parse_list<const N: usize>(s: &str) -> Result<[f64; N], String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    if parts.len() != N {
-        return Err(format!(
-            "expected {N} comma-separated numbers, got {}",
-            parts.len()
-        ));
-    }
-    let mut out = [0.0; N];
-    for (o, p) in out.iter_mut().zip(parts) {
-        *o = p
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| format!("{p:?} is not a finite number"))?;
-    }
-    Ok(out)
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    parse_list::<3>(s)
-}
-
-fn parse_vec4(s: &str) -> Result<[f64; 4], String> {
-    parse_list::<4>(s)
-}
-
 /// Entry point of the `quadctl` binary.
 pub fn main() -> ExitCode {
-    crate::logging::init();
+    flight_processes::logging::init();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
@@ -282,10 +154,10 @@ pub fn main() -> ExitCode {
         Command::Fly(a) => fly::run(a),
         Command::Faults(a) => faults::run(a),
         Command::Compare(a) => sweep::run(a),
-        Command::Process(p) => crate::process::run(p),
+        Command::Process(p) => flight_processes::run(p),
         Command::Launch(a) => launch::run(a),
         Command::Calibrate(a) => calibrate::run(a),
-        Command::Sim(a) => crate::process::sim::run(a),
+        Command::Sim(a) => flight_processes::sim::run(a),
         Command::Estimate(a) => estimate::run(a),
         Command::CalibrateMag(a) => calibrate_mag::run(a),
         Command::Inertia(a) => identify::inertia(a),

@@ -11,11 +11,11 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use super::CliError;
-use crate::report::plots;
-use crate::report::rows::rows_from_ulog;
-use crate::report::summary::Row;
-use crate::report::ulog;
+use flight_processes::error::CliError;
+use flight_report::plots;
+use flight_report::rows::rows_from_ulog;
+use flight_report::summary::Row;
+use flight_report::ulog;
 
 #[derive(Debug, Args)]
 pub struct PlotArgs {
@@ -94,7 +94,7 @@ fn rows_from_flight_csv(path: &Path) -> Result<Vec<Row>, CliError> {
         "pwm4",
         "armed",
     ];
-    let t = crate::io::read_columns(path, &names, &[], &[])?;
+    let t = flight_report::recording::read_columns(path, &names, &[], &[])?;
     Ok(t.rows
         .iter()
         .map(|r| Row {

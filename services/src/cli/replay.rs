@@ -1,6 +1,6 @@
 //! `quadctl replay <log>`: a flight log's recorded IMU and RC samples
 //! through the estimator and controller stages again
-//! ([`crate::report::replay`]), with the configuration flown (the run
+//! ([`flight_report::replay`]), with the configuration flown (the run
 //! folder's `config.toml`) or another one, and what changed: a new log
 //! (`replay.ulg`: the recorded IMU, RC and truth, the replayed attitude and
 //! commands) and a plot of the recorded against the replayed estimate.
@@ -11,12 +11,12 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use ipc_types::{AttitudeSample, TruthSample};
 
-use super::CliError;
-use crate::config::Config;
-use crate::math::Quat;
-use crate::process::logger::{max_thrust_n, RowEncoder};
-use crate::report::plots::{self, ReplayPoint};
-use crate::report::replay::{self, Agreement, Recording, Replay};
+use flight_core::math::Quat;
+use flight_processes::error::CliError;
+use flight_processes::logger::{max_thrust_n, RowEncoder};
+use flight_report::plots::{self, ReplayPoint};
+use flight_report::replay::{self, Agreement, Recording, Replay};
+use flight_settings::config::Config;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {

@@ -7,8 +7,8 @@
 use clap::Args;
 
 use super::fly::{self, ControllerArg, FlightResult, FlyArgs};
-use super::CliError;
-use crate::config::Config;
+use flight_processes::error::CliError;
+use flight_settings::config::Config;
 
 #[derive(Debug, Clone, Args)]
 pub struct CompareArgs {
@@ -164,7 +164,7 @@ pub fn run(args: &CompareArgs) -> Result<(), CliError> {
     let mut rows: Vec<Vec<FlightResult>> = vec![];
     // a bar on a terminal, a line per flight elsewhere
     let mut progress = (!args.fly.quiet)
-        .then(|| crate::progress::Progress::new("sweep", chosen.len() * controllers.len()));
+        .then(|| flight_report::progress::Progress::new("sweep", chosen.len() * controllers.len()));
     for v in &chosen {
         let mut row = vec![];
         for &c in &controllers {

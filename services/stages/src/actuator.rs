@@ -22,10 +22,10 @@ use ipc_types::{
 };
 use serde::Serialize;
 
-use crate::config::Config;
-use crate::control::{Mixer, PwmMap};
-use crate::math::Vec3;
-use crate::model::Vehicle;
+use flight_core::control::{Mixer, PwmMap};
+use flight_core::math::Vec3;
+use flight_core::model::Vehicle;
+use flight_settings::config::Config;
 
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
 pub struct ActuatorCounters {
@@ -331,7 +331,7 @@ mod tests {
 
     #[test]
     fn an_old_input_does_not_extend_the_deadline() {
-        let stage = ActuatorStage::new(&crate::config::Config::thesis_config());
+        let stage = ActuatorStage::new(&flight_settings::config::Config::thesis_config());
         let d = stage.deadline_ns();
         // fresh input just sent: a full deadline from the send
         assert_eq!(

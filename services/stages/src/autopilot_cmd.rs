@@ -19,8 +19,8 @@
 use mavlink::dialects::common::{MavAutopilot, MavCmd, MavMessage, MavResult};
 use serde::Serialize;
 
-use crate::config::{Config, OutputBackend};
-use crate::link::messages::{self, px4_mode};
+use flight_link::messages::{self, px4_mode};
+use flight_settings::config::{Config, OutputBackend};
 
 /// Setpoints must have streamed this long (autopilot time, µs) before
 /// OFFBOARD is requested.

@@ -35,7 +35,7 @@ impl AutopilotState {
         next.base_mode = hb.base_mode.bits() as u32;
         next.custom_mode = hb.custom_mode;
         next.system_status = hb.system_status as u32;
-        next.armed = crate::link::messages::heartbeat_armed(hb) as u32;
+        next.armed = flight_link::messages::heartbeat_armed(hb) as u32;
         // Only the HEARTBEAT's fields differ between the two.
         if self.seen && next == self.last {
             return None;

@@ -10,12 +10,12 @@ use ipc_types::{
 };
 use serde::Serialize;
 
-use crate::config::Config;
-use crate::control::{
+use flight_core::control::{
     integrators_enabled, ArmEvent, AttitudeController, ControlInput, Mixer, RcInput, RcMapper,
 };
-use crate::math::{Quat, Vec3};
-use crate::model::Vehicle;
+use flight_core::math::{Quat, Vec3};
+use flight_core::model::Vehicle;
+use flight_settings::config::Config;
 
 /// RC is also lost when no frame has arrived for this many RC timeouts of
 /// wall-clock time (the autopilot clock cannot tell if ingest itself died).
@@ -106,7 +106,8 @@ impl ControllerStage {
             refused: 0,
             autopilot_armed_alone_since_us: None,
             motors_need_autopilot_armed: c.link.arm_autopilot
-                && c.actuator.backend == crate::config::OutputBackend::ArdupilotRcOverride,
+                && c.actuator.backend
+                    == flight_settings::config::OutputBackend::ArdupilotRcOverride,
             counters: ControllerCounters::default(),
         }
     }
@@ -118,7 +119,7 @@ impl ControllerStage {
     /// per-sample step: called only when a sample arrives. Returns whether
     /// the law changed.
     pub fn apply_params(&mut self, p: &ParamSample) -> Result<bool, String> {
-        let next = match crate::params::apply_sample(&self.config, p) {
+        let next = match flight_settings::params::apply_sample(&self.config, p) {
             Ok(n) => n,
             Err(e) => {
                 self.counters.param_refused += 1;
@@ -403,9 +404,12 @@ impl ControllerStage {
 /// The law that flies: `controller.kind`, except with `actuator.backend =
 /// "px4_rates"`, where the autopilot closes the rate loop and the companion
 /// runs only the outer loop (6.19) of the nested law, whatever the kind.
-fn law_for(c: &Config, controller: &crate::config::ControllerConfig) -> AttitudeController {
-    if c.actuator.backend == crate::config::OutputBackend::Px4Rates {
-        AttitudeController::new(crate::config::ControllerKind::Nested, controller)
+fn law_for(
+    c: &Config,
+    controller: &flight_settings::config::ControllerConfig,
+) -> AttitudeController {
+    if c.actuator.backend == flight_settings::config::OutputBackend::Px4Rates {
+        AttitudeController::new(flight_settings::config::ControllerKind::Nested, controller)
     } else {
         AttitudeController::from_config(controller)
     }

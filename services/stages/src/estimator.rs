@@ -10,13 +10,13 @@ use ipc_types::{
 };
 use serde::Serialize;
 
-use crate::config::Config;
-use crate::estimation::aiding::{AidingEvent, VelocityInput};
-use crate::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
-use crate::estimation::initial::initial_attitude;
-use crate::estimation::observer::{Gains, ObserverError};
 use crate::imu_rate::ImuRateMonitor;
-use crate::math::{Quat, Vec3};
+use flight_core::estimation::aiding::{AidingEvent, VelocityInput};
+use flight_core::estimation::estimator::{AttitudeEstimator, Estimate, MagInput, ObserverSettings};
+use flight_core::estimation::initial::initial_attitude;
+use flight_core::estimation::observer::{Gains, ObserverError};
+use flight_core::math::{Quat, Vec3};
+use flight_settings::config::Config;
 
 /// After (re)initialisation the estimate is flagged CONVERGING this long.
 pub const CONVERGING_S: f64 = 1.5;
@@ -281,7 +281,7 @@ impl EstimatorStage {
     /// kept. Called only when a sample arrives. Returns whether the
     /// observer changed.
     pub fn apply_params(&mut self, p: &ParamSample) -> Result<bool, String> {
-        let next = crate::params::apply_sample(&self.config, p)?;
+        let next = flight_settings::params::apply_sample(&self.config, p)?;
         let changed = next.observer != self.config.observer;
         if changed {
             let s = ObserverSettings::from_config(&next.observer, next.vehicle.gravity_m_s2);
@@ -832,10 +832,10 @@ mod tests {
             s.process(&imu(1000 * k, [0.0, 0.0, 0.2]));
             twin.process(&imu(1000 * k, [0.0, 0.0, 0.2]));
         }
-        let tuned = crate::params::set(&c, "OBS_K1", 1.6).unwrap();
-        let tuned = crate::params::set(&tuned, "OBS_ACC_CUT", 20.0).unwrap();
+        let tuned = flight_settings::params::set(&c, "OBS_K1", 1.6).unwrap();
+        let tuned = flight_settings::params::set(&tuned, "OBS_ACC_CUT", 20.0).unwrap();
         assert_eq!(
-            s.apply_params(&crate::params::to_sample(&tuned, 1, 0)),
+            s.apply_params(&flight_settings::params::to_sample(&tuned, 1, 0)),
             Ok(true)
         );
         assert_eq!(s.gains().k1, 1.6);
@@ -846,13 +846,13 @@ mod tests {
         let d = Quat::from_array(a.q).inverse().mul(&Quat::from_array(b.q));
         assert!(d.angle() < 1e-4, "{}", d.angle());
         // a controller-only change leaves the observer alone
-        let ctl = crate::params::set(&tuned, "ATT_PD_ALPHA", 5.0).unwrap();
+        let ctl = flight_settings::params::set(&tuned, "ATT_PD_ALPHA", 5.0).unwrap();
         assert_eq!(
-            s.apply_params(&crate::params::to_sample(&ctl, 2, 0)),
+            s.apply_params(&flight_settings::params::to_sample(&ctl, 2, 0)),
             Ok(false)
         );
         // k3 ≤ k4 is refused (Section 4.1)
-        let mut bad = crate::params::to_sample(&ctl, 3, 0);
+        let mut bad = flight_settings::params::to_sample(&ctl, 3, 0);
         bad.observer_k[3] = 0.05;
         assert!(s.apply_params(&bad).unwrap_err().contains("observer.k3"));
         assert_eq!(s.gains().k4, 0.01);

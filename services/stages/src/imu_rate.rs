@@ -11,7 +11,7 @@
 /// A starvation this soon after a recovery is a flapping link.
 pub const FLAP_US: u64 = 2_000_000;
 
-use crate::config::Config;
+use flight_settings::config::Config;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImuRateMonitor {

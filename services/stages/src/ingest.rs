@@ -14,10 +14,10 @@
 use ipc_types::{imu_valid, rc_flags, ImuSample, RcSample, Trace, LAYOUT_VERSION, SWITCH_UNKNOWN};
 use serde::Serialize;
 
-use crate::config::Config;
-use crate::estimation::calibration::MagCorrection;
-use crate::link::messages::ImuFields;
-use crate::math::Vec3;
+use flight_core::estimation::calibration::MagCorrection;
+use flight_core::math::Vec3;
+use flight_link::messages::ImuFields;
+use flight_settings::config::Config;
 
 /// A gyro that repeats the exact same reading this many times is stuck
 /// (a real sensor's noise makes two equal consecutive f32 vectors rare, 50 in
@@ -178,7 +178,7 @@ impl IngestStage {
         }
         self.last_time_us = Some(f.time_usec);
 
-        use crate::link::messages::fields;
+        use flight_link::messages::fields;
         let mut valid = if self.calibrated {
             imu_valid::CALIBRATED
         } else {
@@ -413,7 +413,7 @@ impl IngestStage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::messages::fields;
+    use flight_link::messages::fields;
 
     fn stage() -> IngestStage {
         IngestStage::new(&Config::default_config()).unwrap()
@@ -610,8 +610,8 @@ mod tests {
     /// configured autopilot's HIGHRES_IMU / RC_CHANNELS / HEARTBEAT count.
     #[test]
     fn frames_of_other_components_and_systems_are_counted_and_ignored() {
-        use crate::link::frame::{FrameEncoder, FrameParser};
-        use crate::link::messages::{self, MavMessage};
+        use flight_link::frame::{FrameEncoder, FrameParser};
+        use flight_link::messages::{self, MavMessage};
         let mut c = Config::default_config();
         c.link.target_system = 1;
         c.link.target_component = 1;

@@ -18,12 +18,12 @@ use serde::Serialize;
 
 use crate::autopilot_cmd::{AutopilotCommandStatus, AutopilotCommands};
 use crate::autopilot_state::{AutopilotState, Stamp};
-use crate::config::{Config, OutputBackend};
 use crate::ingest::{IngestCounters, IngestStage};
-use crate::link::frame::{FrameHeader, ParserStats};
-use crate::link::messages::{self, ids};
 use crate::link_watch::{LinkVerdict, LinkWatch};
 use crate::readback::{widen_time_us, ReadbackCounters, ReadbackMonitor};
+use flight_link::frame::{FrameHeader, ParserStats};
+use flight_link::messages::{self, ids};
+use flight_settings::config::{Config, OutputBackend};
 
 /// Where the session's effects go.
 pub trait IngestPorts {

@@ -15,9 +15,6 @@
 //! | [`rate_target`] | `ActuatorSample`, `ControlSample` | SET_ATTITUDE_TARGET body rates + thrust (`px4_rates`) |
 
 // The math, settings and link by the paths the stages use.
-pub(crate) use flight_core::{control, estimation, math, model};
-pub(crate) use flight_link as link;
-pub(crate) use flight_settings::{config, params};
 
 pub mod actuator;
 pub mod autopilot_cmd;

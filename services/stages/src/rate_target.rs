@@ -14,8 +14,8 @@
 
 use ipc_types::{actuator_flags, safe_state, ActuatorSample, ControlSample};
 
-use crate::config::Config;
-use crate::model::Vehicle;
+use flight_core::model::Vehicle;
+use flight_settings::config::Config;
 
 /// One SET_ATTITUDE_TARGET's content.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -20,7 +20,7 @@
 use ipc_types::{readback_flags, ReadbackSample, LAYOUT_VERSION};
 use serde::Serialize;
 
-use crate::config::Config;
+use flight_settings::config::Config;
 
 /// Commands older than this (autopilot time) before an output report do not
 /// explain it, µs.

@@ -9,7 +9,7 @@ use ipc_types::{
 use super::actuator::{ActuatorStage, MotorCommand};
 use super::controller::ControllerStage;
 use super::estimator::EstimatorStage;
-use crate::config::Config;
+use flight_settings::config::Config;
 
 struct Chain {
     est: EstimatorStage,

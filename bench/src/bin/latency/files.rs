@@ -43,7 +43,7 @@ pub fn write_hgrm(h: &Histogram<u64>, path: &Path) {
 
 pub fn plot(results: &[RunResult], floor: &Floor, path: &Path) -> Result<(), String> {
     use plotters::prelude::*;
-    services::report::plots::register_fonts();
+    flight_report::plots::register_fonts();
     let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let max_us = results

@@ -31,7 +31,7 @@ use std::time::Duration;
 
 use bench::floor::{self, Floor, StallDetector};
 use clap::Parser;
-use services::config::Config;
+use flight_settings::config::Config;
 
 use files::{plot, write_hgrm};
 use report::report;
@@ -66,7 +66,7 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
-    services::logging::init();
+    flight_processes::logging::init();
     match &args.role {
         Some(Role::Run {
             stage,
@@ -82,7 +82,7 @@ fn main() {
 /// The whole run: the floor, the long run if asked for, the matrix, then
 /// the files and the report.
 fn harness(args: &Args) {
-    services::runtime::node::quiet_iceoryx_log();
+    flight_runtime::node::quiet_iceoryx_log();
     let base = match &args.config {
         Some(p) => Config::load(p).expect("config"),
         None => Config::default_config(),
@@ -91,7 +91,7 @@ fn harness(args: &Args) {
     let dir = args
         .out
         .clone()
-        .unwrap_or_else(|| PathBuf::from("bench/reports").join(services::runtime::run_stamp()));
+        .unwrap_or_else(|| PathBuf::from("bench/reports").join(flight_runtime::run_stamp()));
     std::fs::create_dir_all(&dir).expect("report dir");
 
     eprintln!("machine floor…");
@@ -145,7 +145,7 @@ fn machine_floor(quick: bool) -> Floor {
 /// Runs every configuration in turn, writing each one's `.hgrm` as it ends.
 fn run_matrix(base: &Config, variants: Vec<Variant>, seconds: f64, dir: &Path) -> Vec<RunResult> {
     let mut results = vec![];
-    let mut progress = services::progress::Progress::new("latency", variants.len());
+    let mut progress = flight_report::progress::Progress::new("latency", variants.len());
     for v in variants {
         progress.start(&v.label());
         let r = run_variant(base, v, seconds, dir);

@@ -11,8 +11,8 @@
 use std::fmt::Write;
 use std::path::Path;
 
+use flight_settings::config::Config;
 use ipc_types::hop;
-use services::config::Config;
 
 use crate::figures::{pass, us};
 use crate::run::{run_variant, RunResult};

@@ -6,10 +6,9 @@ use std::fmt::Write;
 use std::path::Path;
 
 use bench::floor::{self, Floor};
+use flight_settings::config::Config;
 use hdrhistogram::Histogram;
 use ipc_types::hop;
-use services::config::Config;
-use services::runtime;
 
 use crate::figures::{pass, us};
 use crate::paired::{self, Round};
@@ -107,7 +106,7 @@ fn header(s: &mut String, seconds: f64, base: &Config) {
         s,
         "{} — {} vCPU ({}; cpuidle driver {}), {} s per configuration after 1 s of warm-up, 1 kHz IMU source on a pseudo-terminal.\n",
         humantime::format_rfc3339_seconds(std::time::SystemTime::now()),
-        runtime::rt::num_cpus_online(),
+        flight_runtime::rt::num_cpus_online(),
         cpu_model(),
         cpuidle_driver(),
         seconds
@@ -517,11 +516,11 @@ fn wait_strategies(s: &mut String, results: &[RunResult]) {
             r.cpu_pct
         );
     }
-    if runtime::rt::num_cpus_online() < 5 {
+    if flight_runtime::rt::num_cpus_online() < 5 {
         let _ = writeln!(
             s,
             "\n`spin` was not run: it needs a core per stage and one for the stand-in autopilot (5), this machine has {}.",
-            runtime::rt::num_cpus_online()
+            flight_runtime::rt::num_cpus_online()
         );
     }
 }

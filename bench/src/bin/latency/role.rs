@@ -6,8 +6,7 @@ use std::path::{Path, PathBuf};
 use bench::relay;
 use bench::variants::{self, Sockets};
 use clap::{Subcommand, ValueEnum};
-use services::config::Config;
-use services::runtime;
+use flight_settings::config::Config;
 
 /// Internal: the baseline processes (started by the harness itself).
 #[derive(Subcommand)]
@@ -43,14 +42,14 @@ pub enum Stage {
 
 pub fn run_role(stage: Stage, config: &Path, pty: &str, sock_dir: &Path, tag: &str) {
     let c = Config::load(config).expect("config");
-    runtime::signals::install();
+    flight_runtime::signals::install();
     let placement = match stage {
         Stage::UdsIngest | Stage::RelayIngest => &c.processes.ingest,
         Stage::UdsEstimator | Stage::Inproc | Stage::RelayEstimator => &c.processes.estimator,
         Stage::UdsController | Stage::RelayController => &c.processes.controller,
         Stage::UdsActuator | Stage::RelayActuator => &c.processes.actuator,
     };
-    let _ = runtime::rt::apply(placement);
+    let _ = flight_runtime::rt::apply(placement);
     let s = Sockets {
         dir: sock_dir.to_path_buf(),
     };

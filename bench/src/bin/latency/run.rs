@@ -16,12 +16,12 @@ use bench::procstat::ProcSample;
 use bench::relay;
 use bench::source::{self, histogram, SourceResult};
 use bench::variants::{from_bytes, Sockets};
+use flight_link::pty::Pty;
+use flight_settings::config::Config;
+use flight_stages::estimator::Watchdog;
 use hdrhistogram::Histogram;
+use ipc_types::monotonic_ns;
 use ipc_types::{hop, ActuatorSample, AttitudeSample, TopicSubscriber, Trace};
-use services::config::Config;
-use services::link::pty::Pty;
-use services::runtime::{self, monotonic_ns};
-use services::stages::estimator::Watchdog;
 
 use crate::variant::{Transport, Variant};
 
@@ -78,7 +78,7 @@ fn config_for(base: &Config, v: &Variant, pty: &Path, instance: &str) -> Config 
         .with_overrides(&v.tweak.iter().map(|s| s.to_string()).collect::<Vec<_>>())
         .expect("variant overrides");
     if v.transport == Transport::IoxEvent {
-        c.pipeline.wake = services::config::WakeConfig::Event;
+        c.pipeline.wake = flight_settings::config::WakeConfig::Event;
     }
     c.link.url = format!("serial:{}:921600", pty.display());
     c.link.command_url = String::new();
@@ -114,7 +114,7 @@ impl Drop for Children {
 }
 
 fn spawn(cmd: &mut Command, name: &str, out: &mut Children) {
-    runtime::node::keep_descriptors_private(cmd);
+    flight_runtime::node::keep_descriptors_private(cmd);
     let child = cmd
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -242,8 +242,9 @@ impl Pipeline {
         let mut node: Option<Box<dyn Any>> = None;
         match v.transport {
             Transport::Iox | Transport::IoxEvent | Transport::IoxKeepAlive => {
-                let (n, _) = runtime::node::create(&format!("latency-{}", std::process::id()))
-                    .expect("node");
+                let (n, _) =
+                    flight_runtime::node::create(&format!("latency-{}", std::process::id()))
+                        .expect("node");
                 // Polled (every 10 ms): a woken collector would cost the
                 // publisher a notification per sample.
                 let instance = &setup.cfg.pipeline.instance;
@@ -374,19 +375,21 @@ impl Load {
         let src_placement = if v.realtime {
             base.processes.sim.clone()
         } else {
-            services::config::ProcessPlacement {
+            flight_settings::config::ProcessPlacement {
                 core: -1,
                 priority: 0,
             }
         };
-        let hog = v.hog.then(|| Hog::start(runtime::rt::num_cpus_online()));
+        let hog = v
+            .hog
+            .then(|| Hog::start(flight_runtime::rt::num_cpus_online()));
         let keep = (v.transport == Transport::IoxKeepAlive)
             .then(|| KeepAlive::start(setup.cfg.processes.estimator.core.max(0) as usize));
         let s2 = stop.clone();
         let p2 = setup.pty.clone();
         let grid_ns = monotonic_ns() + 5_000_000;
         let source = std::thread::spawn(move || {
-            let _ = runtime::rt::apply(&src_placement);
+            let _ = flight_runtime::rt::apply(&src_placement);
             source::run(&p2, 1000.0, grid_ns, s2)
         });
         Load {

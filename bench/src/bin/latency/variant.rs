@@ -1,8 +1,6 @@
 //! The configurations the harness measures: the transport of each pipeline
 //! variant, its placement and load, and the matrix a run goes through.
 
-use services::runtime;
-
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 pub enum Transport {
     /// (a) the real processes with the configuration as given (the
@@ -190,7 +188,7 @@ pub fn matrix(quick: bool) -> Vec<Variant> {
     // "block" under equal priorities shows what the chain's order is worth.
     // "spin" needs a core per stage (five here with the stand-in
     // autopilot): it runs only where the machine has them.
-    let spin_cores = runtime::rt::num_cpus_online() >= 5;
+    let spin_cores = flight_runtime::rt::num_cpus_online() >= 5;
     for (tweak, name) in [
         (EQUAL_PRIORITIES, "equal-priorities"),
         (CHAIN_SPIN_THEN_BLOCK, "chain-spin_then_block"),

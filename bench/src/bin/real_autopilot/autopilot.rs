@@ -10,11 +10,11 @@ pub mod px4;
 use std::net::SocketAddr;
 use std::path::Path;
 
-use services::config::Config;
-use services::link::messages::MavMessage;
+use flight_link::messages::MavMessage;
+use flight_settings::config::Config;
 
+use crate::error::HarnessError;
 use crate::vehicle::{Keys, Param};
-use crate::HarnessError;
 
 /// The UDP ports of one autopilot instance, from the harness's side.
 #[derive(Debug, Clone, Copy)]
@@ -141,7 +141,7 @@ pub trait AutopilotUnderTest {
     /// The arm command from the ground station (both autopilots: system 1,
     /// component 1).
     fn arm_command(&self, arm: bool) -> MavMessage {
-        services::link::messages::command_long(
+        flight_link::messages::command_long(
             mavlink::dialects::common::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [if arm { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             1,

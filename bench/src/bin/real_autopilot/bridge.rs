@@ -2,7 +2,7 @@
 //! pseudo-terminal that the stack opens as `serial:<pty>:921600`, as it
 //! opens a Pixhawk's TELEM port. (../shared/ardupilot-sitl's README uses
 //! socat for this; socat is not on every machine, and the project has its
-//! own pty already: services::link::pty.)
+//! own pty already: flight_link::pty.)
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -13,9 +13,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use services::link::pty::Pty;
+use flight_link::pty::Pty;
 
-use crate::HarnessError;
+use crate::error::HarnessError;
 
 pub struct SerialBridge {
     pub pty_path: PathBuf,

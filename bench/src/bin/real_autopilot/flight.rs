@@ -9,12 +9,12 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use crate::autopilot::AutopilotUnderTest;
+use crate::error::HarnessError;
 use crate::link::{GcsState, Link, Shared, TruthState};
 use crate::metrics::{Axis, HoldTimes, KillRole, TruthSample};
 use crate::pilot::Pilot;
 use crate::signals::{check, nap, wait_for};
-use crate::HarnessError;
-use services::link::messages::MavMessage;
+use flight_link::messages::MavMessage;
 
 /// The stick script.
 #[derive(Debug, Clone, Serialize)]

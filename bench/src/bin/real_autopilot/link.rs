@@ -11,12 +11,12 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use flight_link::frame::{FrameEncoder, FrameParser};
+use flight_link::messages::{self, MavMessage};
 use mavlink::dialects::common::MavModeFlag;
-use services::link::frame::{FrameEncoder, FrameParser};
-use services::link::messages::{self, MavMessage};
 
+use crate::error::HarnessError;
 use crate::metrics::{euler_deg, TruthSample};
-use crate::HarnessError;
 
 /// The system / component ids the harness speaks as (a ground station).
 pub const GCS_SYSTEM: u8 = 255;

@@ -12,10 +12,10 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use flight_link::messages::MavMessage;
 use mavlink::dialects::common::{
     MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA, RC_CHANNELS_OVERRIDE_DATA,
 };
-use services::link::messages::MavMessage;
 
 use crate::autopilot::{Airframe, AutopilotUnderTest, StickFrame};
 use crate::link::{GcsState, Link, Shared, TruthState};

@@ -7,16 +7,18 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::args::{workspace, RunArgs};
 use crate::autopilot::ardupilot::ArdupilotSitl;
 use crate::autopilot::px4::Px4Sitl;
 use crate::autopilot::{AutopilotUnderTest, TruthSource};
+use crate::error::HarnessError;
 use crate::flight::{self, FlightLinks, FlightRecord, Script};
 use crate::link::{self, Shared};
 use crate::pilot::{Pilot, StickLink};
 use crate::report::{self, BoundCheck, FlightSummary};
+use crate::signals;
 use crate::stack::{self, Stack};
 use crate::vehicle::{self, RcMap};
-use crate::{signals, workspace, HarnessError, RunArgs};
 
 fn say(epoch: Instant, what: &str) {
     println!("[{:7.1} s] {what}", epoch.elapsed().as_secs_f64());

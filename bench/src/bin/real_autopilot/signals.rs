@@ -8,7 +8,7 @@ use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::HarnessError;
+use crate::error::HarnessError;
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 

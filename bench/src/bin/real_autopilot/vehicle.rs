@@ -7,10 +7,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use services::config::{Config, RcChannel};
+use flight_settings::config::{Config, RcChannel};
 
-use crate::autopilot::px4::sih;
-use crate::HarnessError;
+use crate::error::HarnessError;
 
 /// One autopilot parameter, `NAME=VALUE`, its text kept for the autopilot.
 #[derive(Debug, Clone, PartialEq)]
@@ -28,6 +27,16 @@ impl Param {
             number,
         }
     }
+}
+
+/// SIH's defaults (../shared/px4-sitl/README.md) where the harness needs
+/// one the vehicle file does not hold (config/px4-sitl.toml holds the rest).
+pub mod sih {
+    pub const MASS: f64 = 1.0;
+    /// Per rotor, N.
+    pub const T_MAX: f64 = 5.0;
+    /// Body drag, N/(m/s).
+    pub const KDV: f64 = 1.0;
 }
 
 /// `--sih K=V`: an upper-case parameter name (≤ 16 characters, PX4's

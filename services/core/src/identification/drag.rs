@@ -5,7 +5,7 @@
 //! blade-flapping / induced-drag model, linear in the airspeed; no wind).
 //! μ is the least-squares slope through the origin over both axes.
 
-use super::IdentificationError;
+use super::error::IdentificationError;
 use crate::math::Vec3;
 
 /// Fewer samples than this are no fit.

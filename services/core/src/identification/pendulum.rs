@@ -15,7 +15,7 @@
 
 use rustfft::{num_complex::Complex, FftPlanner};
 
-use super::{positive, IdentificationError};
+use super::error::{positive, IdentificationError};
 
 /// Records whose sample intervals all lie within this fraction of the mean
 /// are used as they are; otherwise they are resampled (linear interpolation).

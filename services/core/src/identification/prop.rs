@@ -2,7 +2,7 @@
 //! `𝒯 = b ϖ²` (3.14) and `Q = κ ϖ²` (3.15) solved for b and κ from one
 //! test-stand point (Table 3.1, Fig. 3.2).
 
-use super::{positive, IdentificationError};
+use super::error::{positive, IdentificationError};
 
 /// rpm → rad/s.
 pub fn rpm_to_rad_s(rpm: f64) -> f64 {

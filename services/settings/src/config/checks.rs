@@ -2,7 +2,7 @@
 //! simulator checks its own): one function per section, each naming the
 //! key of every problem it finds.
 
-use super::{Config, PipelineConfig, ProcessesConfig, WaitConfig};
+use super::sections::{Config, PipelineConfig, ProcessesConfig, WaitConfig};
 
 /// Every section's problems, in the order of the file.
 pub(super) fn all(c: &Config) -> Vec<String> {
@@ -546,7 +546,7 @@ fn check_telemetry(c: &Config, v: &mut Checks) {
         ("telemetry.simulink_url", &t.simulink_url, true),
     ] {
         if !(may_be_empty && url.is_empty()) {
-            if let Err(e) = url.parse::<crate::link::LinkUrl>() {
+            if let Err(e) = url.parse::<flight_link::LinkUrl>() {
                 v.fail(key, &e.to_string());
             }
         }
@@ -567,7 +567,7 @@ fn check_telemetry(c: &Config, v: &mut Checks) {
         v.range(key, x, 0.0, 500.0);
     }
     v.range("telemetry.simulink_hz", t.simulink_hz, 1.0, 500.0);
-    if t.signing == crate::link::signing::SigningMode::Required && t.signing_key_file.is_empty() {
+    if t.signing == flight_link::signing::SigningMode::Required && t.signing_key_file.is_empty() {
         v.fail(
             "telemetry.signing_key_file",
             "signing = \"required\" needs a key file (`quadctl gcs-key new --out FILE`)",

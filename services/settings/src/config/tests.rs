@@ -196,7 +196,7 @@ fn the_sim_section_is_checked_by_validate_sim_and_the_simulator() {
         Config::from_toml_str("base = \"default\"\n[sim.imu]\nrate_hz = 20.0\n", "t.toml").unwrap();
     let err = c.validate_sim().join("\n");
     assert!(err.contains("sim.imu.rate_hz"), "{err}");
-    assert!(crate::sim::Simulator::new(&c).is_err());
+    assert!(flight_sim::Simulator::new(&c).is_err());
     let c = Config::from_toml_str(
         "base = \"default\"\n[sim]\nfaults = [{ start_s = 1.0, duration_s = 0.0, effect = { kind = \"nan\", sensor = \"gyro\" } }]\n",
         "t.toml",

@@ -49,7 +49,7 @@ fn rest_calibrations_recover_the_bias_and_refuse_motion_or_tilt() {
 
 #[test]
 fn magnetometer_samples_must_surround_the_field() {
-    use crate::math::Quat;
+    use flight_core::math::Quat;
     let m_i = Vec3::new(0.158177, -0.010346, 0.537342);
     let sphere: Vec<Vec3> = (0..1500)
         .map(|k| {
@@ -150,7 +150,7 @@ fn results_are_written_into_an_overlay_keeping_its_comments() {
 
     // a complete file (no base) gets an overlay next to it
     let full = d.join("full.toml");
-    std::fs::write(&full, crate::config::DEFAULT_TOML).unwrap();
+    std::fs::write(&full, flight_settings::config::DEFAULT_TOML).unwrap();
     let (t, base) = output_target(None, Some(&full)).unwrap();
     assert_eq!(
         (t.clone(), base.as_str()),
@@ -167,7 +167,7 @@ fn results_are_written_into_an_overlay_keeping_its_comments() {
     .unwrap();
     assert_eq!(
         std::fs::read_to_string(&full).unwrap(),
-        crate::config::DEFAULT_TOML,
+        flight_settings::config::DEFAULT_TOML,
         "the base is untouched"
     );
     assert_eq!(

@@ -11,10 +11,10 @@ use mavlink::dialects::common::{MavCmd, MavMessage, MavResult};
 
 use super::{fail, report, CliError, Outcome};
 use crate::cli::link_session::{AutopilotInfo, Session};
-use crate::config::{Config, OutputBackend};
-use crate::link::messages;
-use crate::link::LinkUrl;
-use crate::runtime::monotonic_ns;
+use flight_link::messages;
+use flight_link::LinkUrl;
+use flight_settings::config::{Config, OutputBackend};
+use ipc_types::monotonic_ns;
 
 /// HIGHRES_IMU rate from the autopilot's own timestamps, in windows of
 /// wall time: the median window, so one stall of this machine (or of the

@@ -5,7 +5,7 @@
 //! shared memory is removed), the serial device opens, the autopilot's
 //! HEARTBEAT arrives, HIGHRES_IMU reaches the configured rate after
 //! SET_MESSAGE_INTERVAL — then the four pipeline processes start under the
-//! [`Supervisor`](crate::process::supervisor::Supervisor) (the same as `quadctl fly`, without the simulated Pixhawk)
+//! [`Supervisor`](flight_processes::supervisor::Supervisor) (the same as `quadctl fly`, without the simulated Pixhawk)
 //! and run until SIGINT/SIGTERM, with a status line and every restart shown.
 //!
 //! Each failed check ends the preflight at once with exit status 2 and the
@@ -26,10 +26,9 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::CliError;
-use crate::config::{Config, ProcessPlacement};
-use crate::process::supervisor::Role;
-use crate::runtime;
+use flight_processes::error::CliError;
+use flight_processes::supervisor::Role;
+use flight_settings::config::{Config, ProcessPlacement};
 
 pub use link_checks::{measure_streams, StreamReport};
 pub use preflight::{calibration_problems, can_pin, core_problems, preflight, probe_fifo};
@@ -122,7 +121,7 @@ pub fn run(args: &LaunchArgs) -> Result<(), CliError> {
             "--status-interval-s must be at least 0.1".into(),
         ));
     }
-    runtime::signals::install();
+    flight_runtime::signals::install();
     preflight(&config, &name)?;
     if args.preflight_only {
         return Ok(());

@@ -6,9 +6,8 @@ use super::link_checks::{
 };
 use super::{fail, pipeline_placements, report, CliError, Outcome};
 use crate::cli::link_session;
-use crate::config::Config;
-use crate::link::LinkUrl;
-use crate::runtime;
+use flight_link::LinkUrl;
+use flight_settings::config::Config;
 
 /// The whole preflight. Returns the effective configuration when it passed.
 pub fn preflight(config: &Config, config_name: &str) -> Result<(), CliError> {
@@ -47,7 +46,7 @@ fn check_link_url(config: &Config) -> Result<LinkUrl, CliError> {
 
 /// `CPU cores`: every configured core exists and may be pinned to.
 fn check_cpu_cores(config: &Config) -> Result<(), CliError> {
-    let online = runtime::rt::num_cpus_online();
+    let online = flight_runtime::rt::num_cpus_online();
     let problems = core_problems(config, online, can_pin);
     if !problems.is_empty() {
         return report(Outcome::Fail, "CPU cores", problems.join("; "));
@@ -159,7 +158,7 @@ fn check_shared_memory(instance: &str) -> Result<(), CliError> {
             ),
         );
     }
-    let removed = match runtime::node::create(&format!("preflight-{}", std::process::id())) {
+    let removed = match flight_runtime::node::create(&format!("preflight-{}", std::process::id())) {
         Ok((_node, removed)) => removed,
         Err(e) => return report(Outcome::Fail, "shared memory", e.to_string()),
     };
@@ -273,7 +272,7 @@ pub fn calibration_problems(c: &Config) -> Vec<String> {
     }
     let rc = &c.rc;
     let drc = &d.rc;
-    let same = |a: &crate::config::RcChannel, b: &crate::config::RcChannel| {
+    let same = |a: &flight_settings::config::RcChannel, b: &flight_settings::config::RcChannel| {
         (a.min_us, a.trim_us, a.max_us) == (b.min_us, b.trim_us, b.max_us)
     };
     if same(&rc.roll, &drc.roll)

@@ -9,9 +9,9 @@
 use mavlink::dialects::common::{MavAutopilot, HIGHRES_IMU_DATA};
 
 use super::{report, CliError, Outcome};
-use crate::config::Config;
-use crate::link::messages;
-use crate::stages::ingest::IngestStage;
+use flight_link::messages;
+use flight_settings::config::Config;
+use flight_stages::ingest::IngestStage;
 
 /// The calibrated field's norm may be this far from `|mag_ref|` (a factor):
 /// the Earth's field is 0.25–0.65 G, a wrong unit is a factor of 10³ or more.
@@ -164,7 +164,7 @@ pub(super) fn check_sensors(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::messages::ImuFields;
+    use flight_link::messages::ImuFields;
 
     fn sample(t: u64, mag: [f32; 3]) -> HIGHRES_IMU_DATA {
         let m = messages::highres_imu(&ImuFields {

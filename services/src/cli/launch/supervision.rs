@@ -7,14 +7,14 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use super::{CliError, LaunchArgs};
-use crate::config::Config;
-use crate::process::common::read_status;
-use crate::process::supervisor::{ChildSpec, EventKind, Role, Supervisor, WarmStartTracker};
-use crate::runtime::{self, monotonic_ns};
+use flight_processes::common::read_status;
+use flight_processes::supervisor::{ChildSpec, EventKind, Role, Supervisor, WarmStartTracker};
+use flight_settings::config::Config;
+use ipc_types::monotonic_ns;
 
 /// Starts the pipeline set and keeps it running until SIGINT/SIGTERM.
 pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliError> {
-    let (node, _) = runtime::node::create(&format!("launch-{}", std::process::id()))
+    let (node, _) = flight_runtime::node::create(&format!("launch-{}", std::process::id()))
         .map_err(CliError::runtime)?;
     let (run_dir, mut sup) = start(args, config, &node)?;
     // a restarted estimator resumes from the last estimate (one more reader)
@@ -25,14 +25,14 @@ pub(super) fn supervise(args: &LaunchArgs, config: &Config) -> Result<(), CliErr
     let mut events_seen = 0;
     // Under systemd (Type=notify, WatchdogSec=): ready once the children
     // run, then a watchdog ping from every turn of this loop that is due.
-    let notifier = runtime::sdnotify::Notifier::from_env();
+    let notifier = flight_runtime::sdnotify::Notifier::from_env();
     if let Some(n) = &notifier {
         let _ = n.notify("READY=1");
     }
     let mut next_ping = started;
     let mut notices = PilotNotices::default();
     let mut next_notice = started;
-    while !runtime::signals::stop_requested() {
+    while !flight_runtime::signals::stop_requested() {
         warm.update(&mut sup);
         sup.poll();
         if let Some((n, every)) = notifier
@@ -99,7 +99,7 @@ fn start(
     node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
 ) -> Result<(PathBuf, Supervisor), CliError> {
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
-        PathBuf::from("runs").join(format!("launch-{}", crate::runtime::run_stamp()))
+        PathBuf::from("runs").join(format!("launch-{}", flight_runtime::run_stamp()))
     });
     std::fs::create_dir_all(&run_dir)
         .map_err(|e| CliError::context(run_dir.display().to_string(), e))?;
@@ -120,7 +120,7 @@ fn start(
     // stages from the actuator up, and ingest (the data) last, once every
     // reader and stage is subscribed: the log then holds every sample the
     // stages saw, and its replay reproduces the flight bit for bit.
-    let readers = crate::process::launch::readers(&effective, &run_dir);
+    let readers = flight_processes::launch::readers(&effective, &run_dir);
     let n_readers = readers.len();
     let spawn = |sup: &mut Supervisor, role: Role, extra: Vec<String>| {
         let mut args = vec![
@@ -182,7 +182,7 @@ fn wait_for_subscribers(
     let enough = |r: Result<(usize, usize), ipc_types::TopicError>| {
         r.is_ok_and(|(_, subscribers)| subscribers > readers)
     };
-    while monotonic_ns() < until && !runtime::signals::stop_requested() {
+    while monotonic_ns() < until && !flight_runtime::signals::stop_requested() {
         if enough(connections::<ImuSample>(node, instance))
             && enough(connections::<AttitudeSample>(node, instance))
             && enough(connections::<ControlSample>(node, instance))

@@ -174,7 +174,7 @@ fn an_autopilot_armed_alone_is_reported_after_the_heartbeat_grace() {
 #[test]
 fn on_the_ardupilot_passthrough_the_motors_wait_for_the_autopilots_arm() {
     let mut c = Config::default_config();
-    c.actuator.backend = crate::config::OutputBackend::ArdupilotRcOverride;
+    c.actuator.backend = flight_settings::config::OutputBackend::ArdupilotRcOverride;
     c.link.arm_autopilot = true;
     let mut s = ControllerStage::new(&c);
     let known = |mut r: RcSample| {
@@ -215,7 +215,7 @@ fn on_the_ardupilot_passthrough_the_motors_wait_for_the_autopilots_arm() {
 /// A standard transmitter: every channel 1000–2000 µs, trims 1500,
 /// throttle 1000, AETR order, arm switch on channel 5.
 fn standard_config() -> Config {
-    use crate::config::RcChannel;
+    use flight_settings::config::RcChannel;
     let mut c = Config::default_config();
     let ch = |channel, trim_us| RcChannel {
         channel,
@@ -363,8 +363,8 @@ fn live_gains_reach_the_law_and_bad_ones_are_refused() {
     s.on_rc(&rc(3000, true, 1532));
     let before = s.process(&att(3000, tilt, ok), 0).torque_nm[0];
     // (6.10) at rest: τ = −α q_e, so doubling α doubles the torque
-    let tuned = crate::params::set(&c, "ATT_PD_ALPHA", 9.0).unwrap();
-    let p = crate::params::to_sample(&tuned, 1, 0);
+    let tuned = flight_settings::params::set(&c, "ATT_PD_ALPHA", 9.0).unwrap();
+    let p = flight_settings::params::to_sample(&tuned, 1, 0);
     assert_eq!(s.apply_params(&p), Ok(true));
     assert_eq!(s.params_revision(), Some(1));
     let after = s.process(&att(4000, tilt, ok), 0).torque_nm[0];
@@ -372,15 +372,15 @@ fn live_gains_reach_the_law_and_bad_ones_are_refused() {
     // the same values again change nothing
     assert_eq!(s.apply_params(&p), Ok(false));
     // a new kind switches the law
-    let pid = crate::params::set(&tuned, "ATT_CTRL_KIND", 1.0).unwrap();
+    let pid = flight_settings::params::set(&tuned, "ATT_CTRL_KIND", 1.0).unwrap();
     assert_eq!(
-        s.apply_params(&crate::params::to_sample(&pid, 2, 0)),
+        s.apply_params(&flight_settings::params::to_sample(&pid, 2, 0)),
         Ok(true)
     );
     let out = s.process(&att(5000, tilt, ok), 0);
     assert_eq!(out.controller_id, ipc_types::controller_id::PID_LIKE);
     // out of range: refused, the law stays
-    let mut bad = crate::params::to_sample(&pid, 3, 0);
+    let mut bad = flight_settings::params::to_sample(&pid, 3, 0);
     bad.pid_alpha = -1.0;
     let e = s.apply_params(&bad).unwrap_err();
     assert!(e.contains("controller.pid.alpha"), "{e}");

@@ -7,16 +7,16 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
-use services::config::Config;
-use services::link::messages::{self, MavMessage};
+use flight_link::messages::{self, MavMessage};
+use flight_settings::config::Config;
 
 use super::{
     run_start, run_stop, stop_guard, Airframe, AutopilotUnderTest, Instance, Ports, StickFrame,
     TruthSource,
 };
 use crate::bridge::SerialBridge;
+use crate::error::HarnessError;
 use crate::vehicle::{Keys, Param};
-use crate::HarnessError;
 
 /// The x model's physics (../shared/ardupilot-sitl/README.md, "The x
 /// model's physics"; ArduPilot's SIM_Frame defaults).

@@ -4,30 +4,20 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
+use flight_link::messages::{self, px4_mode, MavMessage};
+use flight_settings::config::Config;
 use mavlink::dialects::common::MANUAL_CONTROL_DATA;
-use services::config::Config;
-use services::link::messages::{self, px4_mode, MavMessage};
 
 use super::{
     run_start, run_stop, stop_guard, Airframe, AutopilotUnderTest, Instance, Ports, StickFrame,
     TruthSource,
 };
-use crate::vehicle::{self, Keys, Param};
-use crate::HarnessError;
+use crate::error::HarnessError;
+use crate::vehicle::{self, sih, Keys, Param};
 
 /// PX4 SITL with SIH (../shared/px4-sitl: `start WORKDIR K=V…`, `stop WORKDIR`).
 pub struct Px4Sitl {
     pub dir: PathBuf,
-}
-
-/// SIH's defaults (../shared/px4-sitl/README.md) where the harness needs
-/// one the vehicle file does not hold (config/px4-sitl.toml holds the rest).
-pub mod sih {
-    pub const MASS: f64 = 1.0;
-    /// Per rotor, N.
-    pub const T_MAX: f64 = 5.0;
-    /// Body drag, N/(m/s).
-    pub const KDV: f64 = 1.0;
 }
 
 /// PX4's Stabilized throttle curve (mc_att_control, MPC_THR_CURVE = 0):
