@@ -51,9 +51,10 @@ fn quick_flight(autopilot: &str, env: &str, shared: &str) {
     let exe = PathBuf::from(env!("CARGO_BIN_EXE_real_autopilot"));
     let quadctl = exe.with_file_name("quadctl");
     if !quadctl.is_file() {
-        // `cargo test --workspace` (CI) builds it; `cargo test -p bench` alone does not
+        // the README's `cargo test --workspace --test faults_kill --test
+        // real_autopilot` builds it (services' test); `--test real_autopilot` alone does not
         eprintln!(
-            "SKIPPED: no {} (build it: cargo build -p services --bin quadctl, or run cargo test --workspace)",
+            "SKIPPED: no {} (build it: cargo build -p services --bin quadctl, or run cargo test --workspace --test faults_kill --test real_autopilot)",
             quadctl.display()
         );
         return;
