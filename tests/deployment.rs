@@ -817,9 +817,9 @@ fn a_ground_station_hears_the_arm_refusal_and_tunes_a_gain_in_flight() {
         armed.contains(&0.0) && armed.contains(&1.0),
         "the sim's disarmed and armed HEARTBEATs: {armed:?}"
     );
-    // The launch log replays what flew (the estimator bit for bit with the
-    // gain change, the controller but for the RC-in-the-same-read race
-    // tests/flight.rs describes) and plots the Fig. 6.x figures.
+    // The launch log replays what flew, bit for bit: the estimator with the
+    // gain change, the controller with the RC frames each command had
+    // applied (tests/flight.rs); and it plots the Fig. 6.x figures.
     let replay = run_quadctl(
         &["replay", run.to_str().unwrap(), "--no-plots"],
         &dir,
@@ -843,7 +843,7 @@ fn a_ground_station_hears_the_arm_refusal_and_tunes_a_gain_in_flight() {
     assert!(n == m && m > 1000, "{said}");
     assert!(said.contains("1 parameter changes applied"), "{said}");
     let (n, m) = counts("controller");
-    assert!(m > 1000 && n * 100 >= m * 99, "{said}");
+    assert!(m > 1000 && n == m, "{said}");
     let plot = run_quadctl(
         &["plot", run.to_str().unwrap()],
         &dir,

@@ -309,11 +309,10 @@ fn check_replay(run: &std::path::Path) {
     assert!(m > 49_000 && n == m, "{same}");
     // The controller polls RC before each cycle: an RC frame ingest parsed
     // in the same read as an IMU sample is published a few µs after it, and
-    // the live controller can run first (the log cannot show it; in
-    // real-time flights, where the frames come in separate reads, all
-    // 50 019 commands matched). Such a cycle and what it carries may differ.
+    // the live controller can run first. Each command records the RC frames
+    // it had applied (`rc_rx_ns`), so the replay applies the same ones.
     let (n, m) = counts(&same, "controller");
-    assert!(m > 49_000 && n * 100 >= m * 99, "{same}");
+    assert!(m > 49_000 && n == m, "{same}");
     let other = replay(&["--set", "observer.k1=1.6", "--out", "k1"]);
     let (n, m) = counts(&other, "estimator:");
     assert!(n < m / 100, "k1 = 1.6 changes the estimate: {other}");

@@ -14,7 +14,7 @@ use iceoryx2::prelude::*;
 
 /// Bumped on every change of any sample's layout. Part of every type name, so
 /// processes built from different layouts refuse to share a topic.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
 /// Index of each pipeline stage in [`Trace::hop_ns`].
 pub mod hop {
@@ -216,6 +216,15 @@ pub struct ControlSample {
     /// ω_d of (6.19), the outer loop's body-rate setpoint (nested law; zero
     /// for the others); `actuator.backend = "px4_rates"` sends it.
     pub rate_setpoint_rad_s: [f64; 3],
+    /// `rx_ns` of the newest RC sample the controller had applied (0: none
+    /// yet). An RC frame read with the IMU frame may reach the controller
+    /// before or after that IMU sample's attitude; replay applies the same
+    /// frames as the flight from this, not from the times.
+    pub rc_rx_ns: u64,
+    /// The [`ParamSample::revision`] the command was computed with (0: the
+    /// configuration's): a change polled just before or after a cycle is
+    /// replayed where the flight took it.
+    pub params_revision: u64,
 }
 
 /// Bits of [`ControlSample::arm_notices`]: conditions the pilot is told

@@ -16,7 +16,7 @@ macro_rules! pin {
 #[test]
 fn layout_version_is_pinned() {
     // Bump together with the offsets below.
-    assert_eq!(LAYOUT_VERSION, 3);
+    assert_eq!(LAYOUT_VERSION, 4);
 }
 
 #[test]
@@ -30,7 +30,7 @@ fn trace_layout() {
 
 #[test]
 fn imu_sample_layout() {
-    pin!(ImuSample, size 160, fp 0x05f99876b27a509a, [
+    pin!(ImuSample, size 160, fp 0xee90e9718d03a27d, [
         layout_version @ 0, valid @ 4, trace @ 8, gyro_rad_s @ 64, accel_m_s2 @ 88, mag_gauss @ 112,
         velocity_ned_m_s @ 136,
     ]);
@@ -38,7 +38,7 @@ fn imu_sample_layout() {
 
 #[test]
 fn rc_sample_layout() {
-    pin!(RcSample, size 80, fp 0xd5f560a99426b316, [
+    pin!(RcSample, size 80, fp 0x4c74aaf4d3b22071, [
         layout_version @ 0, flags @ 4, seq @ 8, sensor_time_us @ 16, rx_ns @ 24, publish_ns @ 32,
         channels_us @ 40, channel_count @ 76, rssi @ 77, arm_switch @ 78, mode_switch @ 79,
     ]);
@@ -46,7 +46,7 @@ fn rc_sample_layout() {
 
 #[test]
 fn attitude_sample_layout() {
-    pin!(AttitudeSample, size 200, fp 0x8b3bc8181c95f982, [
+    pin!(AttitudeSample, size 200, fp 0x68916d4ff7ee8fa5, [
         layout_version @ 0, status @ 4, trace @ 8, q @ 64, gyro_bias_rad_s @ 96, rate_rad_s @ 120,
         euler_rad @ 144, dt_s @ 168, imu_rate_hz @ 176, missed_deadlines @ 184, rejected_samples @ 192,
     ]);
@@ -54,16 +54,16 @@ fn attitude_sample_layout() {
 
 #[test]
 fn control_sample_layout() {
-    pin!(ControlSample, size 208, fp 0x5a8ccf10b2500e4e, [
+    pin!(ControlSample, size 224, fp 0x78a373dc1a7ff599, [
         layout_version @ 0, flags @ 4, trace @ 8, torque_nm @ 64, thrust_n @ 88, q_desired @ 96,
         euler_desired_rad @ 128, integral @ 152, controller_id @ 176, arm_notices @ 180,
-        rate_setpoint_rad_s @ 184,
+        rate_setpoint_rad_s @ 184, rc_rx_ns @ 208, params_revision @ 216,
     ]);
 }
 
 #[test]
 fn actuator_sample_layout() {
-    pin!(ActuatorSample, size 128, fp 0x57189e4b7a93805e, [
+    pin!(ActuatorSample, size 128, fp 0x0ca213a64d304b79, [
         layout_version @ 0, flags @ 4, trace @ 8, motor_rad_s @ 64, pwm_us @ 96, safe_state @ 104,
         write_ns @ 108, commands_sent @ 112, send_failures @ 120,
     ]);
@@ -71,7 +71,7 @@ fn actuator_sample_layout() {
 
 #[test]
 fn truth_sample_layout() {
-    pin!(TruthSample, size 216, fp 0xaeeea0b488d3f802, [
+    pin!(TruthSample, size 216, fp 0xfc35b090262a5be5, [
         layout_version @ 0, flags @ 4, imu_seq @ 8, sim_time_us @ 16, publish_ns @ 24, q @ 32,
         rate_rad_s @ 64, euler_rad @ 88, position_m @ 112, velocity_m_s @ 136, motor_rad_s @ 160,
         gyro_bias_rad_s @ 192,
@@ -80,7 +80,7 @@ fn truth_sample_layout() {
 
 #[test]
 fn readback_sample_layout() {
-    pin!(ReadbackSample, size 80, fp 0x27bb8274befc2bde, [
+    pin!(ReadbackSample, size 80, fp 0x884fb3d39cf0ab79, [
         layout_version @ 0, flags @ 4, seq @ 8, servo_time_us @ 16, rx_ns @ 24, mismatch_us @ 32,
         outputs_us @ 40, commanded_min_us @ 56, commanded_max_us @ 64, max_error_us @ 72,
         mismatched_motors @ 76,
@@ -89,12 +89,12 @@ fn readback_sample_layout() {
 
 #[test]
 fn airborne_sample_layout() {
-    pin!(AirborneSample, size 64, fp 0x5fbb703c64005b9a, [layout_version @ 0, airborne @ 4, trace @ 8]);
+    pin!(AirborneSample, size 64, fp 0x6f93cd3be4bba7fd, [layout_version @ 0, airborne @ 4, trace @ 8]);
 }
 
 #[test]
 fn param_sample_layout() {
-    pin!(ParamSample, size 256, fp 0x2f7b9d31da35931d, [
+    pin!(ParamSample, size 256, fp 0x43a53345195f6dba, [
         layout_version @ 0, controller_kind @ 4, revision @ 8, publish_ns @ 16,
         torque_limit_nm @ 24, pd_alpha @ 48, pd_gamma1 @ 56, pid_alpha @ 80, pid_gamma1 @ 88,
         pid_k1 @ 112, pid_k2 @ 120, pid_integral_limit_nm @ 128, nested_k @ 136,
@@ -119,7 +119,7 @@ fn trace_latency_uses_reception_as_origin() {
 
 #[test]
 fn autopilot_sample_layout() {
-    pin!(AutopilotSample, size 128, fp 0x699528a1e934b3fe, [
+    pin!(AutopilotSample, size 128, fp 0xb6a80e1e937d2259, [
         layout_version @ 0, event @ 4, seq @ 8, sensor_time_us @ 16, rx_ns @ 24, publish_ns @ 32,
         autopilot @ 40, vehicle_type @ 44, base_mode @ 48, custom_mode @ 52, system_status @ 56,
         armed @ 60, command @ 64, command_result @ 68, severity @ 72, text @ 76,

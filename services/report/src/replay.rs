@@ -17,7 +17,7 @@
 //! given before the first attitude whose IMU sample came after it.
 
 use ipc_types::{
-    attitude_status, control_flags, AttitudeSample, ControlSample, ImuSample, ParamSample,
+    attitude_status, control_flags, hop, AttitudeSample, ControlSample, ImuSample, ParamSample,
     RcSample, TruthSample, LAYOUT_VERSION,
 };
 
@@ -137,6 +137,8 @@ pub fn attitude_samples(log: &UlogFile) -> Result<Vec<AttitudeSample>, String> {
         c.get("missed_deadlines")?,
         c.get("rejected_samples")?,
     );
+    // the estimator's publish time (a log of an older layout has none)
+    let published = c.get("publish_ns").ok();
     Ok((0..t.len())
         .map(|i| {
             let mut s = AttitudeSample {
@@ -154,12 +156,17 @@ pub fn attitude_samples(log: &UlogFile) -> Result<Vec<AttitudeSample>, String> {
             };
             s.trace.imu_seq = seq[i] as u64;
             s.trace.sensor_time_us = t[i] as u64;
+            s.trace.hop_ns[hop::ESTIMATOR] = published.map_or(0, |p| p[i] as u64);
             s
         })
         .collect())
 }
 
-/// The recorded commands: imu_seq, flags, torque, thrust (what replay compares).
+/// The recorded commands: imu_seq, flags, torque, thrust (what replay
+/// compares), the RC frames and the parameter revision they had applied
+/// (`rc_rx_ns`, `params_revision`) and the attitude sample each came from
+/// (its publish time in the trace); 0 in a log of an older layout, which
+/// has no such fields.
 pub fn control_samples(log: &UlogFile) -> Result<Vec<ControlSample>, String> {
     let c = Cols(need(log, "control")?);
     let (t, seq, flags, thrust) = (
@@ -168,6 +175,9 @@ pub fn control_samples(log: &UlogFile) -> Result<Vec<ControlSample>, String> {
         c.get("flags")?,
         c.get("thrust_n")?,
     );
+    let rc_rx = c.get("rc_rx_ns").ok();
+    let from_attitude = c.get("attitude_publish_ns").ok();
+    let revision = c.get("params_revision").ok();
     let torque = c.arr::<3>("torque_nm")?;
     Ok((0..t.len())
         .map(|i| {
@@ -176,10 +186,13 @@ pub fn control_samples(log: &UlogFile) -> Result<Vec<ControlSample>, String> {
                 flags: flags[i] as u32,
                 torque_nm: at(&torque, i),
                 thrust_n: thrust[i],
+                rc_rx_ns: rc_rx.map_or(0, |r| r[i] as u64),
+                params_revision: revision.map_or(0, |r| r[i] as u64),
                 ..ControlSample::default()
             };
             s.trace.imu_seq = seq[i] as u64;
             s.trace.sensor_time_us = t[i] as u64;
+            s.trace.hop_ns[hop::ESTIMATOR] = from_attitude.map_or(0, |p| p[i] as u64);
             s
         })
         .collect())
@@ -399,6 +412,25 @@ pub fn replay(rec: &Recording, config: &Config, recorded_params: bool) -> Result
         .filter(|c| c.flags & control_flags::RESUME_PENDING != 0)
         .map(|c| c.trace.imu_seq)
         .collect();
+    // The RC frames each recorded command had applied (a log of an older
+    // layout has none: then those received by the IMU sample's reception).
+    let rc_recorded = rec.control.iter().any(|c| c.rc_rx_ns != 0);
+    // Likewise the parameter revision each command flew with (the
+    // controller polls a change at its own cycle, the logger at its own):
+    // the controller takes the changes by revision, the estimator by time.
+    let revisions_recorded = rec.control.iter().any(|c| c.params_revision != 0);
+    let mut next_ctl_param = 0;
+    let mut next_recorded_cmd = 0;
+    // The live controller takes the newest attitude: it skips one that a
+    // newer one (a watchdog cycle's) overtook. The commands name the
+    // attitude they came from by its publish time; the replay's controller
+    // takes the same ones (an older log has none: then every attitude).
+    let taken: std::collections::HashSet<u64> = rec
+        .control
+        .iter()
+        .map(|c| c.trace.hop_ns[hop::ESTIMATOR])
+        .filter(|&p| p != 0)
+        .collect();
     let mut out = Replay {
         attitude: Vec::with_capacity(rec.attitude.len()),
         control: Vec::with_capacity(rec.attitude.len()),
@@ -412,7 +444,9 @@ pub fn replay(rec: &Recording, config: &Config, recorded_params: bool) -> Result
         while next_param < params.len() && params[next_param].0 <= t_us {
             let p = &params[next_param].1;
             est.apply_params(p)?;
-            ctl.apply_params(p)?;
+            if !revisions_recorded {
+                ctl.apply_params(p)?;
+            }
             out.params_applied += 1;
             next_param += 1;
         }
@@ -446,8 +480,37 @@ pub fn replay(rec: &Recording, config: &Config, recorded_params: bool) -> Result
             out.attitude.push(None);
             continue;
         };
-        // a.trace is the IMU sample's (its reception orders the RC frames)
-        while next_rc < rec.rc.len() && rec.rc[next_rc].rx_ns <= a.trace.rx_ns {
+        let published = recorded.trace.hop_ns[hop::ESTIMATOR];
+        if !taken.is_empty() && published != 0 && !taken.contains(&published) {
+            out.attitude.push(Some(a));
+            continue;
+        }
+        // the frames the flight's command of this cycle had applied (paired
+        // in order, as `compare_commands` does); else those received by the
+        // IMU sample's reception (a.trace is the IMU sample's)
+        let cmds = &rec.control;
+        while next_recorded_cmd < cmds.len() && cmds[next_recorded_cmd].trace.imu_seq < seq {
+            next_recorded_cmd += 1;
+        }
+        let mut rc_until = a.trace.rx_ns;
+        if let Some(c) = cmds
+            .get(next_recorded_cmd)
+            .filter(|c| c.trace.imu_seq == seq)
+        {
+            if rc_recorded {
+                rc_until = c.rc_rx_ns;
+            }
+            // the revision the flight's command was computed with
+            while revisions_recorded
+                && next_ctl_param < params.len()
+                && params[next_ctl_param].1.revision <= c.params_revision
+            {
+                ctl.apply_params(&params[next_ctl_param].1)?;
+                next_ctl_param += 1;
+            }
+            next_recorded_cmd += 1;
+        }
+        while next_rc < rec.rc.len() && rec.rc[next_rc].rx_ns <= rc_until {
             ctl.on_rc(&rec.rc[next_rc]);
             next_rc += 1;
         }
@@ -560,6 +623,171 @@ mod tests {
             r.estimate.identical < rec.attitude.len() / 2,
             "{:?}",
             r.estimate
+        );
+    }
+
+    #[test]
+    fn rc_frames_read_with_an_imu_frame_are_applied_as_the_flight_applied_them() {
+        // The flight's controller met each RC frame received in the same
+        // read as an IMU frame one cycle late (it was published after that
+        // IMU sample's attitude woke the controller): equal reception times,
+        // so only the recorded `rc_rx_ns` tells the replay what it applied.
+        let c = Config::default_config();
+        let (mut est, mut ctl) = (EstimatorStage::new(&c).unwrap(), ControllerStage::new(&c));
+        let mut rec = Recording {
+            imu: Vec::new(),
+            rc: Vec::new(),
+            attitude: Vec::new(),
+            control: Vec::new(),
+            truth: Vec::new(),
+            params: Vec::new(),
+        };
+        let mut pending: Option<RcSample> = None;
+        for k in 0..600u64 {
+            let mut s = ImuSample {
+                layout_version: LAYOUT_VERSION,
+                valid: ipc_types::imu_valid::GYRO
+                    | ipc_types::imu_valid::ACCEL
+                    | ipc_types::imu_valid::CALIBRATED,
+                accel_m_s2: [0.0, 0.0, -9.81],
+                ..ImuSample::default()
+            };
+            s.trace.imu_seq = k;
+            s.trace.sensor_time_us = 1_000_000 + k * 1000;
+            s.trace.rx_ns = 5_000_000_000 + k * 1_000_000;
+            rec.imu.push(s);
+            let Some(a) = est.process(&s) else { continue };
+            rec.attitude.push(a);
+            // last cycle's same-read frame reaches the controller now
+            if let Some(r) = pending.take() {
+                ctl.on_rc(&r);
+            }
+            rec.control.push(ctl.process(&a, a.trace.rx_ns));
+            if k % 20 == 10 {
+                let mut r = RcSample {
+                    layout_version: LAYOUT_VERSION,
+                    flags: ipc_types::rc_flags::VALID,
+                    seq: k,
+                    sensor_time_us: s.trace.sensor_time_us,
+                    rx_ns: s.trace.rx_ns,
+                    channel_count: 8,
+                    ..RcSample::default()
+                };
+                r.channels_us[..8]
+                    .copy_from_slice(&[1500, 1500, 1000, 1500, 1000, 1000, 1000, 1000]);
+                rec.rc.push(r);
+                pending = Some(r);
+            }
+        }
+        let r = replay(&rec, &c, true).unwrap();
+        assert_eq!(r.commands.compared, rec.control.len());
+        assert_eq!(
+            r.commands.identical, r.commands.compared,
+            "{:?}",
+            r.commands
+        );
+        // a log without the field: frames by reception, one cycle early
+        for c in &mut rec.control {
+            c.rc_rx_ns = 0;
+        }
+        let r = replay(&rec, &c, true).unwrap();
+        assert!(
+            r.commands.identical < r.commands.compared,
+            "{:?}",
+            r.commands
+        );
+    }
+
+    #[test]
+    fn the_replays_controller_takes_the_attitudes_the_flights_took() {
+        // A late controller takes the newest attitude: here the second of
+        // two watchdog cycles, skipping its IMU sample's own estimate and
+        // the first extrapolation. Each recorded command names its attitude
+        // by the estimator's publish time.
+        let c = Config::default_config();
+        let (mut est, mut ctl) = (EstimatorStage::new(&c).unwrap(), ControllerStage::new(&c));
+        let mut rec = Recording {
+            imu: Vec::new(),
+            rc: Vec::new(),
+            attitude: Vec::new(),
+            control: Vec::new(),
+            truth: Vec::new(),
+            params: Vec::new(),
+        };
+        let mut published = 0;
+        let mut stamp = |mut a: AttitudeSample| {
+            published += 1_000;
+            a.trace.hop_ns[hop::ESTIMATOR] = published;
+            a
+        };
+        for k in 0..700u64 {
+            let mut s = ImuSample {
+                layout_version: LAYOUT_VERSION,
+                valid: ipc_types::imu_valid::GYRO
+                    | ipc_types::imu_valid::ACCEL
+                    | ipc_types::imu_valid::CALIBRATED,
+                gyro_rad_s: [0.02, -0.01, 0.005],
+                accel_m_s2: [0.0, 0.0, -9.81],
+                ..ImuSample::default()
+            };
+            s.trace.imu_seq = k;
+            s.trace.sensor_time_us = 1_000_000 + k * 1000;
+            s.trace.rx_ns = 5_000_000_000 + k * 1_000_000;
+            rec.imu.push(s);
+            let Some(a) = est.process(&s).map(&mut stamp) else {
+                continue;
+            };
+            rec.attitude.push(a);
+            let mut newest = a;
+            if k % 7 == 3 {
+                for _ in 0..2 {
+                    if let Some(w) = est.on_missed_deadline().map(&mut stamp) {
+                        rec.attitude.push(w);
+                        newest = w;
+                    }
+                }
+            }
+            rec.control.push(ctl.process(&newest, newest.trace.rx_ns));
+            // a gain change the logger stamped with this IMU sample's time
+            // but the controller polled only after this cycle
+            if k == 350 {
+                let mut changed = c.clone();
+                changed.controller.pd.alpha = 7.0;
+                let p = flight_settings::params::to_sample(&changed, 1, 0);
+                ctl.apply_params(&p).unwrap();
+                rec.params.push((s.trace.sensor_time_us, p));
+            }
+        }
+        assert!(rec.attitude.len() > rec.control.len() + 100);
+        let r = replay(&rec, &c, true).unwrap();
+        assert_eq!(r.control.len(), rec.control.len());
+        assert_eq!(r.commands.compared, rec.control.len());
+        assert_eq!(
+            r.commands.identical, r.commands.compared,
+            "{:?}",
+            r.commands
+        );
+        // a log without the commands' revisions: the change by its time,
+        // one cycle early
+        for c in &mut rec.control {
+            c.params_revision = 0;
+        }
+        let r = replay(&rec, &c, true).unwrap();
+        assert_eq!(
+            r.commands.identical + 1,
+            r.commands.compared,
+            "{:?}",
+            r.commands
+        );
+        // a log without the commands' attitudes: every attitude is taken
+        for c in &mut rec.control {
+            c.trace.hop_ns[hop::ESTIMATOR] = 0;
+        }
+        let r = replay(&rec, &c, true).unwrap();
+        assert!(
+            r.commands.identical < r.commands.compared,
+            "{:?}",
+            r.commands
         );
     }
 }

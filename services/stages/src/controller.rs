@@ -330,6 +330,8 @@ impl ControllerStage {
             controller_id: self.law.controller_id(),
             arm_notices,
             rate_setpoint_rad_s: [0.0; 3],
+            rc_rx_ns: self.last_rc.map_or(0, |r| r.rx_ns),
+            params_revision: self.params_revision.unwrap_or(0),
         };
         if armed {
             flags |= control_flags::ARMED;

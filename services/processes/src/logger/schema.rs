@@ -91,6 +91,7 @@ fn stack_formats() -> Vec<(u16, Format)> {
                     (T::U64, 0, "missed_deadlines"),
                     (T::U64, 0, "rejected_samples"),
                     (T::F32, 0, "latency_us"),
+                    (T::U64, 0, "publish_ns"),
                 ],
             ),
         ),
@@ -108,6 +109,9 @@ fn stack_formats() -> Vec<(u16, Format)> {
                     (T::F64, 3, "euler_desired_rad"),
                     (T::F64, 3, "integral"),
                     (T::F32, 0, "latency_us"),
+                    (T::U64, 0, "rc_rx_ns"),
+                    (T::U64, 0, "attitude_publish_ns"),
+                    (T::U64, 0, "params_revision"),
                 ],
             ),
         ),
@@ -369,7 +373,8 @@ impl RowEncoder {
             .f64s(&[s.dt_s, s.imu_rate_hz])
             .u64(s.missed_deadlines)
             .u64(s.rejected_samples)
-            .f32s(&[hop_us(&s.trace, hop::ESTIMATOR)]);
+            .f32s(&[hop_us(&s.trace, hop::ESTIMATOR)])
+            .u64(s.trace.hop_ns[hop::ESTIMATOR]);
         e.end_row();
         if self.px4 {
             e.begin_row(ids::VEHICLE_ATTITUDE);
@@ -394,7 +399,10 @@ impl RowEncoder {
             .f64s(&s.q_desired)
             .f64s(&s.euler_desired_rad)
             .f64s(&s.integral)
-            .f32s(&[hop_us(&s.trace, hop::CONTROLLER)]);
+            .f32s(&[hop_us(&s.trace, hop::CONTROLLER)])
+            .u64(s.rc_rx_ns)
+            .u64(s.trace.hop_ns[hop::ESTIMATOR])
+            .u64(s.params_revision);
         e.end_row();
         if self.px4 {
             let d = f32s(&s.euler_desired_rad);
