@@ -129,6 +129,8 @@ fn the_package_installs_every_file_and_removal_keeps_the_configuration() {
         "companion.toml",
         "flight-robust.toml",
         "observer-broad.toml",
+        "px4-sitl.toml",
+        "ardupilot-sitl.toml",
     ];
     for c in configs {
         files.push(format!("etc/quadrotor/{c}"));
@@ -142,10 +144,14 @@ fn the_package_installs_every_file_and_removal_keeps_the_configuration() {
         "installed quadctl",
     );
     assert!(out.contains("sample layout version"), "{out}");
-    for (f, want) in configs
-        .iter()
-        .zip(["default", "companion", "flight-robust", "observer-broad"])
-    {
+    for (f, want) in configs.iter().zip([
+        "default",
+        "companion",
+        "flight-robust",
+        "observer-broad",
+        "px4-sitl",
+        "ardupilot-sitl",
+    ]) {
         let repo = std::fs::read_to_string(format!(
             "{}/../config/{want}.toml",
             env!("CARGO_MANIFEST_DIR")

@@ -303,15 +303,7 @@ impl ControllerStage {
                 self.counters.disarms += 1;
             }
         }
-        // Only a known disarmed autopilot holds the motors: a restarted
-        // ingest does not know until ArduPilot's next 1 Hz HEARTBEAT, and
-        // holding them that long dropped the vehicle 5 m in a hold.
-        let known = rc_flags::AUTOPILOT_STATE_KNOWN | rc_flags::AUTOPILOT_ARMED;
-        let awaiting = armed
-            && self.motors_need_autopilot_armed
-            && self
-                .last_rc
-                .is_some_and(|r| r.flags & known == rc_flags::AUTOPILOT_STATE_KNOWN);
+        let awaiting = armed && self.autopilot_known_disarmed();
         let thrust = if armed && !awaiting {
             reference.thrust_n
         } else {
@@ -390,6 +382,18 @@ impl ControllerStage {
 }
 
 impl ControllerStage {
+    /// The motors wait for an autopilot known to be disarmed. Only a known
+    /// one holds them: a restarted ingest does not know until ArduPilot's
+    /// next 1 Hz HEARTBEAT, and holding them that long dropped the vehicle
+    /// 5 m in a hold.
+    fn autopilot_known_disarmed(&self) -> bool {
+        let known = rc_flags::AUTOPILOT_STATE_KNOWN | rc_flags::AUTOPILOT_ARMED;
+        self.motors_need_autopilot_armed
+            && self
+                .last_rc
+                .is_some_and(|r| r.flags & known == rc_flags::AUTOPILOT_STATE_KNOWN)
+    }
+
     /// The autopilot disarmed on its own (or refused to arm): follow at once;
     /// re-arming needs the pilot's switch cycled or the gesture again.
     fn follow_autopilot_disarm(&mut self) {
