@@ -11,7 +11,8 @@
                              pymavlink as the ground station of `quadctl launch` (signed):
                              only component 191 of system 1, ATTITUDE at >= 50 Hz, the
                              STATUSTEXT of an arm refusal, then (the sim's script restarted
-                             through its control socket) a gain read and set in flight.
+                             through its control socket) the autopilot's own "Armed"
+                             relayed and a gain read and set in flight.
   gcs_check.py ulog <file>   pyulog reads a log written by the logger.
 
 Prints one JSON object on stdout: {"checks": {name: bool}, ...}, or
@@ -322,6 +323,9 @@ def companion(port, keyhex, sim_socket):
     checks["gain_set_in_flight"] = r is not None and armed[0]
     r = param("ATT_PD_ALPHA")
     checks["gain_reads_back"] = r is not None and abs(r.param_value - new) < 1e-6
+    # the autopilot's own words (the simulated Pixhawk's "Armed"), relayed by
+    # the companion from what ingest heard on the serial line
+    checks["autopilot_texts_relayed"] = any(t.startswith("autopilot: Armed") for t in texts)
     checks["only_component_191_of_system_1"] = senders == {(1, 191)}
     checks["onboard_controller_heartbeat"] = heartbeat_types == {mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER}
     checks["every_frame_signed"] = m.mav.signing.goodsig_count > 0 and m.mav.signing.badsig_count == 0

@@ -155,12 +155,14 @@ fn quick_flight(autopilot: &str, env: &str, shared: &str) {
 static ONE_GCS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Issue 30: what a ground station on the vehicle file's telemetry URL got
-/// while the harness ran: who sent, their HEARTBEATs, the ATTITUDE times.
+/// while the harness ran: who sent, their HEARTBEATs, the ATTITUDE times,
+/// the texts (the first chunk of each STATUSTEXT).
 #[derive(Default)]
 struct Heard {
     senders: std::collections::BTreeSet<(u8, u8)>,
     heartbeat_types: std::collections::BTreeSet<String>,
     attitude_s: Vec<f64>,
+    texts: Vec<String>,
 }
 
 struct GroundStation {
@@ -193,6 +195,9 @@ impl GroundStation {
                             heard.heartbeat_types.insert(format!("{:?}", d.mavtype));
                         }
                         MavMessage::ATTITUDE(_) => heard.attitude_s.push(t),
+                        MavMessage::STATUSTEXT(d) if d.chunk_seq == 0 => {
+                            heard.texts.push(flight_link::messages::statustext_str(&d));
+                        }
                         _ => {}
                     }
                 });
@@ -239,6 +244,20 @@ impl Heard {
             vec!["MAV_TYPE_ONBOARD_CONTROLLER".to_string()]
         );
         assert!(median >= 49, "{autopilot}: ATTITUDE at {median}/s");
+        // Issue 29: ArduPilot's own words reach this ground station through
+        // the companion (ingest → the autopilot topic → telemetry); PX4
+        // sends its texts to its ground-station link, not the onboard one.
+        let relayed: Vec<&String> = self
+            .texts
+            .iter()
+            .filter(|t| t.starts_with("autopilot: "))
+            .collect();
+        eprintln!("{autopilot}: the autopilot's texts relayed: {relayed:?}");
+        assert!(
+            autopilot == "px4" || !relayed.is_empty(),
+            "{autopilot}: none of its STATUSTEXT reached the ground station: {:?}",
+            self.texts
+        );
     }
 }
 

@@ -62,7 +62,13 @@ pub const GRAPH: &[Node] = &[
     Node {
         role: "telemetry",
         wakes_on: WakeSource::Link,
-        polls: &[Topic::Imu, Topic::Attitude, Topic::Control, Topic::Actuator],
+        polls: &[
+            Topic::Imu,
+            Topic::Attitude,
+            Topic::Control,
+            Topic::Actuator,
+            Topic::Autopilot,
+        ],
         writes: &[Topic::Params],
     },
     Node {

@@ -101,6 +101,11 @@ pub struct CalibrationConfig {
     pub mag_scale: [f64; 3],
     pub mag_misalignment_rad: [f64; 3],
     pub mag_offset: [f64; 3],
+    /// The autopilot applies its own compass calibration before it sends
+    /// the field (PX4's CAL_MAG*, ArduPilot's COMPASS_OFS/DIA/ODI): (4.16)
+    /// is then the identity here, and nothing asks for `quadctl calibrate
+    /// mag`.
+    pub mag_by_autopilot: bool,
 }
 
 impl CalibrationConfig {

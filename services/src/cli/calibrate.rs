@@ -553,6 +553,13 @@ fn mag(
     want: usize,
     timeout_s: f64,
 ) -> Result<Edits, CliError> {
+    if config.calibration.mag_by_autopilot {
+        return Err(CliError::Usage(
+            "calibration.mag_by_autopilot = true: the autopilot calibrates the magnetometer \
+             before it sends the field; set it to false to calibrate it here instead"
+                .into(),
+        ));
+    }
     eprintln!("turn the vehicle slowly about every axis (all orientations, upside down too) until {want} samples");
     let mut samples: Vec<Vec3> = Vec::with_capacity(want);
     let started = monotonic_ns();

@@ -3,8 +3,8 @@
 //! PX4's names) and the encoder that turns samples into their rows.
 
 use ipc_types::{
-    autopilot_events, control_flags, hop, ActuatorSample, AttitudeSample, AutopilotSample,
-    ControlSample, ImuSample, ParamSample, RcSample, TruthSample, AUTOPILOT_TEXT_LEN,
+    control_flags, hop, ActuatorSample, AttitudeSample, AutopilotSample, ControlSample, ImuSample,
+    ParamSample, RcSample, TruthSample, AUTOPILOT_TEXT_LEN,
 };
 
 use crate::telemetry::FlightEvent;
@@ -528,24 +528,8 @@ impl RowEncoder {
             e.u8(b);
         }
         e.end_row();
-        if s.event & autopilot_events::STATUSTEXT != 0 {
-            let level = b'0' + s.severity.min(7) as u8;
-            e.logging(level, t, &format!("autopilot: {}", s.text_str()));
-        }
-        use mavlink::dialects::common::MavResult;
-        let taken = [
-            MavResult::MAV_RESULT_ACCEPTED,
-            MavResult::MAV_RESULT_IN_PROGRESS,
-        ];
-        if s.event & autopilot_events::COMMAND_ACK != 0
-            && !taken.iter().any(|r| *r as u32 == s.command_result)
-        {
-            let text = format!(
-                "autopilot refused {}: {}",
-                flight_link::messages::command_name(s.command),
-                flight_link::messages::result_name(s.command_result)
-            );
-            e.logging(b'4', t, &text);
+        for ev in crate::telemetry::events::autopilot_texts(s) {
+            e.logging(ev.severity.ulog_level(), ev.time_us, &ev.text);
         }
     }
 

@@ -1,30 +1,56 @@
 //! Flight events: what a pilot should be told (arming, controller changes,
 //! RC loss, failsafe stages, estimator health), derived from the sample
-//! streams. Shared with the logger, which writes them as ULog messages.
+//! streams, and the autopilot's own words ([`autopilot_texts`]). Shared
+//! with the logger, which writes them as ULog messages.
 
 use ipc_types::{
-    attitude_status, control_flags, controller_id, safe_state, ActuatorSample, AttitudeSample,
-    ControlSample,
+    attitude_status, autopilot_events, control_flags, controller_id, safe_state, ActuatorSample,
+    AttitudeSample, AutopilotSample, ControlSample,
 };
-use mavlink::dialects::common::MavSeverity;
+use mavlink::dialects::common::{MavResult, MavSeverity};
 
 /// MAVLink severities (equal to the ULog log levels '0'–'7').
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Severity {
+    Emergency = 0,
+    Alert = 1,
     Critical = 2,
+    Error = 3,
     Warning = 4,
     Notice = 5,
     Info = 6,
+    Debug = 7,
 }
 
 impl Severity {
     pub fn mav(self) -> MavSeverity {
         match self {
+            Self::Emergency => MavSeverity::MAV_SEVERITY_EMERGENCY,
+            Self::Alert => MavSeverity::MAV_SEVERITY_ALERT,
             Self::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+            Self::Error => MavSeverity::MAV_SEVERITY_ERROR,
             Self::Warning => MavSeverity::MAV_SEVERITY_WARNING,
             Self::Notice => MavSeverity::MAV_SEVERITY_NOTICE,
             Self::Info => MavSeverity::MAV_SEVERITY_INFO,
+            Self::Debug => MavSeverity::MAV_SEVERITY_DEBUG,
         }
+    }
+
+    /// A MAVLink severity number (what an autopilot's STATUSTEXT carries);
+    /// one out of range is a debug text.
+    pub fn from_mav(n: u32) -> Self {
+        [
+            Self::Emergency,
+            Self::Alert,
+            Self::Critical,
+            Self::Error,
+            Self::Warning,
+            Self::Notice,
+            Self::Info,
+        ]
+        .get(n as usize)
+        .copied()
+        .unwrap_or(Self::Debug)
     }
 
     /// The ULog `L` level character.
@@ -59,6 +85,34 @@ pub struct FlightEvents {
     arm_notices_reported_us: u64,
     /// The velocity-aiding bits of the last attitude sample.
     velocity: Option<u32>,
+}
+
+/// What the autopilot said, as ingest saw it: its STATUSTEXT at its own
+/// severity (`autopilot: <its words>`), and a command it did not take
+/// (`autopilot refused MAV_CMD_…: MAV_RESULT_…`). The logger writes them
+/// as ULog messages, the telemetry sends them on to the ground station.
+pub fn autopilot_texts(s: &AutopilotSample) -> Vec<FlightEvent> {
+    let mut out = vec![];
+    let t = s.sensor_time_us;
+    if s.event & autopilot_events::STATUSTEXT != 0 {
+        let text = format!("autopilot: {}", s.text_str());
+        FlightEvents::push(&mut out, t, Severity::from_mav(s.severity), text);
+    }
+    let taken = [
+        MavResult::MAV_RESULT_ACCEPTED,
+        MavResult::MAV_RESULT_IN_PROGRESS,
+    ];
+    if s.event & autopilot_events::COMMAND_ACK != 0
+        && !taken.iter().any(|r| *r as u32 == s.command_result)
+    {
+        let text = format!(
+            "autopilot refused {}: {}",
+            flight_link::messages::command_name(s.command),
+            flight_link::messages::result_name(s.command_result)
+        );
+        FlightEvents::push(&mut out, t, Severity::Warning, text);
+    }
+    out
 }
 
 pub const DEGRADED_REPORT_GAP_US: u64 = 2_000_000;

@@ -29,6 +29,8 @@ pub struct TelemetryStatus {
     pub control_samples: u64,
     pub actuator_samples: u64,
     pub imu_samples: u64,
+    /// The autopilot's state samples from ingest (its texts, ACKs).
+    pub autopilot_samples: u64,
     pub simulink_frames: u64,
     pub logger_bytes_lost: u64,
     pub receive_errors: u64,

@@ -342,3 +342,37 @@ fn the_velocity_aiding_is_said_once_when_it_engages_and_when_a_fault_ends_it() {
         ]
     );
 }
+
+#[test]
+fn the_autopilots_texts_and_refusals_are_told_in_its_words_at_its_severity() {
+    use ipc_types::{autopilot_events, AutopilotSample};
+    let mut s = AutopilotSample {
+        event: autopilot_events::STATUSTEXT,
+        sensor_time_us: 42,
+        severity: 3,
+        ..AutopilotSample::default()
+    };
+    s.text[..24].copy_from_slice(b"PreArm: Gyros not health");
+    let said = events::autopilot_texts(&s);
+    assert_eq!(said.len(), 1);
+    assert_eq!(said[0].text, "autopilot: PreArm: Gyros not health");
+    assert_eq!((said[0].severity, said[0].time_us), (Severity::Error, 42));
+    assert_eq!(said[0].severity.mav() as u32, 3);
+    // a refused command, by name; an accepted one is not news
+    let ack = |result: MavResult| AutopilotSample {
+        event: autopilot_events::COMMAND_ACK,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM as u32,
+        command_result: result as u32,
+        ..AutopilotSample::default()
+    };
+    let said = events::autopilot_texts(&ack(MavResult::MAV_RESULT_DENIED));
+    assert_eq!(
+        said[0].text,
+        "autopilot refused MAV_CMD_COMPONENT_ARM_DISARM: MAV_RESULT_DENIED"
+    );
+    assert_eq!(said[0].severity, Severity::Warning);
+    assert!(events::autopilot_texts(&ack(MavResult::MAV_RESULT_ACCEPTED)).is_empty());
+    // a heartbeat change alone says nothing; a severity out of range is debug
+    assert!(events::autopilot_texts(&AutopilotSample::default()).is_empty());
+    assert_eq!(Severity::from_mav(9), Severity::Debug);
+}

@@ -1,14 +1,15 @@
 //! The pipeline topics: the attitude, control, actuator and IMU samples
 //! this process polls (never waiting on their events, so the 1 kHz loop
-//! pays nothing for this reader), and the parameters it publishes.
+//! pays nothing for this reader), the autopilot's state (its texts and
+//! refusals go on to the ground station), and the parameters it publishes.
 
 use iceoryx2::prelude::{ipc, Node};
 use ipc_types::{
-    control_flags, ActuatorSample, AttitudeSample, ControlSample, ImuSample, ParamSample,
-    TopicPublisher, TopicSample, TopicSubscriber,
+    control_flags, monotonic_ns, ActuatorSample, AttitudeSample, AutopilotSample, ControlSample,
+    ImuSample, ParamSample, TopicPublisher, TopicSample, TopicSubscriber,
 };
 
-use super::events::{FlightEvent, FlightEvents};
+use super::events::{autopilot_texts, FlightEvent, FlightEvents};
 use super::status::TelemetryStatus;
 use crate::common::log;
 use crate::error::CliError;
@@ -39,6 +40,10 @@ pub(super) struct Topics {
     act_sub: TopicSubscriber<ActuatorSample>,
     ctl_sub: TopicSubscriber<ControlSample>,
     att_sub: TopicSubscriber<AttitudeSample>,
+    autopilot_sub: TopicSubscriber<AutopilotSample>,
+    /// The topic keeps its last sample for a late reader: what the
+    /// autopilot said before this process started is not said again.
+    opened_ns: u64,
     _node: Node<ipc::Service>,
 }
 
@@ -55,6 +60,8 @@ impl Topics {
         let act_sub =
             TopicSubscriber::<ActuatorSample>::open_polled(&node, &instance, 256).map_err(rt)?;
         let imu_sub = TopicSubscriber::<ImuSample>::open_polled(&node, &instance, 4).map_err(rt)?;
+        let autopilot_sub =
+            TopicSubscriber::<AutopilotSample>::open_polled(&node, &instance, 64).map_err(rt)?;
         let params_pub = TopicPublisher::<ParamSample>::open(&node, &instance).map_err(rt)?;
         Ok(Self {
             params_pub,
@@ -62,6 +69,8 @@ impl Topics {
             act_sub,
             ctl_sub,
             att_sub,
+            autopilot_sub,
+            opened_ns: monotonic_ns(),
             _node: node,
         })
     }
@@ -99,6 +108,12 @@ impl Topics {
             status.actuator_samples += 1;
             events.actuator(&a, pending);
             latest.act = Some(a);
+        });
+        drain(&self.autopilot_sub, &mut status.receive_errors, |s| {
+            status.autopilot_samples += 1;
+            if s.rx_ns >= self.opened_ns {
+                pending.extend(autopilot_texts(&s));
+            }
         });
         if let Ok(Some((s, skipped))) = self.imu_sub.latest() {
             status.imu_samples += 1 + skipped as u64;

@@ -259,6 +259,17 @@ fn check_calibration(c: &Config, v: &mut Checks) {
     for (i, x) in ca.mag_offset.iter().enumerate() {
         v.range(&format!("calibration.mag_offset[{i}]"), *x, -10.0, 10.0);
     }
+    let identity = ca.mag_scale == [1.0; 3]
+        && ca.mag_misalignment_rad == [0.0; 3]
+        && ca.mag_offset == [0.0; 3];
+    if ca.mag_by_autopilot && !identity {
+        v.problems.push(
+            "calibration.mag_by_autopilot = true: the autopilot calibrates the magnetometer, so \
+             mag_scale, mag_misalignment_rad and mag_offset must be the identity ([1, 1, 1], \
+             [0, 0, 0], [0, 0, 0]): a second calibration would distort its field"
+                .into(),
+        );
+    }
 }
 
 /// The checks of `[rc]`.

@@ -267,8 +267,8 @@ pub fn calibration_problems(c: &Config) -> Vec<String> {
     let shipped = ca.mag_scale == da.mag_scale
         && ca.mag_misalignment_rad == da.mag_misalignment_rad
         && ca.mag_offset == da.mag_offset;
-    if identity || shipped {
-        out.push("calibration.mag_* (quadctl calibrate mag)".into());
+    if (identity || shipped) && !ca.mag_by_autopilot {
+        out.push("calibration.mag_* (quadctl calibrate mag, or calibration.mag_by_autopilot = true where the autopilot calibrates it)".into());
     }
     let rc = &c.rc;
     let drc = &d.rc;

@@ -183,12 +183,13 @@ mod tests {
         }
     }
 
-    /// default.toml with an identity magnetometer calibration.
+    /// default.toml with the magnetometer calibrated by the autopilot.
     fn config() -> Config {
         let mut c = Config::default_config();
         c.calibration.mag_scale = [1.0; 3];
         c.calibration.mag_misalignment_rad = [0.0; 3];
-        c.calibration.mag_offset = [1e-6, 0.0, 0.0];
+        c.calibration.mag_offset = [0.0; 3];
+        c.calibration.mag_by_autopilot = true;
         c
     }
 

@@ -59,6 +59,20 @@ fn shipped_and_identity_calibrations_are_not_this_vehicles() {
         "{:?}",
         calibration_problems(&c)
     );
+    // an autopilot that calibrates the magnetometer itself (PX4, ArduPilot):
+    // the identity is then right, declared so, and nothing asks for more
+    c.calibration.mag_scale = [1.0; 3];
+    assert_eq!(calibration_problems(&c).len(), 1);
+    c.calibration.mag_by_autopilot = true;
+    assert!(calibration_problems(&c).is_empty());
+    assert!(c.validate().is_empty(), "{:?}", c.validate());
+    // ... but not with a calibration of ours on top of the autopilot's
+    c.calibration.mag_offset = [0.01, 0.0, 0.0];
+    let p = c.validate();
+    assert!(
+        p.len() == 1 && p[0].starts_with("calibration.mag_by_autopilot = true"),
+        "{p:?}"
+    );
 }
 
 #[test]
