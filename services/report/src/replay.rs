@@ -550,6 +550,34 @@ mod tests {
     use super::*;
     use crate::ulog::UlogFile;
 
+    fn empty() -> Recording {
+        Recording {
+            imu: Vec::new(),
+            rc: Vec::new(),
+            attitude: Vec::new(),
+            control: Vec::new(),
+            truth: Vec::new(),
+            params: Vec::new(),
+        }
+    }
+
+    /// IMU sample `k` of a 1 kHz stream (gyro and accelerometer, calibrated).
+    fn imu(k: u64, gyro_rad_s: [f64; 3]) -> ImuSample {
+        let mut s = ImuSample {
+            layout_version: LAYOUT_VERSION,
+            valid: ipc_types::imu_valid::GYRO
+                | ipc_types::imu_valid::ACCEL
+                | ipc_types::imu_valid::CALIBRATED,
+            gyro_rad_s,
+            accel_m_s2: [0.0, 0.0, -9.81],
+            ..ImuSample::default()
+        };
+        s.trace.imu_seq = k;
+        s.trace.sensor_time_us = 1_000_000 + k * 1000;
+        s.trace.rx_ns = 5_000_000_000 + k * 1_000_000;
+        s
+    }
+
     #[test]
     fn a_log_without_the_estimator_topics_is_refused_with_the_topic_named() {
         let e = Recording::from_log(&UlogFile::default())
@@ -564,14 +592,7 @@ mod tests {
         // the replay must take them in the same batches and reproduce them.
         let c = Config::default_config();
         let mut stage = EstimatorStage::new(&c).unwrap();
-        let mut rec = Recording {
-            imu: Vec::new(),
-            rc: Vec::new(),
-            attitude: Vec::new(),
-            control: Vec::new(),
-            truth: Vec::new(),
-            params: Vec::new(),
-        };
+        let mut rec = empty();
         for k in 0..2000u64 {
             let mut s = ImuSample {
                 layout_version: LAYOUT_VERSION,
@@ -634,27 +655,10 @@ mod tests {
         // so only the recorded `rc_rx_ns` tells the replay what it applied.
         let c = Config::default_config();
         let (mut est, mut ctl) = (EstimatorStage::new(&c).unwrap(), ControllerStage::new(&c));
-        let mut rec = Recording {
-            imu: Vec::new(),
-            rc: Vec::new(),
-            attitude: Vec::new(),
-            control: Vec::new(),
-            truth: Vec::new(),
-            params: Vec::new(),
-        };
+        let mut rec = empty();
         let mut pending: Option<RcSample> = None;
         for k in 0..600u64 {
-            let mut s = ImuSample {
-                layout_version: LAYOUT_VERSION,
-                valid: ipc_types::imu_valid::GYRO
-                    | ipc_types::imu_valid::ACCEL
-                    | ipc_types::imu_valid::CALIBRATED,
-                accel_m_s2: [0.0, 0.0, -9.81],
-                ..ImuSample::default()
-            };
-            s.trace.imu_seq = k;
-            s.trace.sensor_time_us = 1_000_000 + k * 1000;
-            s.trace.rx_ns = 5_000_000_000 + k * 1_000_000;
+            let s = imu(k, [0.0; 3]);
             rec.imu.push(s);
             let Some(a) = est.process(&s) else { continue };
             rec.attitude.push(a);
@@ -706,14 +710,7 @@ mod tests {
         // by the estimator's publish time.
         let c = Config::default_config();
         let (mut est, mut ctl) = (EstimatorStage::new(&c).unwrap(), ControllerStage::new(&c));
-        let mut rec = Recording {
-            imu: Vec::new(),
-            rc: Vec::new(),
-            attitude: Vec::new(),
-            control: Vec::new(),
-            truth: Vec::new(),
-            params: Vec::new(),
-        };
+        let mut rec = empty();
         let mut published = 0;
         let mut stamp = |mut a: AttitudeSample| {
             published += 1_000;
@@ -721,18 +718,7 @@ mod tests {
             a
         };
         for k in 0..700u64 {
-            let mut s = ImuSample {
-                layout_version: LAYOUT_VERSION,
-                valid: ipc_types::imu_valid::GYRO
-                    | ipc_types::imu_valid::ACCEL
-                    | ipc_types::imu_valid::CALIBRATED,
-                gyro_rad_s: [0.02, -0.01, 0.005],
-                accel_m_s2: [0.0, 0.0, -9.81],
-                ..ImuSample::default()
-            };
-            s.trace.imu_seq = k;
-            s.trace.sensor_time_us = 1_000_000 + k * 1000;
-            s.trace.rx_ns = 5_000_000_000 + k * 1_000_000;
+            let s = imu(k, [0.02, -0.01, 0.005]);
             rec.imu.push(s);
             let Some(a) = est.process(&s).map(&mut stamp) else {
                 continue;
