@@ -716,8 +716,10 @@ fn ground_station_sees_the_companion(gcs: &std::net::UdpSocket) {
 /// companion (component 191 of system 1, an onboard-controller HEARTBEAT,
 /// every frame signed), ATTITUDE at ≥ 50 Hz and the STATUSTEXT of the arm
 /// refusal (the script's arm switch was on before the stack came up); once
-/// the pilot cycles the switch it reads and sets a gain in flight. The
-/// launch's flight log then holds the change and the autopilot's state.
+/// the pilot cycles the switch it hears the autopilot's own "Armed" relayed
+/// and reads and sets a gain in flight. pyulog reads every topic of the
+/// launch's flight log, row for row as ours does; the log holds the change
+/// and the autopilot's state, and replays bit for bit.
 #[test]
 fn a_ground_station_hears_the_arm_refusal_and_tunes_a_gain_in_flight() {
     let dir = scratch("dep-gcs");
@@ -800,7 +802,43 @@ fn a_ground_station_hears_the_arm_refusal_and_tunes_a_gain_in_flight() {
         console.contains("Arming needs the arm switch off, then on") && console.contains("ARMED"),
         "{console}"
     );
+    // pyulog, an independent reader, reads every topic of the launch log,
+    // row for row what ours reads (it lists no topic without rows)
     let log = flight_report::ulog::read(&run.join("flight.ulg")).expect("flight.ulg");
+    let read = Command::new(&py)
+        .arg(workspace().join("tests/gcs_check.py"))
+        .arg("ulog")
+        .arg(run.join("flight.ulg"))
+        .output()
+        .expect("run gcs_check.py ulog");
+    let by_pyulog: Value = serde_json::from_slice(&read.stdout).unwrap_or_else(|e| {
+        panic!(
+            "gcs_check.py ulog printed no JSON ({e}):\n{}",
+            String::from_utf8_lossy(&read.stderr)
+        )
+    });
+    for name in [
+        "imu",
+        "rc",
+        "attitude",
+        "control",
+        "actuator",
+        "params",
+        "autopilot",
+    ] {
+        assert!(
+            log.topic(name).is_some_and(|t| !t.is_empty()),
+            "no {name} rows"
+        );
+    }
+    for t in log.topics.iter().filter(|t| !t.is_empty()) {
+        assert_eq!(
+            by_pyulog["topics"][&t.name]["rows"].as_u64(),
+            Some(t.len() as u64),
+            "pyulog's rows of {}",
+            t.name
+        );
+    }
     let new = v["new"].as_f64().unwrap();
     assert!(
         log.changed_params
